@@ -1,0 +1,29 @@
+"""``mtfactors collect``: the paper's uniform training data into an ``.npz``."""
+
+from __future__ import annotations
+
+import json
+import time
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "collect",
+        help="draw uniform transitions of the lake (the paper's training data)",
+        description="Draw transitions from states uniform over the lake's state space and uniform actions "
+        "(non-episodic, Sec. 5.4) and save them as .npz.",
+    )
+    parser.add_argument("--samples", type=int, required=True, help="number of transitions")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--out", required=True, help="output file (.npz)")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    from ..data import collect_uniform
+
+    start = time.perf_counter()
+    data = collect_uniform(args.samples, random_state=args.seed)
+    data.save(args.out)
+    print(json.dumps({"out": args.out, "samples": data.n_samples, "seed": args.seed,
+                      "seconds": round(time.perf_counter() - start, 3)}))

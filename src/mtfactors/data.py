@@ -1,0 +1,336 @@
+"""Transition data: the one type every learner consumes.
+
+A :class:`Transitions` holds ``N`` transitions ``(s_n, a_n, s'_n)`` of a
+factored domain (Sec. 3.3): ``states`` and ``next_states`` of shape
+``(N, n_factors, factor_dim)``, ``actions`` of shape ``(N,)`` (indices into the
+domain's action table) and, optionally, the ground-truth ``object_types`` of
+the factors (for inspecting a fitted grouping). It saves to and loads from a
+versioned ``.npz``; everything is validated on the way in.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+
+import numpy as np
+
+from ._validation import check_int, check_random_state
+
+FORMAT = "mtfactors.transitions"
+FORMAT_VERSION = 1
+
+
+class Transitions:
+    """A validated batch of transitions.
+
+    Parameters
+    ----------
+    states : array of shape (n_samples, n_factors, factor_dim)
+    actions : int array of shape (n_samples,)
+    next_states : array of shape (n_samples, n_factors, factor_dim)
+    object_types : int array of shape (n_factors,), optional
+        Ground-truth type of each factor (0 for the agent), where known.
+    n_actions : int, optional
+        When given, actions must lie in ``[0, n_actions)``.
+    domain : dict, optional
+        JSON-ready description of the domain that made the data
+        (``domain.to_config()``), saved along.
+
+    Raises
+    ------
+    ValueError, TypeError
+        Naming the field that is wrong.
+    """
+
+    def __init__(self, states, actions, next_states, object_types=None, *, n_actions=None, domain=None):
+        states = _float3d(states, "states")
+        next_states = _float3d(next_states, "next_states")
+        if next_states.shape != states.shape:
+            raise ValueError(f"next_states must have the shape of states {states.shape}, got {next_states.shape}")
+        actions = np.asarray(actions)
+        if actions.dtype == bool or not np.issubdtype(actions.dtype, np.integer):
+            raise TypeError(f"actions must be an integer array, got dtype {actions.dtype}")
+        if actions.shape != (states.shape[0],):
+            raise ValueError(f"actions must have shape ({states.shape[0]},), got {actions.shape}")
+        actions = actions.astype(np.int64)
+        if actions.size and actions.min() < 0:
+            raise ValueError(f"actions must be >= 0, got {actions.min()}")
+        if n_actions is not None:
+            n_actions = check_int(n_actions, "n_actions", minimum=1)
+            if actions.size and actions.max() >= n_actions:
+                raise ValueError(f"actions must be in [0, {n_actions - 1}], got {actions.max()}")
+        if object_types is not None:
+            object_types = np.asarray(object_types)
+            if object_types.dtype == bool or not np.issubdtype(object_types.dtype, np.integer):
+                raise TypeError(f"object_types must be an integer array, got dtype {object_types.dtype}")
+            if object_types.shape != (states.shape[1],):
+                raise ValueError(f"object_types must have shape ({states.shape[1]},), got {object_types.shape}")
+            object_types = object_types.astype(np.int64)
+        if domain is not None and not isinstance(domain, dict):
+            raise TypeError(f"domain must be a dict (domain.to_config()), got {type(domain).__name__}")
+        self.states = states
+        self.actions = actions
+        self.next_states = next_states
+        self.object_types = object_types
+        self.n_actions = n_actions
+        self.domain = domain
+
+    # ----------------------------------------------------------------- shape
+    @property
+    def n_samples(self):
+        return self.states.shape[0]
+
+    @property
+    def n_factors(self):
+        return self.states.shape[1]
+
+    @property
+    def factor_dim(self):
+        return self.states.shape[2]
+
+    def __len__(self):
+        return self.n_samples
+
+    def __repr__(self):
+        return (
+            f"Transitions(n_samples={self.n_samples}, n_factors={self.n_factors}, "
+            f"factor_dim={self.factor_dim})"
+        )
+
+    # ------------------------------------------------------------- slicing
+    def subset(self, index):
+        """The transitions at ``index`` (an int array or a boolean mask)."""
+        index = np.asarray(index)
+        if index.dtype == bool:
+            if index.shape != (self.n_samples,):
+                raise ValueError(f"a boolean index must have shape ({self.n_samples},), got {index.shape}")
+        elif not np.issubdtype(index.dtype, np.integer):
+            raise TypeError(f"index must be integers or booleans, got dtype {index.dtype}")
+        elif index.size and (index.min() < -self.n_samples or index.max() >= self.n_samples):
+            raise ValueError(f"index out of range for {self.n_samples} samples")
+        return Transitions(
+            self.states[index], self.actions[index], self.next_states[index], self.object_types,
+            n_actions=self.n_actions, domain=self.domain,
+        )
+
+    def split(self, fraction, random_state=None):
+        """Random holdout split: ``(first, second)`` with ``round(fraction * N)``
+        transitions in the first part (the paper trains on 2/3, Sec. 4.3)."""
+        if not 0 < fraction < 1:
+            raise ValueError(f"fraction must be in (0, 1), got {fraction}")
+        rng = check_random_state(random_state)
+        order = rng.permutation(self.n_samples)
+        cut = int(round(fraction * self.n_samples))
+        if cut == 0 or cut == self.n_samples:
+            raise ValueError(f"cannot split {self.n_samples} samples with fraction {fraction}: one part would be empty")
+        return self.subset(np.sort(order[:cut])), self.subset(np.sort(order[cut:]))
+
+    # ----------------------------------------------------------------- I/O
+    def save(self, path):
+        """Write a versioned ``.npz`` atomically (temporary file, then rename)."""
+        meta = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "n_actions": self.n_actions,
+            "domain": self.domain,
+        }
+        arrays = {"states": self.states, "actions": self.actions, "next_states": self.next_states}
+        if self.object_types is not None:
+            arrays["object_types"] = self.object_types
+        atomic_savez(path, meta, arrays)
+
+    @classmethod
+    def load(cls, path):
+        """Read a file written by :meth:`save`, validating everything.
+
+        Raises
+        ------
+        ValueError
+            When the file is missing, not an ``.npz``, truncated, of another
+            format or version, or its arrays are invalid.
+        """
+        meta, arrays = load_npz(path, FORMAT, FORMAT_VERSION)
+        for name in ("states", "actions", "next_states"):
+            if name not in arrays:
+                raise ValueError(f"{path}: missing array {name!r}")
+        try:
+            return cls(
+                arrays["states"], arrays["actions"], arrays["next_states"], arrays.get("object_types"),
+                n_actions=meta.get("n_actions"), domain=meta.get("domain"),
+            )
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path}: invalid transitions: {error}") from error
+
+    @classmethod
+    def concatenate(cls, parts):
+        """Stack several Transitions of the same domain."""
+        parts = list(parts)
+        if not parts or not all(isinstance(p, Transitions) for p in parts):
+            raise TypeError("concatenate expects a non-empty sequence of Transitions")
+        return cls(
+            np.concatenate([p.states for p in parts]),
+            np.concatenate([p.actions for p in parts]),
+            np.concatenate([p.next_states for p in parts]),
+            parts[0].object_types, n_actions=parts[0].n_actions, domain=parts[0].domain,
+        )
+
+
+def _float3d(value, name):
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from error
+    if array.ndim != 3:
+        raise ValueError(f"{name} must have shape (n_samples, n_factors, factor_dim), got shape {array.shape}")
+    if array.shape[0] == 0:
+        raise ValueError(f"{name} must hold at least one transition, got 0")
+    if array.shape[1] == 0 or array.shape[2] == 0:
+        raise ValueError(f"{name} must have at least one factor of dimension >= 1, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {int(np.sum(~np.isfinite(array)))} NaN/inf entries")
+    return array
+
+
+# ---------------------------------------------------------------- npz helpers
+def atomic_savez(path, meta, arrays):
+    """Save ``arrays`` and the JSON ``meta`` into one ``.npz``, atomically.
+
+    The JSON is stored as the array ``__meta__`` (a unicode scalar), so the file
+    never needs pickle to read.
+    """
+    path = os.fspath(path)
+    if not path.endswith(".npz"):
+        raise ValueError(f"path must end with .npz, got {path!r}")
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    payload = {"__meta__": np.array(json.dumps(meta))}
+    for name, array in arrays.items():
+        if name == "__meta__":
+            raise ValueError("'__meta__' is reserved")
+        payload[name] = np.asarray(array)
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.savez(handle, **payload)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_npz(path, expected_format, expected_version):
+    """Read an ``.npz`` written by :func:`atomic_savez` and check its format.
+
+    Returns ``(meta, arrays)``. Raises ``ValueError`` with the path for a
+    missing, corrupt, foreign or newer file; never unpickles.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise ValueError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        raise ValueError(f"{path}: not a readable .npz file ({error})") from error
+    if "__meta__" not in arrays:
+        raise ValueError(f"{path}: not an mtfactors file (no metadata); expected {expected_format}")
+    try:
+        meta = json.loads(str(arrays.pop("__meta__")))
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: corrupt metadata ({error})") from error
+    if not isinstance(meta, dict) or meta.get("format") != expected_format:
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise ValueError(f"{path}: expected a {expected_format} file, got {found!r}")
+    version = meta.get("version")
+    if not isinstance(version, int) or version < 1 or version > expected_version:
+        raise ValueError(
+            f"{path}: unsupported {expected_format} version {version!r} (this mtfactors reads up to {expected_version})"
+        )
+    return meta, arrays
+
+
+# ------------------------------------------------------------------ collect
+def collect_uniform(n_samples, random_state=None, domain=None):
+    """The paper's training data (Sec. 5.4): non-episodic transitions from
+    states uniform over the whole state space and uniform actions.
+
+    Parameters
+    ----------
+    n_samples : int
+    random_state : None, int or numpy.random.Generator
+    domain : LakeCrossing, optional
+        The lake with the paper's constants by default.
+
+    Returns
+    -------
+    Transitions
+        With ``object_types`` and the domain's config.
+    """
+    n_samples = check_int(n_samples, "n_samples", minimum=1)
+    rng = check_random_state(random_state)
+    domain = _default_domain(domain)
+    states = domain.sample_uniform(rng, (n_samples,))
+    actions = domain.sample_actions(rng, (n_samples,))
+    next_states = domain.step(states, actions, rng)
+    return Transitions(
+        states, actions, next_states, domain.object_types,
+        n_actions=domain.n_actions, domain=domain.to_config(),
+    )
+
+
+def collect_episodes(env, policy=None, n_episodes=1, random_state=None):
+    """Episodic transitions from a Gymnasium environment.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        Observations must be the factored state ``(n_factors, factor_dim)``.
+    policy : callable ``policy(observation, rng) -> action``, optional
+        Uniform random actions by default.
+    n_episodes : int
+    random_state : None, int or numpy.random.Generator
+        Seeds each episode's ``reset`` and the policy.
+
+    Returns
+    -------
+    Transitions
+    """
+    n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
+    if policy is not None and not callable(policy):
+        raise TypeError(f"policy must be callable(observation, rng) -> action, got {type(policy).__name__}")
+    rng = check_random_state(random_state)
+    states, actions, next_states = [], [], []
+    object_types = None
+    for _ in range(n_episodes):
+        observation, info = env.reset(seed=int(rng.integers(2**31)))
+        object_types = info.get("object_types", object_types)
+        done = False
+        while not done:
+            action = int(rng.integers(env.action_space.n)) if policy is None else int(policy(observation, rng))
+            next_observation, _, terminated, truncated, _ = env.step(action)
+            states.append(observation)
+            actions.append(action)
+            next_states.append(next_observation)
+            observation = next_observation
+            done = terminated or truncated
+    unwrapped = getattr(env, "unwrapped", env)
+    domain = getattr(unwrapped, "domain", None)
+    return Transitions(
+        np.asarray(states), np.asarray(actions, dtype=np.int64), np.asarray(next_states), object_types,
+        n_actions=int(env.action_space.n), domain=domain.to_config() if domain is not None else None,
+    )
+
+
+def _default_domain(domain):
+    if domain is None:
+        from .envs.lake import LakeCrossing
+
+        return LakeCrossing()
+    for attribute in ("sample_uniform", "sample_actions", "step", "object_types", "n_actions", "to_config"):
+        if not hasattr(domain, attribute):
+            raise TypeError(f"domain must provide {attribute!r} (like LakeCrossing), got {type(domain).__name__}")
+    return domain

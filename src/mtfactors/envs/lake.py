@@ -1,0 +1,555 @@
+"""The lake crossing task of Simm et al. (2012), Sec. 5.1 and Table 1, batched.
+
+A boat (factor 0) crosses a square lake full of floating objects. Every object
+(the boat included) is a 5-dimensional factor ``x_f = (b, d, db, dd, nu)``:
+position, velocity and rotation speed. Objects closer than ``radius`` interact:
+each factor's next velocity is the weighted mean of the rotated velocities of
+itself and of the (at most two, nearest first) factors that touch it, with
+weights ``rho[type_f, type_f'] * inertia[type_f']`` normalised to sum to one.
+The boat gets an extra action term. Every function works on any leading batch
+shape ``(..., n_factors, 5)`` with numpy only: no Python loop over objects or
+samples.
+
+Every constant of the paper's Table 1 and every choice the paper leaves open
+is a field of :class:`LakeParams`; ``docs/lake.md`` gives the reason for each.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numba
+import numpy as np
+
+from .._validation import check_actions, check_int, check_random_state, check_states
+
+_OBJECT_SHORE_RULES = ("reflect",)
+
+
+def _default_rho():
+    return tuple(tuple(1.0 for _ in range(5)) for _ in range(5))
+
+
+@dataclasses.dataclass(frozen=True)
+class LakeParams:
+    """Every constant of the lake crossing task.
+
+    Paper values (Table 1, Sec. 5.1) are the defaults; the fields marked
+    *open* are choices the paper does not make (see ``docs/lake.md``).
+
+    Parameters
+    ----------
+    n_objects_per_type : tuple of int, default (10, 10, 10, 10)
+        Number of floating objects of each type 1..T (paper: 10 of each of 4).
+    inertia : tuple of float, default (0.05, 0.01, 0.04, 0.3, 0.6)
+        Inertia ``I`` by type, type 0 being the boat (Table 1).
+    rho : tuple of tuple of float, shape (T+1, T+1), default all ones
+        *Open.* Interaction strength ``rho[type_f, type_f']`` in [0, 1]; the
+        diagonal must be 1 (``rho_{f,f} = 1``). All ones makes inertia the only
+        difference between the types, as the paper describes them.
+    radius : float, default 5.0
+        Two factors interact when their distance is strictly below it (eq. 5).
+    max_neighbours : int, default 2
+        At most this many nearest factors affect a factor (Sec. 4.3: ``|c''| <= 3``).
+    size : float, default 200.0
+        The lake is ``[0, size]^2``.
+    max_speed : float, default 5.0
+        ``v_max``; velocity components are clipped to ``[-max_speed, max_speed]``.
+    max_rotation : float, default pi/6
+        Rotation speeds are clipped to ``[-max_rotation, max_rotation]``.
+    actions : tuple of (float, float)
+        The action table ``(a1, a2)``; the paper prints ``-pi/6`` twice, the
+        fifth is read as ``+pi/6``.
+    goal : (float, float), default (150, 200)
+    goal_radius : float, default 15
+    goal_reward : float, default 10
+    shore_reward : float, default -1
+    boat_start : tuple of 5 floats, default (20, 5, 0, 0.5, 0)
+    noise_std : tuple of 5 floats, default (0.05, 0.05, 0.05, 0.05, 0.01)
+        *Open.* Standard deviation of the Gaussian noise on each entry of the
+        factor; all zeros turns noise off.
+    object_shore : {"reflect"}, default "reflect"
+        *Open.* What an object does at the shore: it bounces (position mirrored
+        into the lake, that velocity component reversed).
+    max_steps : int, default 200
+        Episode length before truncation (Sec. 5.4).
+    gamma : float, default 0.98
+        Discount factor (Table 1).
+    """
+
+    n_objects_per_type: tuple = (10, 10, 10, 10)
+    inertia: tuple = (0.05, 0.01, 0.04, 0.3, 0.6)
+    rho: tuple = dataclasses.field(default_factory=_default_rho)
+    radius: float = 5.0
+    max_neighbours: int = 2
+    size: float = 200.0
+    max_speed: float = 5.0
+    max_rotation: float = math.pi / 6
+    actions: tuple = (
+        (0.0, 0.0),
+        (2.0, 0.0),
+        (5.0, 0.0),
+        (1.0, -math.pi / 6),
+        (1.0, math.pi / 6),
+    )
+    goal: tuple = (150.0, 200.0)
+    goal_radius: float = 15.0
+    goal_reward: float = 10.0
+    shore_reward: float = -1.0
+    boat_start: tuple = (20.0, 5.0, 0.0, 0.5, 0.0)
+    noise_std: tuple = (0.05, 0.05, 0.05, 0.05, 0.01)
+    object_shore: str = "reflect"
+    max_steps: int = 200
+    gamma: float = 0.98
+
+    def __post_init__(self):
+        def as_tuple(name, value, length=None):
+            try:
+                array = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError) as error:
+                raise TypeError(f"LakeParams.{name} must be numbers, got {value!r}") from error
+            if length is not None and array.shape != (length,):
+                raise ValueError(f"LakeParams.{name} must have {length} entries, got shape {array.shape}")
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"LakeParams.{name} must be finite, got {value!r}")
+            return array
+
+        counts = np.asarray(self.n_objects_per_type)
+        if counts.ndim != 1 or counts.size < 1 or not np.issubdtype(counts.dtype, np.integer) or np.any(counts < 0):
+            raise ValueError(
+                f"LakeParams.n_objects_per_type must be non-negative ints, one per type, got {self.n_objects_per_type!r}"
+            )
+        n_types = counts.size + 1
+        object.__setattr__(self, "n_objects_per_type", tuple(int(c) for c in counts))
+        inertia = as_tuple("inertia", self.inertia, n_types)
+        if np.any(inertia <= 0):
+            raise ValueError(f"LakeParams.inertia must be > 0, got {self.inertia!r}")
+        object.__setattr__(self, "inertia", tuple(float(v) for v in inertia))
+        rho = as_tuple("rho", self.rho)
+        if rho.shape != (n_types, n_types):
+            raise ValueError(f"LakeParams.rho must have shape ({n_types}, {n_types}), got {rho.shape}")
+        if np.any(rho < 0) or np.any(rho > 1) or not np.allclose(np.diag(rho), 1.0):
+            raise ValueError("LakeParams.rho must lie in [0, 1] with ones on the diagonal")
+        object.__setattr__(self, "rho", tuple(tuple(float(v) for v in row) for row in rho))
+        for name in ("radius", "size", "max_speed", "max_rotation", "goal_radius"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"LakeParams.{name} must be > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+        check_int(self.max_neighbours, "LakeParams.max_neighbours", minimum=0)
+        check_int(self.max_steps, "LakeParams.max_steps", minimum=1)
+        actions = as_tuple("actions", self.actions)
+        if actions.ndim != 2 or actions.shape[1] != 2 or actions.shape[0] < 1:
+            raise ValueError(f"LakeParams.actions must have shape (n_actions, 2), got {actions.shape}")
+        object.__setattr__(self, "actions", tuple(tuple(float(v) for v in row) for row in actions))
+        object.__setattr__(self, "goal", tuple(float(v) for v in as_tuple("goal", self.goal, 2)))
+        object.__setattr__(self, "boat_start", tuple(float(v) for v in as_tuple("boat_start", self.boat_start, 5)))
+        noise = as_tuple("noise_std", np.broadcast_to(np.asarray(self.noise_std, dtype=float), (5,)), 5)
+        if np.any(noise < 0):
+            raise ValueError(f"LakeParams.noise_std must be >= 0, got {self.noise_std!r}")
+        object.__setattr__(self, "noise_std", tuple(float(v) for v in noise))
+        if self.object_shore not in _OBJECT_SHORE_RULES:
+            raise ValueError(f"LakeParams.object_shore must be one of {_OBJECT_SHORE_RULES}, got {self.object_shore!r}")
+        gamma = float(self.gamma)
+        if not 0 <= gamma < 1:
+            raise ValueError(f"LakeParams.gamma must be in [0, 1), got {self.gamma!r}")
+        object.__setattr__(self, "gamma", gamma)
+        for name in ("goal_reward", "shore_reward"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    def to_dict(self):
+        """A JSON-ready dict of every field (``LakeParams(**d)`` rebuilds it)."""
+        return {
+            field.name: (list(map(list, value)) if isinstance(value, tuple) and value and isinstance(value[0], tuple)
+                         else list(value) if isinstance(value, tuple) else value)
+            for field in dataclasses.fields(self)
+            for value in [getattr(self, field.name)]
+        }
+
+    @classmethod
+    def from_dict(cls, values):
+        """Rebuild from :meth:`to_dict` output, rejecting unknown fields."""
+        if not isinstance(values, dict):
+            raise TypeError(f"LakeParams.from_dict expects a dict, got {type(values).__name__}")
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown LakeParams fields: {unknown}")
+        return cls(**values)
+
+
+class LakeCrossing:
+    """The batched lake crossing simulator: a Domain and a TransitionModel.
+
+    Parameters
+    ----------
+    params : LakeParams, optional
+        The constants; the paper's by default.
+
+    Attributes
+    ----------
+    n_factors : int
+        ``1 + sum(params.n_objects_per_type)`` (41 in the paper).
+    factor_dim : int
+        5: ``(b, d, db, dd, nu)``.
+    action_table : ndarray of shape (n_actions, 2)
+        ``(a1, a2)`` of each action index.
+    object_types : ndarray of shape (n_factors,)
+        Ground-truth type of each factor: 0 for the boat, then the objects of
+        type 1, 2, ... in blocks.
+    max_dependencies : int
+        Longest dependency tuple, ``1 + params.max_neighbours``.
+    state_low, state_high : ndarray of shape (5,)
+        Bounds of the state space of one factor (Sec. 5.1).
+    """
+
+    factor_dim = 5
+
+    def __init__(self, params=None):
+        if params is None:
+            params = LakeParams()
+        if not isinstance(params, LakeParams):
+            raise TypeError(f"params must be a LakeParams, got {type(params).__name__}")
+        self.params = params
+        self.object_types = np.concatenate(
+            [[0], np.repeat(np.arange(1, len(params.n_objects_per_type) + 1), params.n_objects_per_type)]
+        ).astype(np.int64)
+        self.n_factors = int(self.object_types.size)
+        self.n_types = len(params.n_objects_per_type)
+        self.action_table = np.asarray(params.actions, dtype=np.float64)
+        self.n_actions = int(self.action_table.shape[0])
+        self.max_dependencies = 1 + params.max_neighbours
+        self.gamma = params.gamma
+        self.max_steps = params.max_steps
+        p = params
+        self.state_low = np.array([0.0, 0.0, -p.max_speed, -p.max_speed, -p.max_rotation])
+        self.state_high = np.array([p.size, p.size, p.max_speed, p.max_speed, p.max_rotation])
+        # Scales that bring each entry of z = (1, x, a) to about [-1, 1] for the
+        # features (see mtfactors.features).
+        self.state_scale = np.array([p.size, p.size, p.max_speed, p.max_speed, p.max_rotation])
+        self.action_scale = np.maximum(np.abs(self.action_table).max(axis=0), 1e-12)
+        inertia = np.asarray(p.inertia)[self.object_types]
+        self._inertia = inertia
+        # pair_weight[f, g] = rho[type_f, type_g] * inertia[type_g] (unnormalised w).
+        rho = np.asarray(p.rho)
+        self._pair_weight = rho[self.object_types[:, None], self.object_types[None, :]] * inertia[None, :]
+        self._noise_std = np.asarray(p.noise_std)
+
+    # ------------------------------------------------------------------ config
+    def to_config(self):
+        """JSON-ready description, rebuilt by :meth:`from_config`."""
+        return {"domain": "lake", "params": self.params.to_dict()}
+
+    @classmethod
+    def from_config(cls, config):
+        if not isinstance(config, dict) or config.get("domain") != "lake":
+            raise ValueError(f"not a lake domain config: {json.dumps(config)[:200]}")
+        return cls(LakeParams.from_dict(config["params"]))
+
+    def __repr__(self):
+        return f"LakeCrossing(n_factors={self.n_factors}, n_types={self.n_types})"
+
+    # ------------------------------------------------------------- validation
+    def _check(self, states, actions=None):
+        states = check_states(states, self.n_factors, self.factor_dim)
+        if actions is None:
+            return states
+        return states, check_actions(actions, self.n_actions, states.shape[:-2])
+
+    # ------------------------------------------------------------- structure
+    def dependency(self, states):
+        """The paper's ``g_f(s)`` for every factor (Sec. 3.2, eq. 5).
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 5)
+
+        Returns
+        -------
+        ndarray of int64, shape (..., n_factors, max_dependencies)
+            Row ``f`` is ``f`` itself, then the at most ``max_neighbours``
+            factors closer than ``radius``, nearest first, padded with -1.
+            Exact distance ties go to the lower index.
+        """
+        return self._dependency(self._check(states))
+
+    def _dependency(self, states):
+        n = self.n_factors
+        batch = states.shape[:-2]
+        flat = np.ascontiguousarray(states.reshape((-1, n, self.factor_dim))[..., :2])
+        out = _nearest_within(flat, self.params.radius**2, self.params.max_neighbours)
+        return out.reshape(batch + (n, 1 + self.params.max_neighbours))
+
+    # -------------------------------------------------------------- dynamics
+    def expected_next(self, states, actions):
+        """The noise-free next state of the paper's equations (Sec. 5.1).
+
+        Positions advance by the current velocity; the velocity becomes the
+        weighted mean of the rotated velocities of the factor and of the
+        factors in its dependency tuple; the boat adds its action term. No
+        noise, no shore rule, no clipping.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 5)
+        actions : int array of shape (...)
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 5)
+        """
+        states, actions = self._check(states, actions)
+        return self._expected_next(states, actions, self._dependency(states))
+
+    def _expected_next(self, states, actions, dependency, pair_weight=None):
+        p = self.params
+        db, dd, nu = states[..., 2], states[..., 3], states[..., 4]
+        cos, sin = np.cos(nu), np.sin(nu)
+        rotated = np.stack([db * cos - dd * sin, db * sin + dd * cos], axis=-1)  # (..., F, 2)
+        valid = dependency >= 0
+        index = np.where(valid, dependency, 0)
+        pair_weight = self._pair_weight if pair_weight is None else pair_weight
+        factor = np.arange(pair_weight.shape[0])[:, None]
+        weight = np.where(valid, pair_weight[factor, index], 0.0)  # (..., F, L)
+        weight = weight / weight.sum(axis=-1, keepdims=True)
+        neighbour_velocity = _gather_factors(rotated, index)  # (..., F, L, 2)
+        velocity = np.einsum("...fl,...flk->...fk", weight, neighbour_velocity)
+        out = np.empty_like(states)
+        out[..., 0] = states[..., 0] + db
+        out[..., 1] = states[..., 1] + dd
+        out[..., 2:4] = velocity
+        out[..., 4] = nu
+        # The boat's action term (Sec. 5.1).
+        a1 = self.action_table[actions, 0]
+        a2 = self.action_table[actions, 1]
+        boat = states[..., 0, :]
+        speed = np.hypot(boat[..., 2], boat[..., 3])
+        moving = speed > 1e-12
+        safe_speed = np.where(moving, speed, 1.0)
+        push = np.where(moving, (a1 - speed) * self._inertia[0] / safe_speed, 0.0)
+        out[..., 0, 2] += push * boat[..., 2]
+        out[..., 0, 3] += push * boat[..., 3]
+        out[..., 0, 4] += (a2 - boat[..., 4]) * speed / p.max_speed
+        return out
+
+    def step(self, states, actions, rng):
+        """One noisy step of the true dynamics, then the shore rules.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 5)
+        actions : int array of shape (...)
+        rng : numpy.random.Generator or int
+            Source of the noise; draws ``states.shape`` standard normals.
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 5)
+            Velocities and rotation speeds are clipped to the state space;
+            objects bounce off the shore; the boat is left where it went (the
+            shore ends the episode, see :meth:`terminal`).
+        """
+        states, actions = self._check(states, actions)
+        rng = check_random_state(rng, "rng")
+        noise = rng.standard_normal(states.shape)
+        return self._transition(states, actions, noise)
+
+    def sample_next(self, states, actions, rng, *, type_sample=None):
+        """TransitionModel interface: the simulator itself (True-Model)."""
+        return self.step(states, actions, rng)
+
+    n_type_samples = 1
+
+    def _transition(self, states, actions, noise):
+        """Next state from states, actions and standard-normal ``noise``."""
+        p = self.params
+        out = self._expected_next(states, actions, self._dependency(states))
+        out += noise * self._noise_std
+        np.clip(out[..., 2:4], -p.max_speed, p.max_speed, out=out[..., 2:4])
+        np.clip(out[..., 4], -p.max_rotation, p.max_rotation, out=out[..., 4])
+        # Objects bounce off the shore; the boat (factor 0) does not.
+        objects = out[..., 1:, :]
+        for axis in (0, 1):
+            pos = objects[..., axis]
+            vel = objects[..., axis + 2]
+            low, high = pos < 0, pos > p.size
+            pos[:] = np.where(low, -pos, np.where(high, 2 * p.size - pos, pos))
+            vel[:] = np.where(low | high, -vel, vel)
+            np.clip(pos, 0.0, p.size, out=pos)
+        return out
+
+    # ------------------------------------------------------- the agent alone
+    def sample_agent_alone(self, agent_states, actions, rng):
+        """True dynamics of the boat in an empty lake (``g_0(s) = (0)``).
+
+        Parameters
+        ----------
+        agent_states : array of shape (..., 5)
+        actions : int array of shape (...)
+        rng : numpy.random.Generator or int
+
+        Returns
+        -------
+        ndarray of shape (..., 5): the boat's next state (clipped like
+        :meth:`step`; no shore rule for the boat).
+        """
+        agent_states = check_states(np.asarray(agent_states)[..., None, :], 1, self.factor_dim, "agent_states")
+        actions = check_actions(actions, self.n_actions, agent_states.shape[:-2])
+        rng = check_random_state(rng, "rng")
+        alone = np.zeros(agent_states.shape[:-2] + (1, 1 + self.params.max_neighbours), dtype=np.int64) - 1
+        alone[..., 0] = 0
+        out = self._expected_next(agent_states, actions, alone, self._pair_weight[:1, :1])
+        out += rng.standard_normal(out.shape) * self._noise_std
+        p = self.params
+        np.clip(out[..., 2:4], -p.max_speed, p.max_speed, out=out[..., 2:4])
+        np.clip(out[..., 4], -p.max_rotation, p.max_rotation, out=out[..., 4])
+        return out[..., 0, :]
+
+    def agent_reward(self, next_agent_states):
+        """Reward from the boat's next state alone, shape (...) (the lake's
+        reward depends on the boat only)."""
+        return self._reward(_as_full(next_agent_states, self.factor_dim))
+
+    def agent_terminal(self, next_agent_states):
+        """Episode end from the boat's next state alone, shape (...)."""
+        return self._terminal(_as_full(next_agent_states, self.factor_dim))
+
+    # --------------------------------------------------------- reward / end
+    def _goal_and_shore(self, next_states):
+        boat = next_states[..., 0, :2]
+        p = self.params
+        at_goal = np.hypot(boat[..., 0] - p.goal[0], boat[..., 1] - p.goal[1]) <= p.goal_radius
+        outside = np.any((boat < 0) | (boat > p.size), axis=-1)
+        return at_goal, outside & ~at_goal
+
+    def reward(self, states, actions, next_states):
+        """Reward of each transition: ``goal_reward`` within ``goal_radius`` of
+        the goal, ``shore_reward`` when the boat left the lake, else 0.
+
+        ``states`` and ``actions`` are validated but unused (the reward depends
+        on the next state only). Returns an array of shape (...).
+        """
+        states, actions = self._check(states, actions)
+        next_states = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
+        if next_states.shape != states.shape:
+            raise ValueError(f"next_states must have shape {states.shape}, got {next_states.shape}")
+        return self._reward(next_states)
+
+    def _reward(self, next_states):
+        at_goal, shore = self._goal_and_shore(next_states)
+        return np.where(at_goal, self.params.goal_reward, np.where(shore, self.params.shore_reward, 0.0))
+
+    def terminal(self, next_states):
+        """True where the boat reached the goal or the shore: shape (...)."""
+        next_states = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
+        return self._terminal(next_states)
+
+    def _terminal(self, next_states):
+        at_goal, shore = self._goal_and_shore(next_states)
+        return at_goal | shore
+
+    def at_goal(self, next_states):
+        """True where the boat is within ``goal_radius`` of the goal: shape (...)."""
+        next_states = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
+        return self._goal_and_shore(next_states)[0]
+
+    # -------------------------------------------------------------- samplers
+    def sample_initial(self, rng, batch_shape=()):
+        """The paper's initial state: boat at ``boat_start``, objects uniform.
+
+        Returns an array of shape ``batch_shape + (n_factors, 5)``.
+        """
+        states = self.sample_uniform(rng, batch_shape)
+        states[..., 0, :] = self.params.boat_start
+        return states
+
+    def sample_uniform(self, rng, batch_shape=()):
+        """States uniform over the whole state space (every factor, every entry).
+
+        Returns an array of shape ``batch_shape + (n_factors, 5)``.
+        """
+        rng = check_random_state(rng, "rng")
+        batch_shape = _check_batch_shape(batch_shape)
+        unit = rng.random(batch_shape + (self.n_factors, self.factor_dim))
+        return self.state_low + unit * (self.state_high - self.state_low)
+
+    def sample_actions(self, rng, batch_shape=()):
+        """Action indices uniform over the action table: int array of ``batch_shape``."""
+        rng = check_random_state(rng, "rng")
+        return rng.integers(0, self.n_actions, size=_check_batch_shape(batch_shape))
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_within(positions, radius2, max_neighbours):
+    """Dependency tuples: for each factor itself, then the at most
+    ``max_neighbours`` other factors with squared distance below ``radius2``,
+    nearest first (ties: lower index first), padded with -1.
+
+    A numba kernel: the O(F^2) pair scan per state is the simulator's hot
+    spot, and numpy needs several passes over an (N, F, F) array for it.
+
+    positions : (N, F, 2) float64 -> (N, F, 1 + max_neighbours) int64.
+    """
+    n_states, n, _ = positions.shape
+    out = np.full((n_states, n, 1 + max_neighbours), -1, dtype=np.int64)
+    best_d = np.empty(max_neighbours + 1)
+    best_i = np.empty(max_neighbours + 1, dtype=np.int64)
+    for s in range(n_states):
+        for f in range(n):
+            out[s, f, 0] = f
+            count = 0
+            bf = positions[s, f, 0]
+            df = positions[s, f, 1]
+            for g in range(n):
+                if g == f:
+                    continue
+                db = positions[s, g, 0] - bf
+                dd = positions[s, g, 1] - df
+                dist2 = db * db + dd * dd
+                if dist2 >= radius2:
+                    continue
+                # insertion into the sorted list of the nearest so far
+                j = count
+                while j > 0 and best_d[j - 1] > dist2:
+                    best_d[j] = best_d[j - 1]
+                    best_i[j] = best_i[j - 1]
+                    j -= 1
+                best_d[j] = dist2
+                best_i[j] = g
+                if count < max_neighbours:
+                    count += 1
+            for j in range(count):
+                out[s, f, 1 + j] = best_i[j]
+    return out
+
+
+def _gather_factors(values, index):
+    """``values[..., index[..., f, l], :]`` for every f, l.
+
+    values : (..., F, K), index : (..., F, L) -> (..., F, L, K).
+    """
+    batch = values.shape[:-2]
+    n, k = values.shape[-2:]
+    flat_values = values.reshape((-1, n, k))
+    flat_index = index.reshape((flat_values.shape[0],) + index.shape[-2:])
+    rows = np.arange(flat_values.shape[0])[:, None, None]
+    return flat_values[rows, flat_index].reshape(batch + index.shape[-2:] + (k,))
+
+
+def _as_full(agent_states, factor_dim):
+    """(..., D) boat states as (..., 1, D) factored states (reward helpers)."""
+    return check_states(np.asarray(agent_states, dtype=float)[..., None, :], 1, factor_dim, "next_agent_states")
+
+
+def _check_batch_shape(batch_shape):
+    if isinstance(batch_shape, (int, np.integer)):
+        batch_shape = (int(batch_shape),)
+    try:
+        batch_shape = tuple(int(v) for v in batch_shape)
+    except TypeError as error:
+        raise TypeError(f"batch_shape must be a tuple of ints, got {batch_shape!r}") from error
+    if any(v < 0 for v in batch_shape):
+        raise ValueError(f"batch_shape must be non-negative, got {batch_shape}")
+    return batch_shape
