@@ -25,7 +25,7 @@ import numpy as np
 
 from .._validation import check_actions, check_int, check_random_state, check_states
 
-_OBJECT_SHORE_RULES = ("reflect",)
+_OBJECT_SHORE_RULES = ("none", "reflect")
 
 
 def _default_rho():
@@ -70,9 +70,14 @@ class LakeParams:
     noise_std : tuple of 5 floats, default (0.05, 0.05, 0.05, 0.05, 0.01)
         *Open.* Standard deviation of the Gaussian noise on each entry of the
         factor; all zeros turns noise off.
-    object_shore : {"reflect"}, default "reflect"
-        *Open.* What an object does at the shore: it bounces (position mirrored
-        into the lake, that velocity component reversed).
+    object_shore : {"none", "reflect"}, default "none"
+        *Open.* What an object does at the shore. "none": the paper's
+        equations unchanged, objects float on past the shore (only the boat's
+        episode ends there); "reflect": they bounce (position mirrored into
+        the lake, that velocity component reversed). A bounce is a jump no
+        Gaussian model with quadratic features can represent: with "reflect"
+        the fitted noise of the objects' positions grows from 0.05 to about
+        0.8 (see docs/lake.md), so "none" is the default.
     max_steps : int, default 200
         Episode length before truncation (Sec. 5.4).
     gamma : float, default 0.98
@@ -100,7 +105,7 @@ class LakeParams:
     shore_reward: float = -1.0
     boat_start: tuple = (20.0, 5.0, 0.0, 0.5, 0.0)
     noise_std: tuple = (0.05, 0.05, 0.05, 0.05, 0.01)
-    object_shore: str = "reflect"
+    object_shore: str = "none"
     max_steps: int = 200
     gamma: float = 0.98
 
@@ -301,9 +306,15 @@ class LakeCrossing:
         ndarray of shape (..., n_factors, 5)
         """
         states, actions = self._check(states, actions)
-        return self._expected_next(states, actions, self._dependency(states))
+        return self._kernel(states, actions, None)
 
     def _expected_next(self, states, actions, dependency, pair_weight=None):
+        """Numpy reference of the paper's equations (readable, not the hot path).
+
+        :meth:`expected_next` and :meth:`step` run the numba kernel
+        :func:`_transition_kernel`; the tests check it against this function
+        and :meth:`_transition_reference`.
+        """
         p = self.params
         db, dd, nu = states[..., 2], states[..., 3], states[..., 4]
         cos, sin = np.cos(nu), np.sin(nu)
@@ -363,12 +374,39 @@ class LakeCrossing:
     n_type_samples = 1
 
     def _transition(self, states, actions, noise):
-        """Next state from states, actions and standard-normal ``noise``."""
+        """Next state from valid states, actions and standard-normal ``noise``
+        (same shape as ``states``): the numba kernel of :meth:`step`.
+
+        The noise is an argument so that a caller can draw it from several
+        generators (one per Gymnasium sub-environment) and still step the whole
+        batch at once.
+        """
+        return self._kernel(states, actions, noise)
+
+    def _kernel(self, states, actions, noise):
         p = self.params
-        out = self._expected_next(states, actions, self._dependency(states))
-        out += noise * self._noise_std
-        np.clip(out[..., 2:4], -p.max_speed, p.max_speed, out=out[..., 2:4])
-        np.clip(out[..., 4], -p.max_rotation, p.max_rotation, out=out[..., 4])
+        batch = states.shape[:-2]
+        flat = np.ascontiguousarray(states.reshape((-1, self.n_factors, self.factor_dim)))
+        flat_actions = np.ascontiguousarray(np.asarray(actions, dtype=np.int64).reshape(-1))
+        with_noise = noise is not None
+        if with_noise:
+            noise = np.ascontiguousarray(np.asarray(noise, dtype=np.float64).reshape(flat.shape))
+        else:
+            noise = np.empty((0, 0, 0))
+        out = _transition_kernel(
+            flat, flat_actions, noise, with_noise, self._pair_weight, self.action_table, self._noise_std,
+            p.radius**2, p.max_neighbours, self._inertia[0], p.max_speed, p.max_rotation, p.size,
+            p.object_shore == "reflect",
+        )
+        return out.reshape(batch + (self.n_factors, self.factor_dim))
+
+    def _transition_reference(self, states, actions, noise):
+        """Numpy reference of :meth:`_transition`: the equations, the noise,
+        the clipping and the shore rules, step by step."""
+        p = self.params
+        out = self._add_noise_and_clip(self._expected_next(states, actions, self._dependency(states)), noise)
+        if p.object_shore != "reflect":
+            return out
         # Objects bounce off the shore; the boat (factor 0) does not.
         objects = out[..., 1:, :]
         for axis in (0, 1):
@@ -401,11 +439,16 @@ class LakeCrossing:
         alone = np.zeros(agent_states.shape[:-2] + (1, 1 + self.params.max_neighbours), dtype=np.int64) - 1
         alone[..., 0] = 0
         out = self._expected_next(agent_states, actions, alone, self._pair_weight[:1, :1])
-        out += rng.standard_normal(out.shape) * self._noise_std
+        return self._add_noise_and_clip(out, rng.standard_normal(out.shape))[..., 0, :]
+
+    def _add_noise_and_clip(self, out, noise):
+        """``out + noise * noise_std`` with velocities and rotation speeds
+        clipped to the state space, in place; returns ``out``."""
         p = self.params
+        out += noise * self._noise_std
         np.clip(out[..., 2:4], -p.max_speed, p.max_speed, out=out[..., 2:4])
         np.clip(out[..., 4], -p.max_rotation, p.max_rotation, out=out[..., 4])
-        return out[..., 0, :]
+        return out
 
     def agent_reward(self, next_agent_states):
         """Reward from the boat's next state alone, shape (...) (the lake's
@@ -481,6 +524,38 @@ class LakeCrossing:
         return rng.integers(0, self.n_actions, size=_check_batch_shape(batch_shape))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nearest_into(positions, f, radius2, max_neighbours, best_d, best_i):
+    """The at most ``max_neighbours`` factors other than ``f`` with squared
+    distance to ``f`` below ``radius2``, nearest first (ties: lower index
+    first), written into ``best_i[:count]``; returns ``count``.
+
+    positions : (F, 2). One O(F) scan with insertion into a short sorted list.
+    """
+    n = positions.shape[0]
+    count = 0
+    bf = positions[f, 0]
+    df = positions[f, 1]
+    for g in range(n):
+        if g == f:
+            continue
+        db = positions[g, 0] - bf
+        dd = positions[g, 1] - df
+        dist2 = db * db + dd * dd
+        if dist2 >= radius2:
+            continue
+        j = count
+        while j > 0 and best_d[j - 1] > dist2:
+            best_d[j] = best_d[j - 1]
+            best_i[j] = best_i[j - 1]
+            j -= 1
+        best_d[j] = dist2
+        best_i[j] = g
+        if count < max_neighbours:
+            count += 1
+    return count
+
+
 @numba.njit(cache=True, nogil=True)
 def _nearest_within(positions, radius2, max_neighbours):
     """Dependency tuples: for each factor itself, then the at most
@@ -499,29 +574,89 @@ def _nearest_within(positions, radius2, max_neighbours):
     for s in range(n_states):
         for f in range(n):
             out[s, f, 0] = f
-            count = 0
-            bf = positions[s, f, 0]
-            df = positions[s, f, 1]
-            for g in range(n):
-                if g == f:
-                    continue
-                db = positions[s, g, 0] - bf
-                dd = positions[s, g, 1] - df
-                dist2 = db * db + dd * dd
-                if dist2 >= radius2:
-                    continue
-                # insertion into the sorted list of the nearest so far
-                j = count
-                while j > 0 and best_d[j - 1] > dist2:
-                    best_d[j] = best_d[j - 1]
-                    best_i[j] = best_i[j - 1]
-                    j -= 1
-                best_d[j] = dist2
-                best_i[j] = g
-                if count < max_neighbours:
-                    count += 1
+            count = _nearest_into(positions[s, :, :2], f, radius2, max_neighbours, best_d, best_i)
             for j in range(count):
                 out[s, f, 1 + j] = best_i[j]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _transition_kernel(states, actions, noise, with_noise, pair_weight, action_table, noise_std,
+                       radius2, max_neighbours, boat_inertia, max_speed, max_rotation, size, reflect):
+    """The whole transition of one batch in one pass (Sec. 5.1).
+
+    The same equations as :meth:`LakeCrossing._expected_next` (and, with
+    ``with_noise``, :meth:`LakeCrossing._transition_reference`), state by
+    state, without the temporary (N, F, L, 2) arrays numpy needs:
+
+    - ``w_f' = pair_weight[f, f'] / sum`` over ``f' in g_f(s)``;
+    - ``(db', dd')_f = sum_f' w_f' R(nu_f') (db, dd)_f'``, ``(b', d') = (b, d) + (db, dd)``,
+      ``nu' = nu``;
+    - the boat adds ``(a1 - v) I_0 (db, dd) / v`` (0 at ``v = 0``) and
+      ``(a2 - nu) v / v_max``;
+    - with noise: ``+ noise * noise_std``, velocities and rotation clipped,
+      objects (not the boat) reflected at the shore.
+
+    states (N, F, 5), actions (N,), noise (N, F, 5) or unused -> (N, F, 5).
+    """
+    n_states, n, dim = states.shape
+    out = np.empty_like(states)
+    rotated = np.empty((n, 2))
+    best_d = np.empty(max_neighbours + 1)
+    best_i = np.empty(max_neighbours + 1, dtype=np.int64)
+    weight = np.empty(max_neighbours + 1)
+    for s in range(n_states):
+        x = states[s]
+        y = out[s]
+        for f in range(n):
+            c = math.cos(x[f, 4])
+            sn = math.sin(x[f, 4])
+            rotated[f, 0] = x[f, 2] * c - x[f, 3] * sn
+            rotated[f, 1] = x[f, 2] * sn + x[f, 3] * c
+        for f in range(n):
+            count = _nearest_into(x[:, :2], f, radius2, max_neighbours, best_d, best_i)
+            total = pair_weight[f, f]
+            for j in range(count):
+                weight[j] = pair_weight[f, best_i[j]]
+                total += weight[j]
+            vb = (pair_weight[f, f] / total) * rotated[f, 0]
+            vd = (pair_weight[f, f] / total) * rotated[f, 1]
+            for j in range(count):
+                g = best_i[j]
+                vb += (weight[j] / total) * rotated[g, 0]
+                vd += (weight[j] / total) * rotated[g, 1]
+            y[f, 0] = x[f, 0] + x[f, 2]
+            y[f, 1] = x[f, 1] + x[f, 3]
+            y[f, 2] = vb
+            y[f, 3] = vd
+            y[f, 4] = x[f, 4]
+        # The boat's action term.
+        a1 = action_table[actions[s], 0]
+        a2 = action_table[actions[s], 1]
+        speed = math.hypot(x[0, 2], x[0, 3])
+        if speed > 1e-12:
+            push = (a1 - speed) * boat_inertia / speed
+            y[0, 2] += push * x[0, 2]
+            y[0, 3] += push * x[0, 3]
+        y[0, 4] += (a2 - x[0, 4]) * speed / max_speed
+        if not with_noise:
+            continue
+        for f in range(n):
+            for k in range(dim):
+                y[f, k] += noise[s, f, k] * noise_std[k]
+            for k in (2, 3):
+                y[f, k] = min(max(y[f, k], -max_speed), max_speed)
+            y[f, 4] = min(max(y[f, 4], -max_rotation), max_rotation)
+            if f == 0 or not reflect:
+                continue  # the boat does not bounce: the shore ends the episode
+            for k in (0, 1):
+                if y[f, k] < 0.0:
+                    y[f, k] = -y[f, k]
+                    y[f, k + 2] = -y[f, k + 2]
+                elif y[f, k] > size:
+                    y[f, k] = 2.0 * size - y[f, k]
+                    y[f, k + 2] = -y[f, k + 2]
+                y[f, k] = min(max(y[f, k], 0.0), size)
     return out
 
 

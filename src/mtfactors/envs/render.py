@@ -1,0 +1,177 @@
+"""Pictures of the lake: RGB frames drawn with numpy, and animated GIFs.
+
+A frame shows the lake (blue) inside its shore (sand), the goal disc (green),
+every object as a disc coloured by its type, the boat (black, with a white
+line along its velocity), and a line between every factor and the factors in
+its dependency tuple ``g_f(s)`` (the interactions of this step). Objects are
+drawn with radius ``radius / 2``, so two discs touch exactly when the objects
+interact. A bar along the bottom shows the elapsed share of ``max_steps``.
+
+Drawing is plain numpy on an ``(H, W, 3)`` uint8 array (no display, no GUI
+backend); :func:`save_gif` writes frames with Pillow, atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+from .._validation import check_int, check_states
+
+#: RGB colour of each type: 0 = boat, then the four object types.
+TYPE_COLOURS = np.array(
+    [
+        [20, 20, 20],     # boat
+        [240, 200, 40],   # type 1: lightest (inertia 0.01)
+        [60, 170, 80],    # type 2
+        [200, 90, 40],    # type 3
+        [130, 60, 160],   # type 4: heaviest (inertia 0.6)
+    ],
+    dtype=np.uint8,
+)
+_WATER = np.array([170, 205, 235], dtype=np.uint8)
+_SHORE = np.array([225, 205, 160], dtype=np.uint8)
+_GOAL = np.array([150, 220, 150], dtype=np.uint8)
+_LINK = np.array([220, 30, 30], dtype=np.uint8)
+_WHITE = np.array([255, 255, 255], dtype=np.uint8)
+
+
+def _type_colour(types):
+    """Colours for any number of types (cycling after the fifth)."""
+    extra = (types - 1) % (len(TYPE_COLOURS) - 1) + 1
+    return TYPE_COLOURS[np.where(types < len(TYPE_COLOURS), types, extra)]
+
+
+def render_frame(domain, state, *, step=None, pixels=400, margin=10.0):
+    """Draw one state of the lake.
+
+    Parameters
+    ----------
+    domain : LakeCrossing
+    state : array of shape (n_factors, 5)
+    step : int, optional
+        Elapsed steps, drawn as a progress bar of ``domain.max_steps``.
+    pixels : int, default 400
+        Side of the square picture of the lake plus its margin.
+    margin : float, default 10
+        Shore drawn around the lake, in lake units (the boat can be just
+        outside the lake on its last step).
+
+    Returns
+    -------
+    ndarray of uint8, shape (pixels, pixels, 3)
+    """
+    state = check_states(state, domain.n_factors, domain.factor_dim, "state")
+    if state.ndim != 2:
+        raise ValueError(f"state must have shape ({domain.n_factors}, {domain.factor_dim}), got {state.shape}")
+    pixels = check_int(pixels, "pixels", minimum=32, maximum=4096)
+    p = domain.params
+    scale = pixels / (p.size + 2 * margin)
+
+    def to_pixels(b, d):  # lake coordinates -> (column, row); d grows upwards
+        return (np.asarray(b) + margin) * scale, (p.size + margin - np.asarray(d)) * scale
+
+    image = np.empty((pixels, pixels, 3), dtype=np.uint8)
+    image[:] = _SHORE
+    lo_c, lo_r = to_pixels(0.0, p.size)
+    hi_c, hi_r = to_pixels(p.size, 0.0)
+    image[int(round(lo_r)):int(round(hi_r)), int(round(lo_c)):int(round(hi_c))] = _WATER
+    rows, cols = np.mgrid[0:pixels, 0:pixels] + 0.5
+    in_lake = (rows >= lo_r) & (rows < hi_r) & (cols >= lo_c) & (cols < hi_c)
+    gc, gr = to_pixels(*p.goal)
+    image[in_lake & ((rows - gr) ** 2 + (cols - gc) ** 2 <= (p.goal_radius * scale) ** 2)] = _GOAL
+
+    columns, rows_f = to_pixels(state[:, 0], state[:, 1])
+    dependency = domain.dependency(state)
+    for f, row in enumerate(dependency):
+        for g in row[1:]:
+            if g >= 0 and (g > f or f not in dependency[g]):  # each pair once
+                _line(image, columns[f], rows_f[f], columns[g], rows_f[g], _LINK)
+    colours = _type_colour(domain.object_types)
+    disc = max(p.radius / 2 * scale, 1.0)
+    for f in range(1, domain.n_factors):
+        _disc(image, columns[f], rows_f[f], disc, colours[f])
+    _disc(image, columns[0], rows_f[0], 1.6 * disc, colours[0])
+    speed = np.hypot(state[0, 2], state[0, 3])
+    if speed > 1e-12:
+        length = 1.6 * disc
+        _line(image, columns[0], rows_f[0], columns[0] + length * state[0, 2] / speed,
+              rows_f[0] - length * state[0, 3] / speed, _WHITE)
+    if step is not None:
+        step = check_int(step, "step", minimum=0)
+        filled = int(round(pixels * min(step / domain.max_steps, 1.0)))
+        image[-4:, :filled] = colours[0]
+    return image
+
+
+def _disc(image, column, row, radius, colour):
+    """Fill a disc, clipped to the picture (only its bounding box is touched)."""
+    height, width = image.shape[:2]
+    r0, r1 = max(int(row - radius), 0), min(int(row + radius) + 2, height)
+    c0, c1 = max(int(column - radius), 0), min(int(column + radius) + 2, width)
+    if r0 >= r1 or c0 >= c1:
+        return
+    rr, cc = np.mgrid[r0:r1, c0:c1] + 0.5
+    mask = (rr - row) ** 2 + (cc - column) ** 2 <= radius**2
+    image[r0:r1, c0:c1][mask] = colour
+
+
+def _line(image, c0, r0, c1, r1, colour):
+    """A one-pixel line by dense sampling, clipped to the picture."""
+    n = int(max(abs(c1 - c0), abs(r1 - r0)) * 2) + 2
+    t = np.linspace(0.0, 1.0, n)
+    cc = np.round(c0 + t * (c1 - c0)).astype(np.int64)
+    rr = np.round(r0 + t * (r1 - r0)).astype(np.int64)
+    keep = (rr >= 0) & (rr < image.shape[0]) & (cc >= 0) & (cc < image.shape[1])
+    image[rr[keep], cc[keep]] = colour
+
+
+def save_gif(frames, path, fps=10):
+    """Write RGB frames as an animated, looping GIF, atomically.
+
+    Parameters
+    ----------
+    frames : sequence of uint8 arrays of shape (H, W, 3), all the same shape
+    path : str or path-like, ending in ``.gif``
+    fps : float, default 10
+
+    Raises
+    ------
+    ValueError
+        For no frames, frames of different or wrong shapes, or a path that does
+        not end in ``.gif``.
+    OSError
+        When the file cannot be written.
+    """
+    from PIL import Image
+
+    path = os.fspath(path)
+    if not path.lower().endswith(".gif"):
+        raise ValueError(f"path must end with .gif, got {path!r}")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= 100:
+        raise ValueError(f"fps must be a number in (0, 100], got {fps!r}")
+    frames = [np.asarray(frame) for frame in frames]
+    if not frames:
+        raise ValueError("frames must hold at least one frame, got 0")
+    shape = frames[0].shape
+    for i, frame in enumerate(frames):
+        if frame.dtype != np.uint8 or frame.ndim != 3 or frame.shape[2] != 3 or frame.shape != shape:
+            raise ValueError(
+                f"frames must be uint8 arrays of one shape (H, W, 3); frame {i} has dtype {frame.dtype} "
+                f"and shape {frame.shape}, frame 0 has shape {shape}"
+            )
+    images = [Image.fromarray(frame) for frame in frames]
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".gif.tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            images[0].save(handle, format="GIF", save_all=True, append_images=images[1:],
+                           duration=int(round(1000 / fps)), loop=0)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
