@@ -1,0 +1,48 @@
+"""``mtfactors reproduce``: the paper's experiment, resumable, local or on a Dask cluster."""
+
+from __future__ import annotations
+
+
+def _sizes(text):
+    import argparse
+
+    try:
+        return [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated ints such as 1000,2000, got {text!r}") from None
+
+
+def add_parser(subparsers):
+    from ..experiments.reproduce import PRESETS
+
+    parser = subparsers.add_parser(
+        "reproduce",
+        help="reproduce the paper's experiment (Figures 3-5) into a directory",
+        description="Run the paper's experiment (Sec. 5.4): MT-factors, ST-factors, Plain Fitted-Q, Random and "
+        "True-Model over training sizes and trials, and the co-assignment of Figure 5; write runs.csv, "
+        "summary.csv, the figures and report.md into --out. Running the same command again resumes.",
+    )
+    parser.add_argument("--preset", default="quick",
+                        help=f"one of {', '.join(PRESETS)} or a path to a .toml preset (default quick)")
+    parser.add_argument("--out", required=True, help="output directory (created; the same one resumes a run)")
+    parser.add_argument("--sizes", type=_sizes, help="override the training sizes, e.g. 1000,2000")
+    parser.add_argument("--trials", type=int, help="override the number of trials per size")
+    parser.add_argument("--episodes", type=int, help="override the evaluation episodes per policy")
+    parser.add_argument("--seed", type=int, help="override the preset's seed")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int,
+                       help="local worker processes (default: the number of CPUs; 1 runs in this process)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the jobs on a running Dask cluster, e.g. tcp://host:8786")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no line per finished job")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    from ..experiments.reproduce import reproduce, resolve_config
+
+    config = resolve_config(args.preset, sizes=args.sizes, trials=args.trials, episodes=args.episodes, seed=args.seed)
+    summary = reproduce(config, args.out, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+    if args.quiet:
+        print(f"{summary['out']}: {summary['jobs']} jobs ({summary['ran']} run, {summary['skipped']} already done) "
+              f"in {summary['seconds']:.1f} s")

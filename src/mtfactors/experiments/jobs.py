@@ -1,0 +1,167 @@
+"""What one job of the experiment does (see :mod:`mtfactors.experiments.reproduce`).
+
+:func:`run_job` is a pure function of ``(job, config)``: every random stream
+comes from :func:`~mtfactors.experiments.reproduce.job_seed`, so a job gives
+the same result in this process, in a local worker or on a Dask worker. It
+returns plain data (rows of floats and small arrays) that the launching
+process stores.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .reproduce import job_seed
+
+
+def run_job(job, config):
+    """Run one job.
+
+    Parameters
+    ----------
+    job : dict
+        ``{"kind": "trial" | "random" | "types", "size", "trial"[, "methods"]}``
+        from :func:`~mtfactors.experiments.reproduce.make_jobs`.
+    config : dict
+        From :func:`~mtfactors.experiments.reproduce.resolve_config`.
+
+    Returns
+    -------
+    dict
+        ``{"rows": [dict, ...], "arrays": {name: ndarray}, "seconds": float}``;
+        a row per evaluated method (``method, size, trial, value, value_std,
+        success, mean_length, n_components, ridge, seconds, shared_seconds``).
+    """
+    from threadpoolctl import threadpool_limits
+
+    start = time.perf_counter()
+    # One BLAS thread per job: jobs run side by side in workers, and the
+    # same arithmetic whatever the backend.
+    with threadpool_limits(limits=1):
+        if job["kind"] == "trial":
+            rows, arrays = _trial(job, config)
+        elif job["kind"] == "random":
+            rows, arrays = _random(job, config)
+        elif job["kind"] == "types":
+            rows, arrays = _types(job, config)
+        else:
+            raise ValueError(f"job kind must be trial, random or types, got {job['kind']!r}")
+    return {"rows": rows, "arrays": arrays, "seconds": time.perf_counter() - start}
+
+
+def _domain(config):
+    from ..envs.lake import LakeCrossing
+
+    return LakeCrossing.from_config(config["domain"])
+
+
+def _rng(config, stream, size, trial):
+    return np.random.default_rng(job_seed(config["seed"], stream, size, trial))
+
+
+def _data(config, domain, stream, size, trial):
+    from ..data import collect_uniform
+
+    return collect_uniform(size, random_state=_rng(config, stream, size, trial), domain=domain)
+
+
+def _grid(config, method):
+    selection = config["selection"]
+    if method == "mt":
+        return {"n_components": selection["n_components"], "ridge": selection["ridge"]}
+    return {"ridge": selection["ridge"]}
+
+
+def _select(config, data, domain, method, size, trial, stream=None):
+    from ..models import select_model
+
+    return select_model(
+        data, method, random_state=_rng(config, stream or f"{method}-fit", size, trial),
+        grid=_grid(config, method), domain=domain,
+    )
+
+
+def _evaluate(config, policy, domain, method, size, trial):
+    from ..planning import evaluate
+
+    evaluation = config["evaluation"]
+    return evaluate(
+        policy, n_episodes=evaluation["episodes"], max_steps=evaluation["max_steps"],
+        random_state=_rng(config, method, size, trial), domain=domain,
+    )
+
+
+def _row(method, job, result, model, seconds, shared_seconds):
+    returns = np.asarray(result["returns"], dtype=float)
+    return {
+        "method": method,
+        "size": job["size"],
+        "trial": job["trial"],
+        "value": float(np.mean(returns)),
+        "value_std": float(np.std(returns)),
+        "success": float(np.mean(result["success"])),
+        "mean_length": float(np.mean(result["lengths"])),
+        "n_components": getattr(model, "n_components", None) if method == "mt" else None,
+        "ridge": float(model.ridge) if model is not None and hasattr(model, "ridge") else None,
+        "seconds": float(seconds),
+        "shared_seconds": float(shared_seconds),
+    }
+
+
+def _trial(job, config):
+    """Data of one (size, trial), its Q-function, then every method on them."""
+    from ..planning import FittedQ, GreedyQPolicy, LookaheadPolicy
+
+    size, trial = job["size"], job["trial"]
+    domain = _domain(config)
+    fq, look = config["fitted_q"], config["lookahead"]
+    start = time.perf_counter()
+    data = _data(config, domain, "data", size, trial)
+    # The Q-function of the trial, shared by every method: Fitted-Q on the
+    # agent alone, from the learned no-interaction model of the agent
+    # (footnote 5), which ST-factors and MT-factors estimate alike.
+    agent_model = _select(config, data, domain, "st", size, trial, stream="st-fit")
+    q_function = FittedQ(
+        n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
+    ).fit(agent_model, random_state=_rng(config, "q", size, trial), domain=domain)
+    shared = time.perf_counter() - start
+    rows = []
+    for method in job["methods"]:
+        start = time.perf_counter()
+        if method == "plain-fqi":
+            model = None
+            policy = GreedyQPolicy(q_function, domain=domain)
+        elif method == "true-model":
+            model = None
+            policy = LookaheadPolicy(domain, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain)
+        else:
+            model = agent_model if method == "st" else _select(config, data, domain, method, size, trial)
+            policy = LookaheadPolicy(model, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain)
+        result = _evaluate(config, policy, domain, method, size, trial)
+        rows.append(_row(method, job, result, model, time.perf_counter() - start, shared))
+    return rows, {}
+
+
+def _random(job, config):
+    from ..planning import RandomPolicy
+
+    domain = _domain(config)
+    start = time.perf_counter()
+    result = _evaluate(config, RandomPolicy(domain=domain), domain, "random", 0, job["trial"])
+    return [_row("random", job, result, None, time.perf_counter() - start, 0.0)], {}
+
+
+def _types(job, config):
+    """One MT-factors selection for Figure 5: the co-assignment of the objects."""
+    size, run = job["size"], job["trial"]
+    domain = _domain(config)
+    start = time.perf_counter()
+    data = _data(config, domain, "types-data", size, run)
+    model = _select(config, data, domain, "mt", size, run, stream="types-fit")
+    row = {
+        "method": "types", "size": size, "trial": run, "n_components": int(model.n_components),
+        "ridge": float(model.ridge), "seconds": time.perf_counter() - start,
+    }
+    return [row], {"coassignment": np.asarray(model.coassignment_, dtype=float)}

@@ -1,0 +1,388 @@
+"""The report of a run: CSV tables, t-tests, the paper's figures, report.md.
+
+Everything here is computed from the stored job results only, so the report
+of a run is the same whether its jobs ran in one go or over several resumed
+runs, serially or on a cluster.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+METHOD_ORDER = ("mt", "st", "plain-fqi", "true-model", "random")
+LABELS = {
+    "mt": "MT-factors", "st": "ST-factors", "plain-fqi": "Plain Fitted-Q",
+    "true-model": "True-Model", "random": "Random",
+}
+RUN_COLUMNS = ("method", "size", "trial", "value", "value_std", "success", "mean_length",
+               "n_components", "ridge", "seconds", "shared_seconds")
+SUMMARY_COLUMNS = ("method", "size", "trials", "value_mean", "value_std", "success_mean", "success_std",
+                   "p_mt_vs_st", "p_mt_vs_plain")
+# The paper's figures (Sec. 5.4).
+PAPER = {"random": (-0.3, 0.0), "true-model": (1.8, 0.95), "significance": 0.01, "from_size": 2000}
+FILES = ("runs.csv", "summary.csv", "fig3_value.png", "fig4_success.png", "fig5_coassignment.png",
+         "fig5_coassignment.csv", "report.md", "config.json")
+
+
+# ---------------------------------------------------------------- tables
+def collect_runs(results):
+    """The rows of ``runs.csv`` from ``[(job, result), ...]``, in a fixed order."""
+    rows = [row for _, result in results for row in result["rows"] if row["method"] in METHOD_ORDER]
+    return sorted(rows, key=lambda r: (METHOD_ORDER.index(r["method"]), r["size"], r["trial"]))
+
+
+def paired_t_test(a, b):
+    """Two-sided paired t-test p-value of ``a`` vs ``b`` (paired by trial: the
+    methods of a trial share its data). NaN with fewer than two pairs; 1.0
+    when every difference is zero."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.size < 2 or a.size != b.size:
+        return math.nan
+    difference = a - b
+    if np.all(difference == difference[0]):
+        return 1.0 if difference[0] == 0 else 0.0
+    from scipy.stats import ttest_rel
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(ttest_rel(a, b).pvalue)
+
+
+def summarize(runs):
+    """The rows of ``summary.csv``: mean and standard deviation (ddof=1, over
+    trials) per method and size, and on the MT-factors rows the paired t-test
+    p-values of MT vs ST and MT vs Plain Fitted-Q on the value."""
+    by_key = {}
+    for row in runs:
+        by_key.setdefault((row["method"], row["size"]), []).append(row)
+    summary = []
+    for (method, size), rows in sorted(by_key.items(), key=lambda kv: (METHOD_ORDER.index(kv[0][0]), kv[0][1])):
+        values = np.array([r["value"] for r in rows])
+        success = np.array([r["success"] for r in rows])
+        entry = {
+            "method": method, "size": size, "trials": len(rows),
+            "value_mean": float(values.mean()), "value_std": _std(values),
+            "success_mean": float(success.mean()), "success_std": _std(success),
+            "p_mt_vs_st": None, "p_mt_vs_plain": None,
+        }
+        if method == "mt":
+            for other, column in (("st", "p_mt_vs_st"), ("plain-fqi", "p_mt_vs_plain")):
+                pairs = _paired(rows, by_key.get((other, size), []))
+                if pairs is not None:
+                    entry[column] = paired_t_test(*pairs)
+        summary.append(entry)
+    return summary
+
+
+def _std(values):
+    return float(np.std(values, ddof=1)) if values.size > 1 else math.nan
+
+
+def _paired(rows, others):
+    mine = {r["trial"]: r["value"] for r in rows}
+    theirs = {r["trial"]: r["value"] for r in others}
+    trials = sorted(set(mine) & set(theirs))
+    if not trials:
+        return None
+    return [mine[t] for t in trials], [theirs[t] for t in trials]
+
+
+def _cell(value):
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else repr(value)
+    return str(value)
+
+
+def write_csv(path, columns, rows):
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(row.get(column)) for column in columns])
+    _atomic_write(path, buffer.getvalue())
+
+
+def _atomic_write(path, text):
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def coassignment(results, n_factors):
+    """Mean co-assignment matrix of the objects over the ``types`` runs
+    (Figure 5), shape (n_objects, n_objects), and the number of runs."""
+    matrices = [result["arrays"]["coassignment"] for job, result in results if job["kind"] == "types"]
+    if not matrices:
+        return None, 0
+    matrix = np.mean(np.stack(matrices), axis=0)
+    if matrix.shape[0] == n_factors:  # drop the agent's row and column
+        matrix = matrix[1:, 1:]
+    return matrix, len(matrices)
+
+
+# --------------------------------------------------------------- figures
+def _savefig(figure, path):
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
+    try:
+        figure.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def plot_curves(summary, column, ylabel, title, path):
+    """Mean and standard deviation against sample size, as Figures 3 and 4;
+    Random and True-Model (not in the paper's figures) as dashed levels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(5.2, 3.6))
+    markers = {"mt": "o", "st": "s", "plain-fqi": "^"}
+    for method in ("mt", "st", "plain-fqi"):
+        rows = [r for r in summary if r["method"] == method]
+        if rows:
+            sizes = [r["size"] for r in rows]
+            means = [r[f"{column}_mean"] for r in rows]
+            stds = [0.0 if math.isnan(r[f"{column}_std"]) else r[f"{column}_std"] for r in rows]
+            axes.errorbar(sizes, means, yerr=stds, marker=markers[method], capsize=3, label=LABELS[method])
+    for method, style in (("true-model", "--"), ("random", ":")):
+        rows = [r for r in summary if r["method"] == method]
+        if rows:
+            axes.axhline(rows[0][f"{column}_mean"], color="grey", linestyle=style, linewidth=1,
+                         label=f"{LABELS[method]} ({rows[0][f'{column}_mean']:.2f})")
+    axes.set_xlabel("training samples")
+    axes.set_ylabel(ylabel)
+    axes.set_title(title)
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=8)
+    _savefig(figure, path)
+    plt.close(figure)
+
+
+def plot_coassignment(matrix, object_types, n_runs, path):
+    """Figure 5: a dot per pair of objects, its area the frequency that the two
+    share a type; no dot for never. Lines separate the true types."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = matrix.shape[0]
+    figure, axes = plt.subplots(figsize=(4.8, 4.6))
+    rows, cols = np.nonzero(matrix > 0)
+    axes.scatter(cols + 1, rows + 1, s=22 * matrix[rows, cols], c="black", linewidths=0)
+    for boundary in np.nonzero(np.diff(object_types))[0]:
+        axes.axhline(boundary + 1.5, color="tab:red", linewidth=0.6)
+        axes.axvline(boundary + 1.5, color="tab:red", linewidth=0.6)
+    axes.set_xlim(0.5, n + 0.5)
+    axes.set_ylim(n + 0.5, 0.5)
+    axes.set_aspect("equal")
+    axes.set_xlabel("object")
+    axes.set_ylabel("object")
+    axes.set_title(f"Co-assignment frequency ({n_runs} runs)")
+    _savefig(figure, path)
+    plt.close(figure)
+
+
+# ---------------------------------------------------------------- report
+def _fmt(value, spec=".2f"):
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "n/a"
+    return format(value, spec)
+
+
+def _entry(summary, method, size=None):
+    for row in summary:
+        if row["method"] == method and (size is None or row["size"] == size):
+            return row
+    return None
+
+
+def type_blocks(matrix, object_types):
+    """Mean co-assignment between and within true types: (types, (T, T) array)."""
+    types = np.unique(object_types)
+    blocks = np.empty((types.size, types.size))
+    for i, a in enumerate(types):
+        for j, b in enumerate(types):
+            block = matrix[np.ix_(object_types == a, object_types == b)]
+            if a == b:  # pairs of distinct objects only
+                block = block[~np.eye(block.shape[0], dtype=bool)] if block.shape[0] > 1 else np.ones(1)
+            blocks[i, j] = float(np.mean(block))
+    return types, blocks
+
+
+def _claims(config, summary, matrix, object_types):
+    lines = ["| Paper (Sec. 5.4) | This run | Agrees |", "|---|---|---|"]
+    significance, from_size = PAPER["significance"], PAPER["from_size"]
+    sizes = [s for s in config["grid"]["sizes"] if s >= from_size]
+    for other, label, column in (("st", "ST-factors", "p_mt_vs_st"), ("plain-fqi", "Plain Fitted-Q", "p_mt_vs_plain")):
+        for size in sizes:
+            mt, them = _entry(summary, "mt", size), _entry(summary, other, size)
+            if mt is None or them is None:
+                continue
+            p = mt[column]
+            better = mt["value_mean"] > them["value_mean"] and p is not None and not math.isnan(p) and p < significance
+            lines.append(
+                f"| MT-factors better than {label} at {size} samples (t-test, 1%) | value {_fmt(mt['value_mean'])} vs "
+                f"{_fmt(them['value_mean'])}, paired p = {_fmt(p, '.2g')} | {'yes' if better else 'no'} |"
+            )
+    for method in ("random", "true-model"):
+        row = _entry(summary, method)
+        if row is None:
+            continue
+        value, success = PAPER[method]
+        close = abs(row["value_mean"] - value) <= 0.3 and abs(row["success_mean"] - success) <= 0.1
+        lines.append(
+            f"| {LABELS[method]}: value {value}, success {success:.0%} | value {_fmt(row['value_mean'])}, "
+            f"success {row['success_mean']:.0%} ({row['trials']} trials) | {'yes' if close else 'no'} "
+            f"(within 0.3 and 10 points) |"
+        )
+    true_model = _entry(summary, "true-model")
+    learned = [r for r in summary if r["method"] in ("mt", "st", "plain-fqi")]
+    if true_model is not None and learned:
+        best = max(learned, key=lambda r: r["success_mean"])
+        below = best["success_mean"] < true_model["success_mean"]
+        lines.append(
+            f"| No learned method reaches the True-Model's success | best: {LABELS[best['method']]} at {best['size']} "
+            f"samples, {best['success_mean']:.0%} vs {true_model['success_mean']:.0%} | {'yes' if below else 'no'} |"
+        )
+    if matrix is not None:
+        types, blocks = type_blocks(matrix, object_types)
+        within = min(blocks[i, i] for i in range(types.size))
+        lines.append(
+            f"| Figure 5: objects of the same type always share a type (frequency 1.0) | lowest within-type "
+            f"frequency {within:.2f} | {'yes' if within >= 0.99 else 'no'} |"
+        )
+        if types.size >= 4:
+            lines.append(f"| Types 3 and 4 almost always merged | frequency {blocks[2, 3]:.2f} | "
+                         f"{'yes' if blocks[2, 3] >= 0.8 else 'no'} |")
+            lines.append(f"| Types 1 and 4 never merged | frequency {blocks[0, 3]:.2f} | "
+                         f"{'yes' if blocks[0, 3] == 0 else 'no'} |")
+    return lines
+
+
+def write_report(directory, config, results):
+    """Write every output of a run into ``directory`` from ``[(job, result)]``.
+
+    Returns the list of files written (``config.json`` is written by the run).
+    """
+    from ..envs.lake import LakeCrossing
+
+    directory = Path(directory)
+    domain = LakeCrossing.from_config(config["domain"])
+    object_types = domain.object_types[1:]
+    runs = collect_runs(results)
+    summary = summarize(runs)
+    write_csv(directory / "runs.csv", RUN_COLUMNS, runs)
+    write_csv(directory / "summary.csv", SUMMARY_COLUMNS, summary)
+    plot_curves(summary, "value", "value (mean discounted return)", "Figure 3: value", directory / "fig3_value.png")
+    plot_curves(summary, "success", "success rate", "Figure 4: success rate", directory / "fig4_success.png")
+    matrix, n_runs = coassignment(results, domain.n_factors)
+    written = ["runs.csv", "summary.csv", "fig3_value.png", "fig4_success.png"]
+    if matrix is not None:
+        header = ",".join(f"o{i + 1}" for i in range(matrix.shape[0]))
+        buffer = io.StringIO()
+        np.savetxt(buffer, matrix, delimiter=",", fmt="%.6g", header=header, comments="")
+        _atomic_write(directory / "fig5_coassignment.csv", buffer.getvalue())
+        plot_coassignment(matrix, object_types, n_runs, directory / "fig5_coassignment.png")
+        written += ["fig5_coassignment.png", "fig5_coassignment.csv"]
+    type_rows = [row for _, result in results for row in result["rows"] if row["method"] == "types"]
+    _atomic_write(directory / "report.md", _markdown(config, runs, summary, matrix, object_types, type_rows))
+    written.append("report.md")
+    return written
+
+
+def _markdown(config, runs, summary, matrix, object_types, type_rows):
+    grid, evaluation = config["grid"], config["evaluation"]
+    fq, look, sel = config["fitted_q"], config["lookahead"], config["selection"]
+    out = [
+        f"# Reproduction of Simm et al. (2012), Sec. 5.4: preset `{config['name']}`, seed {config['seed']}",
+        "",
+        f"Sizes {grid['sizes']}, {grid['trials']} trials each, {evaluation['episodes']} evaluation episodes of at most "
+        f"{evaluation['max_steps']} steps. Model selection over C in {sel['n_components']} and lambda in "
+        f"{sel['ridge']} (holdout 2/3, 1/3). Fitted-Q: {fq['n_samples']} samples of the agent alone, "
+        f"{fq['n_iterations']} iterations, {fq['n_estimators']} trees. Lookahead depth {look['depth']}, "
+        f"{look['n_rollouts']} rollouts. True-Model: Q-function from {grid['true_model_size']} samples.",
+        "",
+        f"Compute: {sum(r['seconds'] for r in runs) + _shared_seconds(runs) + sum(r['seconds'] for r in type_rows):.0f} s "
+        "summed over jobs (see `runs.csv`: `seconds` per method, `shared_seconds` for the data and Q-function "
+        "of its trial).",
+        "",
+        "## The paper's claims and this run",
+        "",
+        *_claims(config, summary, matrix, object_types),
+        "",
+        "Tests: two-sided paired t-tests over trials (the methods of a trial share its data); "
+        "\"better\" means a higher mean value and p < 0.01.",
+        "",
+        "## Summary (mean and standard deviation over trials)",
+        "",
+        "| Method | Size | Trials | Value | Success | p MT vs ST | p MT vs Plain |",
+        "|---|---:|---:|---|---|---:|---:|",
+    ]
+    for row in summary:
+        size = row["size"] if row["method"] != "random" else "-"
+        out.append(
+            f"| {LABELS[row['method']]} | {size} | {row['trials']} | {_fmt(row['value_mean'])} ± {_fmt(row['value_std'])} "
+            f"| {_fmt(row['success_mean'])} ± {_fmt(row['success_std'])} | {_fmt(row['p_mt_vs_st'], '.2g')} "
+            f"| {_fmt(row['p_mt_vs_plain'], '.2g')} |"
+        )
+    chosen = [r for r in runs if r["method"] == "mt"]
+    if chosen:
+        counts = {}
+        for r in chosen:
+            counts.setdefault(r["size"], {}).setdefault((r["n_components"], r["ridge"]), 0)
+            counts[r["size"]][(r["n_components"], r["ridge"])] += 1
+        out += ["", "## Models chosen by MT-factors' selection (C, lambda: trials)", ""]
+        for size in sorted(counts):
+            choices = ", ".join(f"C={c}, lambda={l:g}: {n}" for (c, l), n in sorted(counts[size].items()))
+            out.append(f"- {size} samples: {choices}")
+    out += ["", "![value](fig3_value.png) ![success](fig4_success.png)", ""]
+    if matrix is not None:
+        types, blocks = type_blocks(matrix, object_types)
+        out += [
+            f"## Figure 5: co-assignment at {config['types']['size']} samples over {len(type_rows)} runs",
+            "",
+            "Mean frequency that two objects share a type, by true type (diagonal: distinct objects of one type):",
+            "",
+            "| | " + " | ".join(f"type {t}" for t in types) + " |",
+            "|---|" + "---:|" * types.size,
+        ]
+        for i, t in enumerate(types):
+            out.append(f"| type {t} | " + " | ".join(f"{blocks[i, j]:.2f}" for j in range(types.size)) + " |")
+        components = {}
+        for r in type_rows:
+            components[r["n_components"]] = components.get(r["n_components"], 0) + 1
+        out += [
+            "",
+            "Components chosen: " + ", ".join(f"C={c}: {n} runs" for c, n in sorted(components.items())),
+            "",
+            "![co-assignment](fig5_coassignment.png)",
+            "",
+        ]
+    return "\n".join(out) + "\n"
+
+
+def _shared_seconds(runs):
+    seen = {}
+    for r in runs:
+        seen[(r["size"], r["trial"], r["method"] == "random")] = r["shared_seconds"]
+    return sum(seen.values())
