@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import collect
+from . import collect, render, reproduce
 
-COMMANDS = (collect,)
+COMMANDS = (collect, render, reproduce)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -13,6 +13,7 @@ backend); :func:`save_gif` writes frames with Pillow, atomically.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 
@@ -73,16 +74,7 @@ def render_frame(domain, state, *, step=None, pixels=400, margin=10.0):
     def to_pixels(b, d):  # lake coordinates -> (column, row); d grows upwards
         return (np.asarray(b) + margin) * scale, (p.size + margin - np.asarray(d)) * scale
 
-    image = np.empty((pixels, pixels, 3), dtype=np.uint8)
-    image[:] = _SHORE
-    lo_c, lo_r = to_pixels(0.0, p.size)
-    hi_c, hi_r = to_pixels(p.size, 0.0)
-    image[int(round(lo_r)):int(round(hi_r)), int(round(lo_c)):int(round(hi_c))] = _WATER
-    rows, cols = np.mgrid[0:pixels, 0:pixels] + 0.5
-    in_lake = (rows >= lo_r) & (rows < hi_r) & (cols >= lo_c) & (cols < hi_c)
-    gc, gr = to_pixels(*p.goal)
-    image[in_lake & ((rows - gr) ** 2 + (cols - gc) ** 2 <= (p.goal_radius * scale) ** 2)] = _GOAL
-
+    image = _background(p, pixels, float(margin)).copy()
     columns, rows_f = to_pixels(state[:, 0], state[:, 1])
     dependency = domain.dependency(state)
     for f, row in enumerate(dependency):
@@ -103,6 +95,23 @@ def render_frame(domain, state, *, step=None, pixels=400, margin=10.0):
         step = check_int(step, "step", minimum=0)
         filled = int(round(pixels * min(step / domain.max_steps, 1.0)))
         image[-4:, :filled] = colours[0]
+    return image
+
+
+@functools.lru_cache(maxsize=8)
+def _background(params, pixels, margin):
+    """Shore, water and goal disc: the same for every frame of a lake."""
+    scale = pixels / (params.size + 2 * margin)
+    image = np.empty((pixels, pixels, 3), dtype=np.uint8)
+    image[:] = _SHORE
+    rows, cols = np.mgrid[0:pixels, 0:pixels] + 0.5
+    lake = margin * scale, (params.size + margin) * scale  # the lake spans [0, size] in both axes
+    in_lake = (rows >= lake[0]) & (rows < lake[1]) & (cols >= lake[0]) & (cols < lake[1])
+    image[in_lake] = _WATER
+    goal_col = (params.goal[0] + margin) * scale
+    goal_row = (params.size + margin - params.goal[1]) * scale
+    image[in_lake & ((rows - goal_row) ** 2 + (cols - goal_col) ** 2 <= (params.goal_radius * scale) ** 2)] = _GOAL
+    image.flags.writeable = False
     return image
 
 
@@ -162,16 +171,44 @@ def save_gif(frames, path, fps=10):
                 f"frames must be uint8 arrays of one shape (H, W, 3); frame {i} has dtype {frame.dtype} "
                 f"and shape {frame.shape}, frame 0 has shape {shape}"
             )
-    images = [Image.fromarray(frame) for frame in frames]
+    images = _to_palette(frames)
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".gif.tmp")
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".gif.tmp")
         with os.fdopen(fd, "wb") as handle:
             images[0].save(handle, format="GIF", save_all=True, append_images=images[1:],
                            duration=int(round(1000 / fps)), loop=0)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except OSError as error:
+        raise OSError(f"cannot write {path}: {error.strerror or error}") from error
+    finally:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+
+
+def _to_palette(frames):
+    """Palette images for the GIF. Frames drawn by :func:`render_frame` hold
+    only the module's few colours, which map straight to a fixed palette
+    (Pillow's own quantisation would cost ~8 ms a frame); any other frame is
+    quantised by Pillow."""
+    from PIL import Image
+
+    colours = np.unique(np.concatenate([TYPE_COLOURS, [_WATER, _SHORE, _GOAL, _LINK, _WHITE]]), axis=0)
+    keys = (colours[:, 0].astype(np.int64) << 16) | (colours[:, 1].astype(np.int64) << 8) | colours[:, 2]
+    order = np.argsort(keys)
+    keys, colours = keys[order], colours[order]
+    palette = np.zeros((256, 3), dtype=np.uint8)
+    palette[: len(colours)] = colours
+    images = []
+    for frame in frames:
+        frame_keys = (frame[..., 0].astype(np.int64) << 16) | (frame[..., 1].astype(np.int64) << 8) | frame[..., 2]
+        index = np.minimum(np.searchsorted(keys, frame_keys), len(keys) - 1)
+        if np.array_equal(keys[index], frame_keys):
+            image = Image.fromarray(index.astype(np.uint8), mode="P")
+            image.putpalette(palette.ravel().tolist())
+        else:
+            image = Image.fromarray(frame).quantize(colors=256)
+        images.append(image)
+    return images
