@@ -1,0 +1,199 @@
+"""The report of a run (tables, t-tests, claims, figures) and the run's
+configuration and store, on hand-made job results with known answers."""
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.stats import ttest_rel
+
+from mtfactors.experiments import make_jobs, resolve_config
+from mtfactors.experiments import report
+from mtfactors.experiments.reproduce import RunDirectory, job_name, job_seed
+
+
+def _row(method, size, trial, value, success, **extra):
+    row = {"method": method, "size": size, "trial": trial, "value": value, "value_std": 0.5,
+           "success": success, "mean_length": 50.0, "n_components": None, "ridge": None,
+           "seconds": 1.0, "shared_seconds": 2.0}
+    row.update(extra)
+    return row
+
+
+def _results(mt_values, st_values, plain_values, sizes=(1000, 2000)):
+    results = []
+    for size in sizes:
+        for trial, (a, b, c) in enumerate(zip(mt_values, st_values, plain_values)):
+            rows = [_row("mt", size, trial, a + size / 1000, 0.5, n_components=4, ridge=0.1),
+                    _row("st", size, trial, b, 0.2, ridge=0.1),
+                    _row("plain-fqi", size, trial, c, 0.1)]
+            results.append(({"kind": "trial", "size": size, "trial": trial, "methods": ["mt", "st", "plain-fqi"]},
+                            {"rows": rows, "arrays": {}, "seconds": 3.0}))
+    for trial in range(len(mt_values)):
+        results.append(({"kind": "random", "size": 0, "trial": trial},
+                        {"rows": [_row("random", 0, trial, -0.3 + 0.01 * trial, 0.0)], "arrays": {}, "seconds": 1.0}))
+    return results
+
+
+def test_paired_t_test_matches_scipy_and_edge_cases():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=10), rng.normal(size=10)
+    assert report.paired_t_test(a, b) == pytest.approx(ttest_rel(a, b).pvalue)
+    assert math.isnan(report.paired_t_test([1.0], [0.0]))
+    assert report.paired_t_test([1.0, 2.0], [1.0, 2.0]) == 1.0
+    assert report.paired_t_test([2.0, 3.0], [1.0, 2.0]) == 0.0  # constant, non-zero difference
+
+
+def test_summary_means_stds_and_p_values():
+    mt, st, plain = [1.0, 1.2, 0.9, 1.1], [0.2, 0.5, 0.1, 0.3], [0.0, -0.1, 0.1, 0.05]
+    runs = report.collect_runs(_results(mt, st, plain))
+    assert [r["method"] for r in runs[:8]] == ["mt"] * 8  # fixed order: method, size, trial
+    assert [(r["size"], r["trial"]) for r in runs[:4]] == [(1000, t) for t in range(4)]
+    summary = report.summarize(runs)
+    row = report._entry(summary, "mt", 2000)
+    values = np.array(mt) + 2
+    assert row["value_mean"] == pytest.approx(values.mean())
+    assert row["value_std"] == pytest.approx(values.std(ddof=1))
+    assert row["p_mt_vs_st"] == pytest.approx(ttest_rel(values, st).pvalue)
+    assert row["p_mt_vs_plain"] == pytest.approx(ttest_rel(values, plain).pvalue)
+    st_row = report._entry(summary, "st", 1000)
+    assert st_row["p_mt_vs_st"] is None and st_row["success_mean"] == pytest.approx(0.2)
+    random_row = report._entry(summary, "random")
+    assert random_row["trials"] == 4 and random_row["value_mean"] == pytest.approx(-0.3 + 0.015)
+
+
+def _blocks_matrix(object_types, merged=((3, 4),)):
+    same = object_types[:, None] == object_types[None, :]
+    for a, b in merged:
+        pair = np.isin(object_types, (a, b))
+        same |= pair[:, None] & pair[None, :]
+    return same.astype(float)
+
+
+def test_type_blocks_and_claims_of_figure_5():
+    types = np.repeat([1, 2, 3, 4], 10)
+    matrix = _blocks_matrix(types)
+    found, blocks = report.type_blocks(matrix, types)
+    assert list(found) == [1, 2, 3, 4]
+    assert np.allclose(np.diag(blocks), 1.0) and blocks[2, 3] == 1.0 and blocks[0, 3] == 0.0
+    config = resolve_config("tiny", sizes=[1000, 2000], trials=4)
+    runs = report.collect_runs(_results([1.0, 1.2, 0.9, 1.1], [0.2, 0.5, 0.1, 0.3], [0.0, -0.1, 0.1, 0.05]))
+    lines = "\n".join(report._claims(config, report.summarize(runs), matrix, types))
+    assert "better than ST-factors at 2000 samples" in lines and "at 1000 samples" not in lines
+    assert "| Random: value -0.3, success 0% | value -0.28, success 0% (4 trials) | yes" in lines
+    assert "lowest within-type frequency 1.00 | yes" in lines
+    assert "Types 3 and 4 almost always merged | frequency 1.00 | yes" in lines
+    assert "Types 1 and 4 never merged | frequency 0.00 | yes" in lines
+    # MT no better than ST: the claim is reported as not holding.
+    runs = report.collect_runs(_results([0.0, 0.1, 0.2, 0.3], [2.5, 2.6, 2.7, 2.8], [0.0, 0.1, 0.2, 0.4]))
+    lines = report._claims(config, report.summarize(runs), _blocks_matrix(types, merged=((1, 4),)), types)
+    st_claim = [line for line in lines if "better than ST-factors at 2000" in line][0]
+    assert st_claim.endswith("| no |")
+    assert [line for line in lines if "Types 1 and 4" in line][0].endswith("| no |")
+
+
+def test_write_report_files_and_csv_round_trip(tmp_path):
+    config = resolve_config("tiny", sizes=[1000, 2000], trials=3)
+    results = _results([1.0, 1.2, 0.9], [0.2, 0.5, 0.1], [0.0, -0.1, 0.1])
+    types = np.concatenate([[0], np.repeat([1, 2, 3, 4], 10)])
+    for run in range(2):
+        results.append(({"kind": "types", "size": 8000, "trial": run},
+                        {"rows": [{"method": "types", "size": 8000, "trial": run, "n_components": 3, "ridge": 0.1,
+                                   "seconds": 1.0}],
+                         "arrays": {"coassignment": _blocks_matrix(types[None].repeat(1, 0)[0])}, "seconds": 1.0}))
+    written = report.write_report(tmp_path, config, results)
+    assert set(written) == set(report.FILES) - {"config.json"}
+    with open(tmp_path / "runs.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 2 * 3 * 3 + 3 and rows[0]["method"] == "mt"
+    assert float(rows[0]["value"]) == 2.0 and rows[-1]["method"] == "random" and rows[-1]["n_components"] == ""
+    matrix = np.loadtxt(tmp_path / "fig5_coassignment.csv", delimiter=",", skiprows=1)
+    assert matrix.shape == (40, 40) and np.array_equal(matrix, _blocks_matrix(types[1:]))
+    text = (tmp_path / "report.md").read_text()
+    assert "Components chosen: C=3: 2 runs" in text and "| MT-factors | 2000 | 3 |" in text
+    for figure in ("fig3_value.png", "fig4_success.png", "fig5_coassignment.png"):
+        assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ------------------------------------------------------------ configuration
+def test_resolve_config_overrides_and_errors(tmp_path):
+    config = resolve_config("tiny", sizes=[500, 100], trials=3, episodes=7, seed=5)
+    assert config["grid"]["sizes"] == [100, 500] and config["grid"]["trials"] == 3
+    assert config["evaluation"]["episodes"] == 7 and config["seed"] == 5 and config["domain"]["domain"] == "lake"
+    assert json.loads(json.dumps(config)) == config
+    with pytest.raises(ValueError, match="grid.trials must be >= 1, got 0"):
+        resolve_config("tiny", trials=0)
+    with pytest.raises(ValueError, match="preset must be one of"):
+        resolve_config("huge")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[grid]\nsizes = [10]\n')
+    with pytest.raises(ValueError, match=r"preset \[grid\]: missing keys"):
+        resolve_config(bad)
+    bad.write_text("[grid\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        resolve_config(bad)
+    raw = json.loads(json.dumps(config))
+    raw["grid"]["methods"] = ["mt", "dqn"]
+    with pytest.raises(ValueError, match=r"unknown \['dqn'\]"):
+        resolve_config({k: v for k, v in raw.items() if k != "domain"})
+
+
+def test_every_preset_is_valid_and_paper_is_the_papers_grid():
+    paper = resolve_config("paper")
+    assert paper["grid"]["sizes"] == [1000, 2000, 4000, 8000, 12000] and paper["grid"]["trials"] == 10
+    assert paper["evaluation"] == {"episodes": 100, "max_steps": 200}
+    assert paper["fitted_q"] == {"n_samples": 500000, "n_iterations": 40, "n_estimators": 15}
+    assert paper["types"] == {"size": 8000, "runs": 100} and paper["grid"]["true_model_size"] == 12000
+    jobs = make_jobs(paper)
+    assert sum(job["kind"] == "trial" for job in jobs) == 50 and sum(job["kind"] == "types" for job in jobs) == 100
+    assert [job for job in jobs if job["kind"] == "trial" and "true-model" in job["methods"]][0]["size"] == 12000
+    assert len({job_name(job) for job in jobs}) == len(jobs)
+    quick = resolve_config("quick")
+    assert set(quick["grid"]["methods"]) == set(paper["grid"]["methods"])
+
+
+def test_run_directory_refuses_another_configuration(tmp_path):
+    config = resolve_config("tiny")
+    RunDirectory(tmp_path / "run", config)
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert stored["config"] == config and stored["seed"] == 0 and stored["versions"]["numpy"]
+    RunDirectory(tmp_path / "run", config)  # the same configuration: resumes
+    with pytest.raises(ValueError, match=r"another configuration \(evaluation.episodes: 4 there, 9 now\)"):
+        RunDirectory(tmp_path / "run", resolve_config("tiny", episodes=9))
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not empty and not a reproduce run"):
+        RunDirectory(tmp_path / "other", config)
+
+
+def test_job_store_round_trip_and_foreign_file(tmp_path):
+    config = resolve_config("tiny")
+    directory = RunDirectory(tmp_path, config)
+    job = {"kind": "types", "size": 400, "trial": 1}
+    assert directory.load(job) is None
+    result = {"rows": [{"method": "types", "size": 400, "trial": 1, "n_components": 2, "ridge": 0.1, "seconds": 0.5}],
+              "arrays": {"coassignment": np.eye(3)}, "seconds": 0.5}
+    directory.save(job, result)
+    loaded = directory.load(job)
+    assert loaded["rows"] == result["rows"] and np.array_equal(loaded["arrays"]["coassignment"], np.eye(3))
+    os.replace(directory.job_path(job), directory.job_path({"kind": "types", "size": 400, "trial": 0}))
+    with pytest.raises(ValueError, match="result of another job"):
+        directory.load({"kind": "types", "size": 400, "trial": 0})
+
+
+def test_job_seed_does_not_depend_on_the_process():
+    code = ("from mtfactors.experiments.reproduce import job_seed; "
+            "print(list(job_seed(3, 'mt', 2000, 4).generate_state(4)))")
+    outputs = {
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                       env={**os.environ, "PYTHONHASHSEED": str(h)}).stdout
+        for h in (1, 2)
+    }
+    assert outputs == {str(list(job_seed(3, "mt", 2000, 4).generate_state(4))) + "\n"}
+    states = {tuple(job_seed(0, s, n, t).generate_state(2)) for s in ("mt", "st") for n in (1, 2) for t in (0, 1)}
+    assert len(states) == 8
