@@ -443,7 +443,8 @@ def reproduce(config, out, *, workers=None, scheduler=None, quiet=False, stream=
     if workers is None and scheduler is None:
         workers = max(1, min(os.cpu_count() or 1, len(pending)))
     if not quiet:
-        where = f"Dask scheduler {getattr(scheduler, 'scheduler', scheduler)}" if scheduler is not None else (
+        address = scheduler if isinstance(scheduler, str) else getattr(getattr(scheduler, "scheduler", None), "address", "")
+        where = f"the Dask scheduler {address}" if scheduler is not None else (
             "this process" if workers == 1 else f"{workers} local processes")
         print(f"reproduce {config['name']} into {directory.path}: {len(jobs)} jobs, "
               f"{len(results)} already done, {len(pending)} to run on {where}", file=stream)
