@@ -35,26 +35,36 @@ def _make_domain(params):
     return LakeCrossing(params)
 
 
-#: Position-noise standard deviations added to the boat's position bounds.
-BOAT_NOISE_MARGIN = 20.0
+#: Position-noise standard deviations added to the position bounds.
+NOISE_MARGIN = 20.0
 
 
 def _observation_space(domain):
     """Box ``(n_factors, 5)`` of float64 with the state-space bounds of Sec. 5.1.
 
-    Every entry is bounded by the state space, except the boat's position:
-    the shore ends the episode only *after* the boat crossed it, so on the
-    terminal step the boat's ``(b, d)`` lies outside ``[0, size]``, by at most
-    one step's velocity (``max_speed``) plus the position noise. Its bounds are
-    widened by ``max_speed + 20 * noise_std`` of that coordinate: exact
-    without position noise, and exceeded with probability below ``1e-88`` per
-    step with it (a 20-sigma Gaussian tail).
+    Velocities and rotation speeds have the state-space bounds (the simulator
+    clips them). Positions can leave ``[0, size]``, and get wider bounds:
+
+    - the boat: the shore ends the episode only *after* the boat crossed it,
+      so on the terminal step its ``(b, d)`` lies outside the lake by at most
+      one step's displacement, ``max_speed`` plus the position noise;
+    - the objects, with ``object_shore="none"`` (the default): they float on
+      past the shore, at most ``max_steps`` displacements during an episode
+      (with ``"reflect"`` they stay in ``[0, size]``).
+
+    One displacement is bounded by ``max_speed + 20 * noise_std`` of that
+    coordinate: exact without position noise, and exceeded with probability
+    below ``1e-88`` per step with it (a 20-sigma Gaussian tail).
     """
+    p = domain.params
     low = np.tile(domain.state_low, (domain.n_factors, 1))
     high = np.tile(domain.state_high, (domain.n_factors, 1))
-    margin = domain.params.max_speed + BOAT_NOISE_MARGIN * np.asarray(domain.params.noise_std[:2])
-    low[0, :2] -= margin
-    high[0, :2] += margin
+    displacement = p.max_speed + NOISE_MARGIN * np.asarray(p.noise_std[:2])
+    low[0, :2] -= displacement
+    high[0, :2] += displacement
+    if p.object_shore == "none":
+        low[1:, :2] -= p.max_steps * displacement
+        high[1:, :2] += p.max_steps * displacement
     return spaces.Box(low=low, high=high, dtype=np.float64)
 
 
@@ -131,12 +141,15 @@ class LakeCrossingEnv(gym.Env):
     | 3   | velocity dd                | -5     | 5     |
     | 4   | rotation speed nu (rad/step) | -pi/6 | pi/6 |
 
-    **Note:** the boat's position (row 0, columns 0-1) has the wider Box
-    bounds `[-6, 206]` (`max_speed + 20 * noise_std`): the shore ends the
-    episode after the boat has crossed it, so the terminal observation has
-    the boat just outside `[0, 200]`, by at most one step's velocity plus the
-    position noise. In every non-terminal observation the boat is inside the
-    lake. Objects bounce off the shore and always stay inside.
+    **Note:** positions have wider Box bounds than `[0, 200]`. The shore
+    ends the episode after the boat has crossed it, so the terminal
+    observation has the boat just outside the lake, by at most one step's
+    displacement `d = max_speed + 20 * noise_std` (6): the boat's bounds are
+    `[-6, 206]`; in every non-terminal observation the boat is inside the
+    lake. Objects float on past the shore (`object_shore="none"`, the
+    default; see `docs/lake.md`), at most `max_steps * d` during an episode:
+    their bounds are `[-1200, 1400]` (`[0, 200]` with `"reflect"`, where they
+    bounce).
 
     ## Rewards
 

@@ -151,7 +151,10 @@ class LakeParams:
         object.__setattr__(self, "actions", tuple(tuple(float(v) for v in row) for row in actions))
         object.__setattr__(self, "goal", tuple(float(v) for v in as_tuple("goal", self.goal, 2)))
         object.__setattr__(self, "boat_start", tuple(float(v) for v in as_tuple("boat_start", self.boat_start, 5)))
-        noise = as_tuple("noise_std", np.broadcast_to(np.asarray(self.noise_std, dtype=float), (5,)), 5)
+        noise = as_tuple("noise_std", self.noise_std)
+        if noise.shape not in ((), (5,)):
+            raise ValueError(f"LakeParams.noise_std must be one number or 5 entries, got shape {noise.shape}")
+        noise = np.broadcast_to(noise, (5,))
         if np.any(noise < 0):
             raise ValueError(f"LakeParams.noise_std must be >= 0, got {self.noise_std!r}")
         object.__setattr__(self, "noise_std", tuple(float(v) for v in noise))
@@ -681,9 +684,11 @@ def _as_full(agent_states, factor_dim):
 def _check_batch_shape(batch_shape):
     if isinstance(batch_shape, (int, np.integer)):
         batch_shape = (int(batch_shape),)
+    if isinstance(batch_shape, (str, bytes)):
+        raise TypeError(f"batch_shape must be a tuple of ints, got {batch_shape!r}")
     try:
         batch_shape = tuple(int(v) for v in batch_shape)
-    except TypeError as error:
+    except (TypeError, ValueError) as error:
         raise TypeError(f"batch_shape must be a tuple of ints, got {batch_shape!r}") from error
     if any(v < 0 for v in batch_shape):
         raise ValueError(f"batch_shape must be non-negative, got {batch_shape}")

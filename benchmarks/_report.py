@@ -1,0 +1,43 @@
+"""Shared by the benchmark scripts: the machine line and one's own section of
+``docs/benchmarks.md`` (replaced in place, other sections left untouched)."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+import tempfile
+from pathlib import Path
+
+BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
+
+
+def machine():
+    """``"<nproc> cores, <CPU model>, Python x.y, <date UTC>"``."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cores} cores (nproc), {model}, Python {platform.python_version()}, {date}"
+
+
+def write_section(name, body, path=BENCHMARKS_MD):
+    """Replace (or append) the section between ``<!-- name:begin -->`` and
+    ``<!-- name:end -->`` in ``docs/benchmarks.md``, atomically."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    block = f"{begin}\n{body.rstrip()}\n{end}\n"
+    text = path.read_text() if path.exists() else "# Benchmarks\n\nMeasured by the scripts in `benchmarks/`.\n\n"
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end) + r"\n?", re.S)
+    text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".md.tmp")
+    with os.fdopen(fd, "w") as handle:
+        handle.write(text)
+    os.replace(tmp, path)
