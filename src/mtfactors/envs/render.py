@@ -3,7 +3,8 @@
 A frame shows the lake (blue) inside its shore (sand), the goal disc (green),
 every object as a disc coloured by its type, the boat (black, with a white
 line along its velocity), and a line between every factor and the factors in
-its dependency tuple ``g_f(s)`` (the interactions of this step). Objects are
+its dependency tuple ``g_f(s)`` (the interactions of this step), drawn on
+top of the discs. Objects are
 drawn with radius ``radius / 2``, so two discs touch exactly when the objects
 interact. A bar along the bottom shows the elapsed share of ``max_steps``.
 
@@ -76,16 +77,17 @@ def render_frame(domain, state, *, step=None, pixels=400, margin=10.0):
 
     image = _background(p, pixels, float(margin)).copy()
     columns, rows_f = to_pixels(state[:, 0], state[:, 1])
-    dependency = domain.dependency(state)
-    for f, row in enumerate(dependency):
-        for g in row[1:]:
-            if g >= 0 and (g > f or f not in dependency[g]):  # each pair once
-                _line(image, columns[f], rows_f[f], columns[g], rows_f[g], _LINK)
     colours = _type_colour(domain.object_types)
     disc = max(p.radius / 2 * scale, 1.0)
     for f in range(1, domain.n_factors):
         _disc(image, columns[f], rows_f[f], disc, colours[f])
     _disc(image, columns[0], rows_f[0], 1.6 * disc, colours[0])
+    # Interaction links on top of the discs (the discs of interacting factors overlap).
+    dependency = domain.dependency(state)
+    for f, row in enumerate(dependency):
+        for g in row[1:]:
+            if g >= 0 and (g > f or f not in dependency[g]):  # each pair once
+                _line(image, columns[f], rows_f[f], columns[g], rows_f[g], _LINK)
     speed = np.hypot(state[0, 2], state[0, 3])
     if speed > 1e-12:
         length = 1.6 * disc
