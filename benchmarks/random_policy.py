@@ -20,6 +20,7 @@ import json
 import numpy as np
 
 from mtfactors.envs.gym_env import LakeCrossingVectorEnv
+from mtfactors.envs.lake import LakeParams
 
 
 def random_policy_episodes(n_episodes=100, seed=0, trial=0, params=None):
@@ -72,8 +73,11 @@ def main(argv=None):
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--object-shore", choices=["none", "reflect"], default=None,
+                        help="override LakeParams.object_shore (default: the package default)")
     args = parser.parse_args(argv)
-    trials = [random_policy_episodes(args.episodes, args.seed, trial) for trial in range(args.trials)]
+    params = LakeParams() if args.object_shore is None else LakeParams(object_shore=args.object_shore)
+    trials = [random_policy_episodes(args.episodes, args.seed, trial, params) for trial in range(args.trials)]
     per_trial = [summarise(t) for t in trials]
     pooled = summarise({key: np.concatenate([t[key] for t in trials]) for key in trials[0]})
     values = np.array([s["value"] for s in per_trial])
@@ -81,7 +85,8 @@ def main(argv=None):
     pooled["value_std_over_trials"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
     pooled["success_std_over_trials"] = float(successes.std(ddof=1)) if len(values) > 1 else 0.0
     pooled["trial_0"] = per_trial[0]
-    print(json.dumps({"episodes": args.episodes, "trials": args.trials, "seed": args.seed, **pooled}, indent=1))
+    print(json.dumps({"episodes": args.episodes, "trials": args.trials, "seed": args.seed,
+                      "object_shore": params.object_shore, **pooled}, indent=1))
     lengths = np.concatenate([t["length"] for t in trials])
     histogram, edges = np.histogram(lengths, bins=[1, 11, 26, 51, 101, 200, 201])
     print("\n| episode length | share |\n|---|---|")
