@@ -1,6 +1,7 @@
 """Transitions: validation, .npz I/O, splits, and the collectors."""
 
 import json
+import os
 import zipfile
 
 import numpy as np
@@ -56,6 +57,9 @@ def test_save_load_round_trip(tmp_path, data):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(data, name))
     assert loaded.n_actions == 5 and loaded.domain == data.domain
     assert not list(path.parent.glob("*.tmp"))  # atomic: no temporary left
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
     plain = Transitions(data.states[:3], data.actions[:3], data.next_states[:3])
     plain.save(tmp_path / "plain.npz")
     assert Transitions.load(tmp_path / "plain.npz").object_types is None

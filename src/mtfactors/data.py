@@ -215,11 +215,19 @@ def atomic_savez(path, meta, arrays):
     try:
         with os.fdopen(fd, "wb") as handle:
             np.savez(handle, **payload)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _umask():
+    """The process umask (read by setting and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def load_npz(path, expected_format, expected_version):

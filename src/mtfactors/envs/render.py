@@ -21,6 +21,7 @@ import tempfile
 import numpy as np
 
 from .._validation import check_int, check_states
+from ..data import _umask
 
 #: RGB colour of each type: 0 = boat, then the four object types.
 TYPE_COLOURS = np.array(
@@ -182,6 +183,7 @@ def save_gif(frames, path, fps=10):
         with os.fdopen(fd, "wb") as handle:
             images[0].save(handle, format="GIF", save_all=True, append_images=images[1:],
                            duration=int(round(1000 / fps)), loop=0)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except OSError as error:
         raise OSError(f"cannot write {path}: {error.strerror or error}") from error
