@@ -273,6 +273,12 @@ def test_step_without_noise_is_expected_next_plus_clipping_and_shore():
     np.testing.assert_array_equal(out[untouched], expected[untouched])
 
 
+def test_transition_checks_the_noise_shape():
+    states = PAPER.sample_uniform(0, (3,))
+    with pytest.raises(ValueError, match="noise must have the shape of states"):
+        PAPER._transition(states, np.zeros(3, int), np.zeros((3, 5, 41)))
+
+
 def test_rotation_speed_is_clipped():
     state = spread_state(QUIET)
     state[0, 2:] = (0.0, 5.0, 0.5)

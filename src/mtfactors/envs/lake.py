@@ -393,7 +393,10 @@ class LakeCrossing:
         flat_actions = np.ascontiguousarray(np.asarray(actions, dtype=np.int64).reshape(-1))
         with_noise = noise is not None
         if with_noise:
-            noise = np.ascontiguousarray(np.asarray(noise, dtype=np.float64).reshape(flat.shape))
+            noise = np.asarray(noise, dtype=np.float64)
+            if noise.shape != states.shape:
+                raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
+            noise = np.ascontiguousarray(noise.reshape(flat.shape))
         else:
             noise = np.empty((0, 0, 0))
         out = _transition_kernel(
