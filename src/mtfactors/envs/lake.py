@@ -7,8 +7,12 @@ each factor's next velocity is the weighted mean of the rotated velocities of
 itself and of the (at most two, nearest first) factors that touch it, with
 weights ``rho[type_f, type_f'] * inertia[type_f']`` normalised to sum to one.
 The boat gets an extra action term. Every function works on any leading batch
-shape ``(..., n_factors, 5)`` with numpy only: no Python loop over objects or
-samples.
+shape ``(..., n_factors, 5)``. The hot path (:meth:`LakeCrossing.step`,
+:meth:`LakeCrossing.expected_next`, :meth:`LakeCrossing.dependency`) is one
+numba kernel over the batch (about 5 ms for 2000 states x 41 factors, see
+``docs/benchmarks.md``); the same equations in plain numpy
+(:meth:`LakeCrossing._expected_next`, :meth:`LakeCrossing._transition_reference`)
+are the readable reference the tests hold the kernel to.
 
 Every constant of the paper's Table 1 and every choice the paper leaves open
 is a field of :class:`LakeParams`; ``docs/lake.md`` gives the reason for each.
@@ -362,8 +366,9 @@ class LakeCrossing:
         -------
         ndarray of shape (..., n_factors, 5)
             Velocities and rotation speeds are clipped to the state space;
-            objects bounce off the shore; the boat is left where it went (the
-            shore ends the episode, see :meth:`terminal`).
+            objects at the shore follow ``params.object_shore`` (float on, or
+            bounce); the boat is left where it went (the shore ends the
+            episode, see :meth:`terminal`).
         """
         states, actions = self._check(states, actions)
         rng = check_random_state(rng, "rng")
@@ -413,7 +418,7 @@ class LakeCrossing:
         out = self._add_noise_and_clip(self._expected_next(states, actions, self._dependency(states)), noise)
         if p.object_shore != "reflect":
             return out
-        # Objects bounce off the shore; the boat (factor 0) does not.
+        # object_shore="reflect": objects bounce off the shore; the boat (factor 0) does not.
         objects = out[..., 1:, :]
         for axis in (0, 1):
             pos = objects[..., axis]
@@ -601,7 +606,7 @@ def _transition_kernel(states, actions, noise, with_noise, pair_weight, action_t
     - the boat adds ``(a1 - v) I_0 (db, dd) / v`` (0 at ``v = 0``) and
       ``(a2 - nu) v / v_max``;
     - with noise: ``+ noise * noise_std``, velocities and rotation clipped,
-      objects (not the boat) reflected at the shore.
+      and, with ``reflect``, objects (not the boat) reflected at the shore.
 
     states (N, F, 5), actions (N,), noise (N, F, 5) or unused -> (N, F, 5).
     """
