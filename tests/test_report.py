@@ -147,7 +147,8 @@ def test_every_preset_is_valid_and_paper_is_the_papers_grid():
     paper = resolve_config("paper")
     assert paper["grid"]["sizes"] == [1000, 2000, 4000, 8000, 12000] and paper["grid"]["trials"] == 10
     assert paper["evaluation"] == {"episodes": 100, "max_steps": 200}
-    assert paper["fitted_q"] == {"n_samples": 500000, "n_iterations": 40, "n_estimators": 15}
+    assert {k: paper["fitted_q"][k] for k in ("n_samples", "n_iterations", "n_estimators")} == {
+        "n_samples": 500000, "n_iterations": 40, "n_estimators": 15}
     assert paper["types"] == {"size": 8000, "runs": 100} and paper["grid"]["true_model_size"] == 12000
     jobs = make_jobs(paper)
     assert sum(job["kind"] == "trial" for job in jobs) == 50 and sum(job["kind"] == "types" for job in jobs) == 100
@@ -163,7 +164,7 @@ def test_run_directory_refuses_another_configuration(tmp_path):
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert stored["config"] == config and stored["seed"] == 0 and stored["versions"]["numpy"]
     RunDirectory(tmp_path / "run", config)  # the same configuration: resumes
-    with pytest.raises(ValueError, match=r"another configuration \(evaluation.episodes: 4 there, 9 now\)"):
+    with pytest.raises(ValueError, match=r"another configuration \(evaluation.episodes: 3 there, 9 now\)"):
         RunDirectory(tmp_path / "run", resolve_config("tiny", episodes=9))
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")

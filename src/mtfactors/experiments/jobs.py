@@ -16,7 +16,7 @@ import numpy as np
 from .reproduce import job_seed
 
 
-def run_job(job, config):
+def run_job(job, config, threads=1):
     """Run one job.
 
     Parameters
@@ -26,6 +26,8 @@ def run_job(job, config):
         from :func:`~mtfactors.experiments.reproduce.make_jobs`.
     config : dict
         From :func:`~mtfactors.experiments.reproduce.resolve_config`.
+    threads : int
+        Threads for Fitted-Q's trees (its result does not depend on them).
 
     Returns
     -------
@@ -41,7 +43,7 @@ def run_job(job, config):
     # same arithmetic whatever the backend.
     with threadpool_limits(limits=1):
         if job["kind"] == "trial":
-            rows, arrays = _trial(job, config)
+            rows, arrays = _trial(job, config, threads)
         elif job["kind"] == "random":
             rows, arrays = _random(job, config)
         elif job["kind"] == "types":
@@ -110,7 +112,7 @@ def _row(method, job, result, model, seconds, shared_seconds):
     }
 
 
-def _trial(job, config):
+def _trial(job, config, threads):
     """Data of one (size, trial), its Q-function, then every method on them."""
     from ..planning import FittedQ, GreedyQPolicy, LookaheadPolicy
 
@@ -125,7 +127,9 @@ def _trial(job, config):
     agent_model = _select(config, data, domain, "st", size, trial, stream="st-fit")
     q_function = FittedQ(
         n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
-    ).fit(agent_model, random_state=_rng(config, "q", size, trial), domain=domain)
+        min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
+        n_jobs=threads,
+    ).fit(agent_model, domain=domain, random_state=_rng(config, "q", size, trial))
     shared = time.perf_counter() - start
     rows = []
     for method in job["methods"]:

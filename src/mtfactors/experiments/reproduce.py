@@ -128,6 +128,8 @@ _SCHEMA = {
         "n_samples": lambda v, w: _int(v, w, 2),
         "n_iterations": lambda v, w: _int(v, w, 1),
         "n_estimators": lambda v, w: _int(v, w, 1),
+        "min_samples_leaf": lambda v, w: _int_list(v, w, 1),
+        "n_frozen_iterations": lambda v, w: _int(v, w, 0),
     },
     "lookahead": {
         "depth": lambda v, w: _int(v, w, 1),
@@ -370,7 +372,7 @@ def _execute(jobs, config, workers, scheduler):
         try:
             digest = config_digest(config)
             futures = {
-                client.submit(run_job, job, config, key=f"mtfactors-{job_name(job)}-{digest}", pure=False): job
+                client.submit(run_job, job, config, 1, key=f"mtfactors-{job_name(job)}-{digest}", pure=False): job
                 for job in jobs
             }
             try:
@@ -383,14 +385,15 @@ def _execute(jobs, config, workers, scheduler):
                 client.close()
     elif workers == 1:
         for job in jobs:
-            yield job, run_job(job, config)
+            yield job, run_job(job, config, os.cpu_count() or 1)
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
         try:
-            futures = {pool.submit(run_job, job, config): job for job in jobs}
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            futures = {pool.submit(run_job, job, config, threads): job for job in jobs}
             for future in as_completed(futures):
                 yield futures[future], future.result()
         finally:
