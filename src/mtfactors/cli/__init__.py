@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import collect, render, reproduce
+from . import collect, evaluate, render, reproduce
 
-COMMANDS = (collect, render, reproduce)
+COMMANDS = (collect, render, reproduce, evaluate)
 
 
 class _Parser(argparse.ArgumentParser):

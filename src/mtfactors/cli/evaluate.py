@@ -1,0 +1,119 @@
+"""``mtfactors evaluate``: run one of the paper's policies on the lake (Sec. 5.3-5.4).
+
+What each policy needs, learned on the way:
+
+* ``random``: nothing.
+* ``plain-fqi``: the Q-function of the agent alone (Fitted-Q on transitions
+  from the learned no-interaction model of the agent, footnote 5), greedy.
+* ``true-model``: the same Q-function, lookahead on the simulator itself.
+* ``st`` / ``mt``: the same Q-function, lookahead with the learned model.
+
+The agent model behind the Q-function is ``--model`` when given, else
+ST-factors selected and fitted (holdout over the paper's ridge grid) on
+``--samples`` uniform transitions (``collect_uniform``, 12,000 by default:
+footnote 6), as in the experiment; ``mt`` without ``--model`` selects and
+fits MT-factors on the same data. One seed gives five independent streams:
+data, ST fit, MT fit, Fitted-Q, evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+POLICIES = ("mt", "st", "plain-fqi", "true-model", "random")
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="run a policy (mt, st, plain-fqi, true-model, random) on the lake: value and success rate",
+        description="Learn what the policy needs (model, Fitted-Q on the agent alone), then run it for "
+        "--episodes episodes from the paper's initial state (Sec. 5.4).",
+    )
+    parser.add_argument("--policy", choices=POLICIES, required=True)
+    parser.add_argument("--model", help="a fitted model (.npz from `mtfactors fit`): the lookahead model and "
+                        "the agent model behind the Q-function")
+    parser.add_argument("--samples", type=int, default=12000,
+                        help="uniform training transitions collected when no --model is given (default 12000)")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")
+    parser.add_argument("--max-steps", type=int, default=200, help="steps per episode (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--depth", type=int, default=5, help="lookahead depth (default 5)")
+    parser.add_argument("--rollouts", type=int, default=4, help="rollouts per action (default 4)")
+    parser.add_argument("--fqi-samples", type=int, default=500_000,
+                        help="Fitted-Q transitions of the agent alone (default 500000, footnote 5)")
+    parser.add_argument("--fqi-iterations", type=int, default=40, help="Fitted-Q iterations (default 40)")
+    parser.add_argument("--fqi-frozen", type=int, default=0,
+                        help="extra Fitted-Q iterations with frozen tree structures (default 0)")
+    parser.add_argument("--fqi-trees", type=int, default=15, help="trees per forest (default 15)")
+    parser.add_argument("--fqi-leaf", type=int, nargs="+", default=None,
+                        help="leaf size, or several to choose from by holdout (default 1 2 5 10 20 50)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    import numpy as np
+
+    from ..envs.lake import LakeCrossing
+    from ..planning import FittedQ, GreedyQPolicy, LookaheadPolicy, RandomPolicy, evaluate, summary
+
+    if args.policy == "random" and args.model is not None:
+        raise ValueError("--model is not used by --policy random")
+    if args.model is None and args.samples < 1:
+        raise ValueError(f"--samples must be >= 1, got {args.samples}")
+    if args.episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {args.episodes}")
+    start = time.perf_counter()
+    data_rng, st_rng, mt_rng, q_rng, eval_rng = np.random.default_rng(args.seed).spawn(5)
+    domain = LakeCrossing()
+    info = {"policy": args.policy, "seed": args.seed}
+    if args.policy == "random":
+        policy = RandomPolicy(domain)
+    else:
+        model, agent_model = _models(args, domain, data_rng, st_rng, mt_rng, info)
+        fqi_kwargs = dict(n_samples=args.fqi_samples, n_iterations=args.fqi_iterations,
+                          n_estimators=args.fqi_trees, n_frozen_iterations=args.fqi_frozen)
+        if args.fqi_leaf is not None:
+            fqi_kwargs["min_samples_leaf"] = tuple(args.fqi_leaf)
+        q_function = FittedQ(**fqi_kwargs).fit(agent_model, domain=domain, random_state=q_rng, progress=True)
+        info["fqi"] = {**fqi_kwargs, "min_samples_leaf": q_function.min_samples_leaf_,
+                       "q_start": q_function.q_values(np.asarray(domain.params.boat_start)).tolist()}
+        if args.policy == "plain-fqi":
+            policy = GreedyQPolicy(q_function, domain=domain)
+        else:
+            lookahead_model = domain if args.policy == "true-model" else model
+            policy = LookaheadPolicy(lookahead_model, q_function, depth=args.depth, n_rollouts=args.rollouts,
+                                     domain=domain)
+            info["lookahead"] = {"depth": args.depth, "n_rollouts": args.rollouts}
+    result = evaluate(policy, n_episodes=args.episodes, max_steps=args.max_steps, random_state=eval_rng,
+                      domain=domain, progress=True)
+    out = {**info, **summary(result), "seconds": time.perf_counter() - start,
+           "evaluation_seconds": result["seconds"]}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{args.policy}: value {out['value']:.3f}, success {100 * out['success_rate']:.0f}% "
+              f"over {out['n_episodes']} episodes (mean length {out['mean_length']:.1f}), "
+              f"{out['seconds']:.1f} s", file=sys.stdout)
+    return 0
+
+
+def _models(args, domain, data_rng, st_rng, mt_rng, info):
+    """(lookahead model or None, agent model behind the Q-function)."""
+    from ..models import load_model, select_model
+
+    if args.model is not None:
+        model = load_model(args.model, domain=domain)
+        info["model"] = args.model
+        return model, model
+    from ..data import collect_uniform
+
+    data = collect_uniform(args.samples, random_state=data_rng, domain=domain)
+    info["samples"] = args.samples
+    agent_model = select_model(data, "st", random_state=st_rng, domain=domain)
+    if args.policy == "mt":
+        return select_model(data, "mt", random_state=mt_rng, domain=domain), agent_model
+    return (agent_model if args.policy == "st" else None), agent_model

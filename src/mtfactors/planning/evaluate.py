@@ -1,0 +1,114 @@
+"""Running a policy on the true lake (Sec. 5.4): value and success rate.
+
+All episodes advance together as one batch. Each episode has its own
+Generator, spawned from the top-level one, and from it three streams: its
+initial state, the noise of the true dynamics (drawn up front, shape
+``(max_steps, n_factors, D)``) and its policy's randomness. The batch goes
+through the simulator's noise-driven ``_transition``, so that an episode's
+course depends on its own streams only: the batched evaluation equals running
+the episodes one by one, whatever the batch, and the same seed gives the same
+result.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .._validation import check_int, check_random_state
+from ._util import default_domain, progress_bar
+
+_DOMAIN_ATTRIBUTES = ("sample_initial", "_transition", "reward", "terminal", "at_goal", "gamma",
+                      "n_factors", "factor_dim")
+
+
+def evaluate(policy, n_episodes=100, max_steps=200, random_state=None, domain=None, progress=False):
+    """Run ``n_episodes`` episodes of ``policy`` from the paper's initial state.
+
+    Each episode starts at ``domain.sample_initial`` (the boat at its start,
+    the objects uniform) and ends at a terminal state (goal or shore) or
+    after ``max_steps`` steps. Its return is ``sum_t gamma^t r_t`` with the
+    true reward.
+
+    Parameters
+    ----------
+    policy : object with ``act(states, rngs) -> actions``
+        ``states`` (B, n_factors, D), ``rngs`` a list of B Generators;
+        see :mod:`mtfactors.planning.policies`.
+    n_episodes : int, default 100
+    max_steps : int, default 200
+    random_state : None, int or numpy.random.Generator
+    domain : LakeCrossing, optional
+        The true environment; the paper's lake by default.
+    progress : bool
+        Show a tqdm progress bar over the steps.
+
+    Returns
+    -------
+    dict
+        ``returns`` (n_episodes,) discounted returns, ``success`` (bool,
+        reached the goal), ``lengths`` (steps taken), and the summary:
+        ``value`` (mean discounted return, the paper's value),
+        ``success_rate``, ``mean_length``, ``n_episodes``, ``max_steps``,
+        ``seconds``.
+    """
+    if not callable(getattr(policy, "act", None)):
+        raise TypeError(f"policy must provide act(states, rngs), got {type(policy).__name__}")
+    n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
+    max_steps = check_int(max_steps, "max_steps", minimum=1)
+    domain = default_domain(domain, _DOMAIN_ATTRIBUTES)
+    rng = check_random_state(random_state)
+    start_time = time.perf_counter()
+    streams = [episode.spawn(3) for episode in rng.spawn(n_episodes)]
+    states = np.stack([domain.sample_initial(init) for init, _, _ in streams])
+    noise_shape = (max_steps, domain.n_factors, domain.factor_dim)
+    noise = np.stack([env.standard_normal(noise_shape) for _, env, _ in streams])
+    policy_rngs = [own for _, _, own in streams]
+
+    returns = np.zeros(n_episodes)
+    success = np.zeros(n_episodes, dtype=bool)
+    lengths = np.zeros(n_episodes, dtype=np.int64)
+    running = np.ones(n_episodes, dtype=bool)
+    discount = 1.0
+    bar = progress_bar(max_steps, progress, "episodes", "step")
+    try:
+        for t in range(max_steps):
+            index = np.flatnonzero(running)
+            current = states[index]
+            actions = np.asarray(policy.act(current, [policy_rngs[i] for i in index]))
+            if actions.shape != (index.size,) or not np.issubdtype(actions.dtype, np.integer):
+                raise ValueError(
+                    f"policy.act must return {index.size} integer actions, got shape {actions.shape} "
+                    f"dtype {actions.dtype}"
+                )
+            following = domain._transition(current, actions, noise[index, t])
+            returns[index] += discount * domain.reward(current, actions, following)
+            success[index] |= domain.at_goal(following)
+            lengths[index] += 1
+            states[index] = following
+            running[index] = ~domain.terminal(following)
+            discount *= domain.gamma
+            bar.update(1)
+            bar.set_postfix(running=int(running.sum()))
+            if not running.any():
+                break
+    finally:
+        bar.close()
+    return {
+        "returns": returns,
+        "success": success,
+        "lengths": lengths,
+        "value": float(returns.mean()),
+        "success_rate": float(success.mean()),
+        "mean_length": float(lengths.mean()),
+        "n_episodes": n_episodes,
+        "max_steps": max_steps,
+        "seconds": time.perf_counter() - start_time,
+    }
+
+
+def summary(result):
+    """The JSON-ready summary of :func:`evaluate`'s result (no per-episode arrays)."""
+    keys = ("value", "success_rate", "mean_length", "n_episodes", "max_steps", "seconds")
+    return {key: result[key] for key in keys}

@@ -1,0 +1,170 @@
+"""The paper's model-based lookahead policy (Sec. 5.2, step 3).
+
+For every action ``a`` of the current state ``s``, simulate ``n_rollouts``
+rollouts of ``depth`` steps with a transition model (all factors, so the
+interactions with the objects are planned), add the known rewards (Sec. 3.1)
+and end with the Q-function of the agent alone; the action with the highest
+average wins:
+
+    score(s, a) = 1/R sum_r [ sum_{t<T_r} gamma^t r_t
+                              + [no terminal state reached] gamma^depth max_a' Q(x_{0,depth}, a') ]
+
+Inside a rollout:
+
+* step 0 takes the action being scored; every later step takes the greedy
+  action of the Q-function on the agent factor of the simulated state,
+  ``argmax_a' Q(x_{0,t}, a')`` (ties: the lowest index). The paper does not
+  say how the later actions are chosen; greedy on the Q-function is the
+  choice that makes the rollout an estimate of the value of following the
+  Q-function's advice after the first step.
+* a transition into a terminal state (``domain.terminal``: goal or shore)
+  earns its reward once, discounted by ``gamma^t``; after it the rollout earns
+  nothing and is not bootstrapped (the state is absorbing). The batch keeps
+  simulating it, masked, so that the array stays rectangular.
+* with ``type_sample`` models (MT-factors) every rollout draws one stored
+  type sample ``k`` and keeps it for all its steps (end of Sec. 4.3).
+
+Everything is one batch of shape ``(B, n_actions, n_rollouts, n_factors, D)``:
+no Python loop over episodes, actions or rollouts; a loop over the ``depth``
+steps only.
+
+Randomness: ``act(states, rngs)`` takes one Generator per episode. Each
+episode draws, from its own Generator, its rollouts' type samples (when the
+model has more than one) and then the standard-normal noise of all its
+rollout steps, shape ``(depth, n_actions, n_rollouts, n_factors, D)``. The
+noise drives the model through ``model.transition_with_noise(states, actions,
+noise, type_sample=...)`` when the model has it, or through the simulator's
+``_transition(states, actions, noise)``; then an episode's decisions depend
+on its own stream only, and a batch of episodes decides exactly as the
+episodes one by one. A model with only ``sample_next(states, actions, rng)``
+gets one Generator seeded from one draw of every episode's Generator:
+deterministic under a seed, but no longer independent of the batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._validation import check_int
+from .policies import _check_batch, _default_domain, check_q_function, per_episode_rngs
+
+
+class LookaheadPolicy:
+    """Lookahead with a transition model, scored by a Q-function (Sec. 5.2).
+
+    Parameters
+    ----------
+    model : TransitionModel
+        ``sample_next(states, actions, rng, *, type_sample=None)`` and
+        ``n_type_samples``: STFactors, MTFactors or the simulator itself (the
+        paper's True-Model).
+    q_function : FittedQ (fitted)
+        ``q_values(agent_states) -> (..., n_actions)`` on the agent factor.
+    depth : int, default 5
+        Steps simulated per rollout (the paper: 5). 0 gives the greedy
+        policy of the Q-function.
+    n_rollouts : int, default 4
+        Rollouts per action (the paper: 4).
+    domain : LakeCrossing, optional
+        Known reward, terminal states, gamma; the paper's lake by default.
+    """
+
+    def __init__(self, model, q_function, depth=5, n_rollouts=4, domain=None):
+        if not callable(getattr(model, "sample_next", None)):
+            raise TypeError(
+                f"model must provide sample_next(states, actions, rng, *, type_sample=None), got {type(model).__name__}"
+            )
+        self.model = model
+        self.q_function = check_q_function(q_function)
+        self.depth = check_int(depth, "depth", minimum=0)
+        self.n_rollouts = check_int(n_rollouts, "n_rollouts", minimum=1)
+        self.domain = _default_domain(domain)
+
+    def __repr__(self):
+        return f"LookaheadPolicy(model={type(self.model).__name__}, depth={self.depth}, n_rollouts={self.n_rollouts})"
+
+    def scores(self, states, rngs):
+        """The average rollout return of every action.
+
+        Parameters
+        ----------
+        states : array of shape (B, n_factors, D)
+        rngs : numpy.random.Generator or sequence of B Generators
+
+        Returns
+        -------
+        ndarray of shape (B, n_actions)
+        """
+        domain = self.domain
+        states = _check_batch(states, domain)
+        batch = states.shape[0]
+        generators = per_episode_rngs(rngs, batch)
+        n_actions, n_rollouts, depth = domain.n_actions, self.n_rollouts, self.depth
+        shape = (batch, n_actions, n_rollouts)
+        first = np.broadcast_to(np.arange(n_actions)[None, :, None], shape)
+        if depth == 0:
+            return self.q_function.q_values(states[:, 0, :])
+        n_types = int(getattr(self.model, "n_type_samples", 1))
+        transition = _noise_transition(self.model)
+        type_sample, noise, batch_rng = self._draw(generators, batch, n_types, transition is not None)
+
+        current = np.broadcast_to(states[:, None, None], shape + states.shape[1:])
+        actions = first
+        total = np.zeros(shape)
+        alive = np.ones(shape, dtype=bool)
+        discount = 1.0
+        for t in range(depth):
+            if transition is not None:
+                following = transition(current, actions, noise[:, t], type_sample=type_sample)
+            else:
+                following = self.model.sample_next(current, actions, batch_rng, type_sample=type_sample)
+            following = np.asarray(following, dtype=float)
+            reward = np.asarray(domain.reward(current, actions, following), dtype=float)
+            total += np.where(alive, discount * reward, 0.0)
+            alive &= ~np.asarray(domain.terminal(following), dtype=bool)
+            discount *= domain.gamma
+            q = self.q_function.q_values(following[..., 0, :])  # (B, A, R, n_actions)
+            if t + 1 < depth:
+                actions = q.argmax(axis=-1)
+            current = following
+        total += np.where(alive, discount * q.max(axis=-1), 0.0)
+        return total.sum(axis=-1) / n_rollouts
+
+    def act(self, states, rngs):
+        """The action with the highest average rollout return (ties: the
+        lowest index): int array of shape (B,)."""
+        return self.scores(states, rngs).argmax(axis=-1).astype(np.int64)
+
+    def _draw(self, generators, batch, n_types, with_noise):
+        """Type samples (B, A, R) or None, noise (B, depth, A, R, F, D) or None,
+        and the batch Generator for models without a noise interface."""
+        domain = self.domain
+        per_rollout = (domain.n_actions, self.n_rollouts)
+        noise_shape = (self.depth,) + per_rollout + (domain.n_factors, domain.factor_dim)
+        if isinstance(generators, np.random.Generator):
+            type_sample = generators.integers(0, n_types, size=(batch,) + per_rollout) if n_types > 1 else None
+            noise = generators.standard_normal((batch,) + noise_shape) if with_noise else None
+            return type_sample, noise, generators
+        type_sample = (np.stack([rng.integers(0, n_types, size=per_rollout) for rng in generators])
+                       if n_types > 1 else None)
+        if with_noise:
+            noise = np.stack([rng.standard_normal(noise_shape) for rng in generators])
+            return type_sample, noise, None
+        seed = [int(rng.integers(2**63 - 1)) for rng in generators]
+        return type_sample, None, np.random.default_rng(seed)
+
+
+def _noise_transition(model):
+    """``f(states, actions, noise, type_sample=...)`` driving the model with
+    pre-drawn standard-normal noise of the states' shape, or None."""
+    method = getattr(model, "transition_with_noise", None)
+    if callable(method):
+        return method
+    from ..envs.lake import LakeCrossing
+
+    if isinstance(model, LakeCrossing):
+        def simulator(states, actions, noise, type_sample=None):
+            return model._transition(np.ascontiguousarray(states), np.ascontiguousarray(actions), noise)
+
+        return simulator
+    return None
