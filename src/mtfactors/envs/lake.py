@@ -80,8 +80,9 @@ class LakeParams:
         episode ends there); "reflect": they bounce (position mirrored into
         the lake, that velocity component reversed). A bounce is a jump no
         Gaussian model with quadratic features can represent: with "reflect"
-        the fitted noise of the objects' positions grows from 0.05 to about
-        0.8 (see docs/lake.md), so "none" is the default.
+        the fitted noise std of the objects' positions grows from 0.05 to
+        0.45 and of their velocities from 0.18 to 0.77 (see docs/lake.md),
+        so "none" is the default.
     max_steps : int, default 200
         Episode length before truncation (Sec. 5.4).
     gamma : float, default 0.98

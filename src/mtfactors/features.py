@@ -1,0 +1,120 @@
+"""Quadratic features ``phi(x_h, a)`` of the Gaussian factor model (Sec. 5.2).
+
+``z = (1, x_h, a)`` is the constant, the factors of the dependency tuple ``h``
+(the factor itself first) and the action as its vector from the domain's
+action table; ``phi`` is the upper triangle of ``z (x) z`` (all products
+``z_i z_j`` with ``i <= j``), so ``B = len(z) (len(z) + 1) / 2``: 36, 91, 171
+for ``|h| = 1, 2, 3`` with 5-dimensional factors and 2-dimensional actions.
+
+Each entry of ``x`` and ``a`` is divided by a per-dimension scale before the
+products (the lake: the range of each state entry). The paper uses raw ``z``;
+scaling gives every coefficient the same footing under the ridge penalty
+``lambda ||W||^2`` and keeps ``Phi^T Phi`` well conditioned (positions reach
+200, so raw ``b^2`` would be 40,000 times larger than the constant).
+
+Because ``z`` of a tuple's prefix ``h[:l]`` is a sub-vector of ``z`` of ``h``,
+the features of the prefix are a subset of the columns of ``phi``
+(:meth:`FeatureMap.prefix_columns`): a model of a shorter tuple can be scored
+on statistics computed for the longer one.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from ._validation import as_float_array
+
+
+class FeatureMap:
+    """``phi(x_h, a)`` for a domain's factor dimension and action table.
+
+    Parameters
+    ----------
+    action_table : array of shape (n_actions, action_dim)
+        Action vector of each action index.
+    factor_dim : int
+        Dimension ``D`` of every factor.
+    state_scale : array of shape (factor_dim,), optional
+        Divisor of each factor entry (default ones).
+    action_scale : array of shape (action_dim,), optional
+        Divisor of each action entry (default ones).
+    """
+
+    def __init__(self, action_table, factor_dim, state_scale=None, action_scale=None):
+        action_table = as_float_array(action_table, "action_table")
+        if action_table.ndim != 2 or action_table.shape[0] < 1:
+            raise ValueError(f"action_table must have shape (n_actions, action_dim), got {action_table.shape}")
+        self.action_table = action_table
+        self.factor_dim = int(factor_dim)
+        self.action_dim = action_table.shape[1]
+        self.state_scale = _scale(state_scale, self.factor_dim, "state_scale")
+        self.action_scale = _scale(action_scale, self.action_dim, "action_scale")
+        self._scaled_actions = action_table / self.action_scale
+
+    @classmethod
+    def for_domain(cls, domain):
+        """The feature map of a domain (its action table and scales)."""
+        return cls(
+            domain.action_table, domain.factor_dim,
+            getattr(domain, "state_scale", None), getattr(domain, "action_scale", None),
+        )
+
+    def z_dim(self, length):
+        """``len(z)`` for a dependency tuple of ``length`` factors."""
+        return 1 + length * self.factor_dim + self.action_dim
+
+    def n_features(self, length):
+        """``B``: the number of features for a tuple of ``length`` factors."""
+        z = self.z_dim(length)
+        return z * (z + 1) // 2
+
+    def transform(self, x_h, actions):
+        """Features of a batch of rows.
+
+        Parameters
+        ----------
+        x_h : array of shape (n_rows, length, factor_dim)
+            The factors of each row's dependency tuple, the factor itself first.
+        actions : int array of shape (n_rows,)
+
+        Returns
+        -------
+        ndarray of shape (n_rows, n_features(length))
+        """
+        n_rows, length = x_h.shape[0], x_h.shape[1]
+        z = np.empty((n_rows, self.z_dim(length)))
+        z[:, 0] = 1.0
+        z[:, 1 : 1 + length * self.factor_dim] = (x_h / self.state_scale).reshape(n_rows, -1)
+        z[:, 1 + length * self.factor_dim :] = self._scaled_actions[actions]
+        # Row-major upper triangle: for each i, the products z_i z_j, j >= i.
+        width = z.shape[1]
+        phi = np.empty((n_rows, width * (width + 1) // 2))
+        start = 0
+        for i in range(width):
+            np.multiply(z[:, i : i + 1], z[:, i:], out=phi[:, start : start + width - i])
+            start += width - i
+        return phi
+
+    @functools.lru_cache(maxsize=32)
+    def prefix_columns(self, length, prefix_length):
+        """Columns of ``phi`` for ``length`` factors that form ``phi`` of the
+        first ``prefix_length`` factors (in the prefix's own column order)."""
+        if not 1 <= prefix_length <= length:
+            raise ValueError(f"prefix_length must be in [1, {length}], got {prefix_length}")
+        keep = np.r_[0 : 1 + prefix_length * self.factor_dim,
+                     1 + length * self.factor_dim : self.z_dim(length)]
+        i, j = np.triu_indices(self.z_dim(length))
+        position = {(a, b): column for column, (a, b) in enumerate(zip(i, j))}
+        ki, kj = np.triu_indices(keep.size)
+        return np.array([position[(keep[a], keep[b])] for a, b in zip(ki, kj)], dtype=np.int64)
+
+
+def _scale(scale, size, name):
+    if scale is None:
+        return np.ones(size)
+    scale = as_float_array(scale, name)
+    if scale.shape != (size,) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+        raise ValueError(f"{name} must be {size} positive finite numbers, got {scale}")
+    return scale

@@ -1,0 +1,313 @@
+"""The Gaussian factor model ``x' = x + W^T phi + noise`` (eq. 2, App. B).
+
+Everything is computed from sufficient statistics of the rows
+``(phi_i, dx_i = x'_i - x_i)``::
+
+    xtx = Phi^T Phi   (B, B)      xty = Phi^T dX   (B, D)
+    yty = dX^T dX     (D, D)      count = number of rows
+
+so that statistics add over rows, factors and Gibbs samples without touching
+the rows again. The ridge MAP of App. B, for statistics summed over the ``K``
+Gibbs samples that contributed rows, is::
+
+    W     = (Phi^T Phi + K lambda I)^{-1} Phi^T dX
+    Sigma = (dX - Phi W)^T (dX - Phi W) / L
+
+which is the same as ``W = (xtx + lambda I)^{-1} xty`` for statistics
+*averaged* over the samples (what :func:`fit_ridge` receives: weights of
+``1/K`` per sample). ``Sigma`` gets ``covariance_floor * I`` added so that it
+stays positive definite when a model has fewer rows than dimensions or the
+data are noise-free. All functions are batched over leading model axes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+
+DEFAULT_COVARIANCE_FLOOR = 1e-6
+
+
+@dataclasses.dataclass
+class Statistics:
+    """Sufficient statistics of one or many row sets (leading axes ``...``).
+
+    Attributes
+    ----------
+    xtx : ndarray of shape (..., B, B)
+    xty : ndarray of shape (..., B, D)
+    yty : ndarray of shape (..., D, D)
+    count : ndarray of shape (...)
+        Number (or total weight) of rows.
+    """
+
+    xtx: np.ndarray
+    xty: np.ndarray
+    yty: np.ndarray
+    count: np.ndarray
+
+    @classmethod
+    def from_rows(cls, phi, dx, weight=None):
+        """Statistics of rows ``phi (n, B)``, ``dx (n, D)``, optionally weighted."""
+        if weight is None:
+            return cls(phi.T @ phi, phi.T @ dx, dx.T @ dx, np.asarray(float(phi.shape[0])))
+        wphi = phi * weight[:, None]
+        return cls(wphi.T @ phi, wphi.T @ dx, (dx * weight[:, None]).T @ dx, np.asarray(float(weight.sum())))
+
+    @classmethod
+    def zeros(cls, shape, n_features, dim):
+        shape = tuple(shape)
+        return cls(
+            np.zeros(shape + (n_features, n_features)), np.zeros(shape + (n_features, dim)),
+            np.zeros(shape + (dim, dim)), np.zeros(shape),
+        )
+
+    def __add__(self, other):
+        return Statistics(self.xtx + other.xtx, self.xty + other.xty, self.yty + other.yty, self.count + other.count)
+
+    def __getitem__(self, index):
+        return Statistics(self.xtx[index], self.xty[index], self.yty[index], self.count[index])
+
+    def combine(self, weights):
+        """Weighted sums over the leading axis: ``weights (M, G)`` @ statistics ``(G, ...)``.
+
+        ``weights`` may be a dense array or a scipy.sparse matrix.
+        """
+        g = self.count.shape[0]
+        flat = lambda a: a.reshape(g, -1)  # noqa: E731
+        m = weights.shape[0]
+        return Statistics(
+            np.asarray(weights @ flat(self.xtx)).reshape((m,) + self.xtx.shape[1:]),
+            np.asarray(weights @ flat(self.xty)).reshape((m,) + self.xty.shape[1:]),
+            np.asarray(weights @ flat(self.yty)).reshape((m,) + self.yty.shape[1:]),
+            np.asarray(weights @ self.count).reshape(m),
+        )
+
+    def select_features(self, columns):
+        """Statistics of a subset of the feature columns (e.g. a tuple's prefix)."""
+        return Statistics(self.xtx[..., columns[:, None], columns[None, :]], self.xty[..., columns, :], self.yty, self.count)
+
+
+def grouped_statistics(phi, dx, group, n_groups, weight=None):
+    """Statistics of the rows of each group: one matrix product per non-empty group.
+
+    Parameters
+    ----------
+    phi : ndarray of shape (n_rows, B)
+    dx : ndarray of shape (n_rows, D)
+    group : int array of shape (n_rows,), values in [0, n_groups)
+    n_groups : int
+    weight : array of shape (n_rows,), optional
+
+    Returns
+    -------
+    Statistics with leading axis ``n_groups`` (empty groups are zero).
+    """
+    out = Statistics.zeros((n_groups,), phi.shape[1], dx.shape[1])
+    if phi.shape[0] == 0:
+        return out
+    order = np.argsort(group, kind="stable")
+    sorted_group = group[order]
+    bounds = np.flatnonzero(np.r_[True, sorted_group[1:] != sorted_group[:-1], True])
+    phi, dx = phi[order], dx[order]
+    weight = None if weight is None else weight[order]
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        g = sorted_group[start]
+        w = None if weight is None else weight[start:stop]
+        s = Statistics.from_rows(phi[start:stop], dx[start:stop], w)
+        out.xtx[g], out.xty[g], out.yty[g], out.count[g] = s.xtx, s.xty, s.yty, s.count
+    return out
+
+
+@dataclasses.dataclass
+class GaussianParameters:
+    """Fitted Gaussian factor models, batched over a leading model axis.
+
+    Attributes
+    ----------
+    weights : ndarray of shape (M, B, D)
+        ``W``: the mean change is ``W^T phi``.
+    covariance : ndarray of shape (M, D, D)
+    cholesky : ndarray of shape (M, D, D)
+        Lower Cholesky factor of ``covariance``.
+    precision : ndarray of shape (M, D, D)
+    log_norm : ndarray of shape (M,)
+        ``D log(2 pi) + log det covariance``.
+    """
+
+    weights: np.ndarray
+    covariance: np.ndarray
+    cholesky: np.ndarray
+    precision: np.ndarray
+    log_norm: np.ndarray
+
+    @classmethod
+    def from_weights_and_covariance(cls, weights, covariance):
+        try:
+            cholesky = np.linalg.cholesky(covariance)
+        except np.linalg.LinAlgError:
+            # Round-off made a covariance indefinite: clip its eigenvalues at
+            # a tiny fraction of its scale, then factor again.
+            values, vectors = np.linalg.eigh(covariance)
+            floor = 1e-12 * np.maximum(values.max(axis=-1, keepdims=True), 1e-300)
+            covariance = (vectors * np.maximum(values, floor)[..., None, :]) @ np.swapaxes(vectors, -1, -2)
+            cholesky = np.linalg.cholesky(covariance)
+        inv_chol = np.linalg.inv(cholesky)
+        precision = np.swapaxes(inv_chol, -1, -2) @ inv_chol
+        log_det = 2.0 * np.log(np.diagonal(cholesky, axis1=-2, axis2=-1)).sum(-1)
+        log_norm = covariance.shape[-1] * math.log(2 * math.pi) + log_det
+        return cls(weights, covariance, cholesky, precision, log_norm)
+
+    def __getitem__(self, index):
+        return GaussianParameters(self.weights[index], self.covariance[index], self.cholesky[index],
+                                  self.precision[index], self.log_norm[index])
+
+    @property
+    def n_models(self):
+        return self.weights.shape[0]
+
+    @classmethod
+    def concatenate(cls, parts):
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)))
+
+
+def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_count=0.0, prior_covariance=None):
+    """The ridge MAP of App. B for statistics batched over models.
+
+    Parameters
+    ----------
+    stats : Statistics with leading axis M (every count > 0)
+    ridge : float
+        ``lambda >= 0``.
+    covariance_floor : float
+        Added to the diagonal of every covariance.
+    prior_count : float, default 0
+        ``nu``: pseudo-rows of an inverse-Wishart-like prior on ``Sigma``,
+        ``Sigma = (RSS + nu Sigma_0) / (L + nu)``. 0 is the paper's estimator.
+    prior_covariance : array of shape (D, D), optional
+        ``Sigma_0`` (required when ``prior_count > 0``).
+
+    Returns
+    -------
+    GaussianParameters with M models.
+    """
+    b = stats.xtx.shape[-1]
+    d = stats.xty.shape[-1]
+    lhs = stats.xtx + ridge * _eye(b)
+    if ridge == 0:
+        # A tiny jitter keeps ridge = 0 solvable when Phi^T Phi is singular.
+        lhs = lhs + 1e-10 * np.maximum(np.trace(stats.xtx, axis1=-2, axis2=-1), 1.0)[..., None, None] * _eye(b)
+    weights = np.linalg.solve(lhs, stats.xty)
+    cross = np.swapaxes(stats.xty, -1, -2) @ weights
+    rss = stats.yty - cross - np.swapaxes(cross, -1, -2) + np.swapaxes(weights, -1, -2) @ stats.xtx @ weights
+    rss = 0.5 * (rss + np.swapaxes(rss, -1, -2))
+    if prior_count > 0:
+        rss = rss + prior_count * prior_covariance
+    covariance = rss / np.maximum(stats.count + prior_count, 1e-300)[..., None, None]
+    covariance = covariance + covariance_floor * _eye(d)
+    return GaussianParameters.from_weights_and_covariance(weights, covariance)
+
+
+@functools.lru_cache(maxsize=16)
+def _eye(size):
+    eye = np.eye(size)
+    eye.setflags(write=False)
+    return eye
+
+
+def log_likelihood_from_statistics(stats, params):
+    """Summed log-density of every row set under every model.
+
+    Parameters
+    ----------
+    stats : Statistics with leading axis G
+    params : GaussianParameters with M models
+
+    Returns
+    -------
+    ndarray of shape (G, M): ``sum_rows log N(dx; W_m^T phi, Sigma_m)`` of group g.
+    """
+    g = stats.count.shape[0]
+    m = params.n_models
+    wp = params.weights @ params.precision  # (M, B, D)
+    quad = wp @ np.swapaxes(params.weights, -1, -2)  # (M, B, B) = W P W^T
+    trace = (
+        stats.yty.reshape(g, -1) @ params.precision.reshape(m, -1).T
+        - 2.0 * stats.xty.reshape(g, -1) @ wp.reshape(m, -1).T
+        + stats.xtx.reshape(g, -1) @ quad.reshape(m, -1).T
+    )
+    return -0.5 * (stats.count[:, None] * params.log_norm[None, :] + trace)
+
+
+def log_likelihood_paired(stats, params):
+    """Summed log-density of row set ``i`` under model ``i``: shape (M,)."""
+    wp = params.weights @ params.precision
+    quad = wp @ np.swapaxes(params.weights, -1, -2)
+    trace = (
+        np.einsum("mde,mde->m", stats.yty, params.precision)
+        - 2.0 * np.einsum("mbd,mbd->m", stats.xty, wp)
+        + np.einsum("mbc,mbc->m", stats.xtx, quad)
+    )
+    return -0.5 * (stats.count * params.log_norm + trace)
+
+
+def log_density_rows(phi, dx, params):
+    """Log-density of every row under every model.
+
+    phi : (n, B), dx : (n, D) -> ndarray of shape (n, M).
+    """
+    n, d = dx.shape
+    mean = (phi @ np.moveaxis(params.weights, 0, 1).reshape(phi.shape[1], -1)).reshape(n, params.n_models, d)
+    resid = dx[:, None, :] - mean
+    quad = np.einsum("nmd,mde,nme->nm", resid, params.precision, resid, optimize=True)
+    return -0.5 * (params.log_norm[None, :] + quad)
+
+
+def log_density_assigned(phi, dx, params, model):
+    """Log-density of row ``i`` under its own model ``model[i]``: shape (n,)."""
+    resid = dx - grouped_matmul(phi, model, params.weights)
+    z = grouped_solve_lower(resid, model, params.cholesky)
+    return -0.5 * (params.log_norm[model] + np.einsum("nd,nd->n", z, z))
+
+
+def sample_assigned(phi, params, model, noise):
+    """Draw ``dx`` of each row from its model: mean ``W^T phi`` plus
+    ``cholesky @ noise`` (``noise`` standard normal of shape (n, D))."""
+    mean = grouped_matmul(phi, model, params.weights)
+    return mean + grouped_matmul(noise, model, np.swapaxes(params.cholesky, -1, -2))
+
+
+def grouped_matmul(x, model, matrices):
+    """``out[i] = x[i] @ matrices[model[i]]`` for x (n, B), matrices (M, B, D).
+
+    One matrix product per distinct model present (rows sorted by model), not
+    per row.
+    """
+    out = np.empty((x.shape[0], matrices.shape[-1]))
+    for index, rows in _segments(model):
+        out[rows] = x[rows] @ matrices[index]
+    return out
+
+
+def grouped_solve_lower(x, model, lower):
+    """``out[i] = solve(lower[model[i]], x[i])`` (lower triangular), per model."""
+    from scipy.linalg import solve_triangular
+
+    out = np.empty_like(x)
+    for index, rows in _segments(model):
+        out[rows] = solve_triangular(lower[index], x[rows].T, lower=True).T
+    return out
+
+
+def _segments(model):
+    """Yield ``(model index, row indices)`` for each distinct model."""
+    if model.size == 0:
+        return
+    order = np.argsort(model, kind="stable")
+    sorted_model = model[order]
+    bounds = np.flatnonzero(np.r_[True, sorted_model[1:] != sorted_model[:-1], True])
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        yield sorted_model[start], order[start:stop]

@@ -1,0 +1,450 @@
+"""What every factored Gaussian transition model shares (ST- and MT-factors).
+
+A *row* is one factor ``f`` of one transition ``n``: its dependency tuple
+``h = g_f(s_n)`` (``f`` first, padded with -1), the features
+``phi(x_h, a_n)`` and the change ``dx = x'_f - x_f``. Rows are handled in
+blocks of equal tuple length ``L`` (features of different lengths differ in
+size). A model assigns each row a Gaussian (eq. 2) through
+:meth:`FactoredGaussianModel._model_index`; a row whose tuple has no fitted
+model falls back to the tuple without its last (farthest) factor, down to the
+factor alone, and finally to the *pooled* model fitted on every row in which a
+factor is alone.
+
+The interface shared with the simulator (a ``TransitionModel``):
+``sample_next(states, actions, rng, *, type_sample=None)``,
+``sample_agent_alone(agent_states, actions, rng)``, ``n_type_samples``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+
+import numpy as np
+from scipy.special import logsumexp
+
+from .._validation import check_actions, check_float, check_random_state, check_states
+from ..data import Transitions, atomic_savez, load_npz
+from ..features import FeatureMap
+from ..gaussian import (
+    DEFAULT_COVARIANCE_FLOOR,
+    GaussianParameters,
+    fit_ridge,
+    log_density_assigned,
+    sample_assigned,
+)
+
+MODEL_FORMAT = "mtfactors.model"
+MODEL_VERSION = 1
+
+
+@dataclasses.dataclass
+class RowBlock:
+    """All rows whose dependency tuple has ``length`` factors.
+
+    Attributes
+    ----------
+    length : int
+    sample : int array (R,)   transition index n of each row
+    factor : int array (R,)   factor f of each row
+    keys : int array (R, length)   the tuple h (f first)
+    phi : array (R, B)
+    dx : array (R, D) or None (prediction)
+    """
+
+    length: int
+    sample: np.ndarray
+    factor: np.ndarray
+    keys: np.ndarray
+    phi: np.ndarray
+    dx: np.ndarray | None
+
+
+def build_blocks(features, states, actions, dependency, next_states=None, lengths=None):
+    """Split the rows of a batch into blocks by tuple length.
+
+    Parameters
+    ----------
+    features : FeatureMap
+    states : array (N, F, D)
+    actions : int array (N,)
+    dependency : int array (N, F, L_max), padded with -1
+    next_states : array (N, F, D), optional
+    lengths : int array (N, F), optional
+        Use only the first ``lengths[n, f]`` entries of each tuple (the
+        fallback of :meth:`FactoredGaussianModel._resolve`); by default the
+        whole tuple.
+
+    Returns
+    -------
+    dict {length: RowBlock} for the lengths present.
+    """
+    if lengths is None:
+        lengths = (dependency >= 0).sum(-1)
+    blocks = {}
+    for length in np.unique(lengths):
+        length = int(length)
+        sample, factor = np.nonzero(lengths == length)
+        keys = dependency[sample, factor, :length]
+        x_h = states[sample[:, None], keys]
+        phi = features.transform(x_h, actions[sample])
+        dx = None if next_states is None else next_states[sample, factor] - states[sample, factor]
+        blocks[length] = RowBlock(length, sample, factor, keys, phi, dx)
+    return blocks
+
+
+def single_threaded_blas():
+    """Context that limits BLAS to one thread.
+
+    The models' linear algebra is many small products and solves (matrices
+    of 36 to 171 rows), for which OpenBLAS threads cost more than they give:
+    on this project's 2-core machine a 1000 x 91 Gram matrix takes 1.0 ms on
+    one thread and 11.6 ms on two when the other core is busy.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+class FactoredGaussianModel:
+    """Base of STFactors and MTFactors: prediction, scoring, sampling, I/O.
+
+    Subclasses fit ``parameters_`` (dict length -> GaussianParameters whose
+    last model at length 1 is the pooled fallback) and implement
+    :meth:`_model_index`.
+    """
+
+    _kind = None  # "st" or "mt", set by subclasses
+
+    def __init__(self, domain=None, *, ridge=0.1, covariance_prior=None, covariance_floor=DEFAULT_COVARIANCE_FLOOR):
+        self.domain = domain
+        self.ridge = ridge
+        self.covariance_prior = covariance_prior
+        self.covariance_floor = covariance_floor
+
+    # ------------------------------------------------------ hyperparameters
+    @classmethod
+    def _parameter_names(cls):
+        signature = inspect.signature(cls.__init__)
+        return [name for name in signature.parameters if name != "self"]
+
+    def get_params(self, deep=False):
+        """The constructor arguments (scikit-learn's convention)."""
+        return {name: getattr(self, name) for name in self._parameter_names()}
+
+    def set_params(self, **params):
+        """Set constructor arguments; returns self."""
+        names = self._parameter_names()
+        for name, value in params.items():
+            if name not in names:
+                raise ValueError(f"{name!r} is not a parameter of {type(self).__name__} (one of {names})")
+            setattr(self, name, value)
+        return self
+
+    def __repr__(self):
+        shown = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "domain")
+        return f"{type(self).__name__}({shown})"
+
+    # --------------------------------------------------------------- helpers
+    def _domain(self):
+        if self.domain is None:
+            from ..envs.lake import LakeCrossing
+
+            self.domain = LakeCrossing()
+        for attribute in ("dependency", "action_table", "n_factors", "factor_dim", "n_actions"):
+            if not hasattr(self.domain, attribute):
+                raise TypeError(
+                    f"domain must provide {attribute!r} (see mtfactors.envs.LakeCrossing), got {type(self.domain).__name__}"
+                )
+        return self.domain
+
+    def _check_hyperparameters(self):
+        check_float(self.ridge, "ridge", minimum=0.0)
+        check_float(self.covariance_floor, "covariance_floor", minimum=0.0, strict_minimum=True)
+        if self.covariance_prior is not None:
+            check_float(self.covariance_prior, "covariance_prior", minimum=0.0)
+
+    @property
+    def _prior_count(self):
+        """``nu`` of the covariance prior: ``covariance_prior``, or ``D + 2`` when None."""
+        if self.covariance_prior is None:
+            return float(self._domain().factor_dim + 2)
+        return float(self.covariance_prior)
+
+    def _fit_pooled(self, stats):
+        """Fit the pooled model (every row of a factor alone, summed in
+        ``stats`` of one model) with the paper's estimator; its covariance is
+        the ``Sigma_0`` of the covariance prior of every other model."""
+        pooled = fit_ridge(stats, self.ridge, self.covariance_floor)
+        self._prior_covariance = pooled.covariance[0]
+        return pooled
+
+    def _fit(self, stats):
+        """Ridge MAP (App. B) of every model in ``stats``, with the covariance prior."""
+        return fit_ridge(stats, self.ridge, self.covariance_floor, self._prior_count, self._prior_covariance)
+
+    def _check_transitions(self, transitions, name="transitions"):
+        if not isinstance(transitions, Transitions):
+            raise TypeError(f"{name} must be a mtfactors.Transitions, got {type(transitions).__name__}")
+        domain = self._domain()
+        if (transitions.n_factors, transitions.factor_dim) != (domain.n_factors, domain.factor_dim):
+            raise ValueError(
+                f"{name} have {transitions.n_factors} factors of dimension {transitions.factor_dim}, "
+                f"the domain expects {domain.n_factors} of dimension {domain.factor_dim}"
+            )
+        if transitions.actions.max() >= domain.n_actions:
+            raise ValueError(f"{name}.actions must be in [0, {domain.n_actions - 1}], got {transitions.actions.max()}")
+        return transitions
+
+    def _check_fitted(self):
+        if not hasattr(self, "parameters_"):
+            raise ValueError(f"this {type(self).__name__} is not fitted yet: call fit(transitions) first")
+
+    def _prepare(self):
+        domain = self._domain()
+        self.features_ = FeatureMap.for_domain(domain)
+        self.max_length_ = int(getattr(domain, "max_dependencies", 3))
+
+    @property
+    def n_type_samples(self):
+        return 1
+
+    # ------------------------------------------------------ model assignment
+    def _model_index(self, keys, type_sample, length):
+        """Model of each row of a block, -1 where no model is fitted.
+
+        keys : (R, length) tuples; type_sample : (R,) type-sample index.
+        """
+        raise NotImplementedError
+
+    def _resolve(self, dependency, type_sample):
+        """Effective tuple length and model of every row, with the fallback.
+
+        dependency : (N, F, L_max); type_sample : (N,) -> lengths (N, F), model (N, F).
+        """
+        lengths = (dependency >= 0).sum(-1)
+        model = np.full(lengths.shape, -1, dtype=np.int64)
+        pending = np.ones(lengths.shape, dtype=bool)
+        for length in range(int(lengths.max()), 0, -1):
+            sample, factor = np.nonzero(pending & (lengths == length))
+            if sample.size == 0:
+                continue
+            index = self._model_index(dependency[sample, factor, :length], type_sample[sample], length)
+            found = index >= 0
+            model[sample[found], factor[found]] = index[found]
+            pending[sample[found], factor[found]] = False
+            if length > 1:
+                lengths[sample[~found], factor[~found]] = length - 1
+        # What is left has no model even alone: the pooled model (last at length 1).
+        model[pending] = self.parameters_[1].n_models - 1
+        return lengths, model
+
+    def _draw_type_sample(self, type_sample, batch_shape, rng):
+        if type_sample is None:
+            return rng.integers(self.n_type_samples, size=batch_shape)
+        type_sample = np.asarray(type_sample)
+        if not np.issubdtype(type_sample.dtype, np.integer):
+            raise TypeError(f"type_sample must be integers, got dtype {type_sample.dtype}")
+        try:
+            type_sample = np.broadcast_to(type_sample, batch_shape)
+        except ValueError as error:
+            raise ValueError(f"type_sample must broadcast to {batch_shape}, got shape {type_sample.shape}") from error
+        if type_sample.size and (type_sample.min() < 0 or type_sample.max() >= self.n_type_samples):
+            raise ValueError(f"type_sample must be in [0, {self.n_type_samples - 1}]")
+        return type_sample
+
+    # ------------------------------------------------------------ prediction
+    def sample_next(self, states, actions, rng, *, type_sample=None):
+        """Draw next states from the fitted model (end of Sec. 4.3).
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, D)
+        actions : int array of shape (...)
+        rng : numpy.random.Generator or int
+        type_sample : int array broadcastable to (...), optional
+            Which stored type sample ``zeta_k`` each batch element uses (keep
+            it fixed along a rollout); drawn uniformly when omitted. Ignored
+            by models with one sample.
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, D)
+        """
+        self._check_fitted()
+        domain = self._domain()
+        states = check_states(states, domain.n_factors, domain.factor_dim)
+        batch_shape = states.shape[:-2]
+        actions = check_actions(actions, domain.n_actions, batch_shape)
+        rng = check_random_state(rng, "rng")
+        type_sample = self._draw_type_sample(type_sample, batch_shape, rng)
+        flat = states.reshape((-1,) + states.shape[-2:])
+        flat_actions = actions.reshape(-1)
+        noise = rng.standard_normal(flat.shape)
+        dependency = domain.dependency(flat)
+        lengths, model = self._resolve(dependency, np.asarray(type_sample).reshape(-1))
+        out = flat.copy()
+        for length, block in build_blocks(self.features_, flat, flat_actions, dependency, lengths=lengths).items():
+            rows = (block.sample, block.factor)
+            out[rows] += sample_assigned(block.phi, self.parameters_[length], model[rows], noise[rows])
+        return out.reshape(states.shape)
+
+    def sample_agent_alone(self, agent_states, actions, rng):
+        """Draw the agent's next state from its no-interaction model ``g_0 = (0)``.
+
+        agent_states : (..., D), actions : int (...) -> (..., D).
+        """
+        self._check_fitted()
+        domain = self._domain()
+        agent = check_states(np.asarray(agent_states, dtype=float)[..., None, :], 1, domain.factor_dim, "agent_states")
+        batch_shape = agent.shape[:-2]
+        actions = check_actions(actions, domain.n_actions, batch_shape).reshape(-1)
+        rng = check_random_state(rng, "rng")
+        flat = agent.reshape(-1, 1, domain.factor_dim)
+        keys = np.zeros((flat.shape[0], 1), dtype=np.int64)
+        model = self._model_index(keys, np.zeros(flat.shape[0], dtype=np.int64), 1)
+        model = np.where(model >= 0, model, self.parameters_[1].n_models - 1)
+        phi = self.features_.transform(flat, actions)
+        noise = rng.standard_normal((flat.shape[0], domain.factor_dim))
+        out = flat[:, 0] + sample_assigned(phi, self.parameters_[1], model, noise)
+        return out.reshape(batch_shape + (domain.factor_dim,))
+
+    def log_likelihood(self, transitions):
+        """Log-density of each transition under the model: shape (n_samples,).
+
+        For a model with ``K`` type samples this is
+        ``log (1/K) sum_k prod_f P(x'_{n,f} | s_n, a_n, zeta_k)``: the density
+        of a one-step draw of :meth:`sample_next`. Sum it for the total
+        held-out log-likelihood.
+        """
+        self._check_fitted()
+        transitions = self._check_transitions(transitions)
+        with single_threaded_blas():
+            return self._log_likelihood(transitions)
+
+    def _log_likelihood(self, transitions):
+        states, actions, next_states = transitions.states, transitions.actions, transitions.next_states
+        n = transitions.n_samples
+        dependency = self._domain().dependency(states)
+        # Features once per row at its full tuple length; a row that falls
+        # back to a prefix uses a subset of their columns.
+        blocks = build_blocks(self.features_, states, actions, dependency, next_states)
+        per_sample = np.empty((self.n_type_samples, n))
+        for k in range(self.n_type_samples):
+            lengths, model = self._resolve(dependency, np.full(n, k))
+            total = np.zeros(n)
+            for full_length, block in blocks.items():
+                used = lengths[block.sample, block.factor]
+                for length in np.unique(used):
+                    rows = used == length
+                    phi = block.phi[rows]
+                    if length < full_length:
+                        phi = phi[:, self.features_.prefix_columns(full_length, int(length))]
+                    index = (block.sample[rows], block.factor[rows])
+                    density = log_density_assigned(phi, block.dx[rows], self.parameters_[int(length)], model[index])
+                    total += np.bincount(block.sample[rows], weights=density, minlength=n)
+            per_sample[k] = total
+        return logsumexp(per_sample, axis=0) - np.log(self.n_type_samples)
+
+    def score(self, transitions):
+        """Mean log-likelihood per transition (scikit-learn's convention)."""
+        return float(self.log_likelihood(transitions).mean())
+
+    # ------------------------------------------------------------------ I/O
+    def _state_arrays(self):
+        """Learned arrays to save (subclasses add theirs)."""
+        arrays = {}
+        for length, params in self.parameters_.items():
+            arrays[f"weights_{length}"] = params.weights
+            arrays[f"covariance_{length}"] = params.covariance
+        return arrays
+
+    def _restore(self, arrays, meta):
+        self._prepare()
+        self.parameters_ = {}
+        for length in meta["lengths"]:
+            self.parameters_[length] = GaussianParameters.from_weights_and_covariance(
+                arrays[f"weights_{length}"], arrays[f"covariance_{length}"]
+            )
+
+    def _hyperparameters(self):
+        raise NotImplementedError
+
+    def save(self, path):
+        """Write the fitted model as ``.npz`` with JSON metadata (no pickle)."""
+        self._check_fitted()
+        domain = self._domain()
+        if not hasattr(domain, "to_config"):
+            raise TypeError("the domain has no to_config(): it cannot be saved with the model")
+        meta = {
+            "format": MODEL_FORMAT,
+            "version": MODEL_VERSION,
+            "kind": self._kind,
+            "hyperparameters": self._hyperparameters(),
+            "lengths": sorted(int(k) for k in self.parameters_),
+            "domain": domain.to_config(),
+            "summary": self._summary(),
+        }
+        atomic_savez(path, meta, self._state_arrays())
+
+    def _summary(self):
+        return {}
+
+
+def load_model(path, domain=None):
+    """Load a model written by ``save``.
+
+    Parameters
+    ----------
+    path : str or path
+    domain : optional
+        The domain to attach; rebuilt from the file's config when omitted
+        (the lake).
+
+    Returns
+    -------
+    STFactors or MTFactors
+
+    Raises
+    ------
+    ValueError
+        For a missing, corrupt, foreign or inconsistent file.
+    """
+    from .mt_factors import MTFactors
+    from .st_factors import STFactors
+
+    meta, arrays = load_npz(path, MODEL_FORMAT, MODEL_VERSION)
+    kinds = {"st": STFactors, "mt": MTFactors}
+    if meta.get("kind") not in kinds:
+        raise ValueError(f"{path}: unknown model kind {meta.get('kind')!r}")
+    if domain is None:
+        config = meta.get("domain")
+        if not isinstance(config, dict) or config.get("domain") != "lake":
+            raise ValueError(f"{path}: the model's domain is not the lake; pass domain=... to load_model")
+        from ..envs.lake import LakeCrossing
+
+        try:
+            domain = LakeCrossing.from_config(config)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path}: invalid domain config: {error}") from error
+    hyper = meta.get("hyperparameters")
+    if not isinstance(hyper, dict):
+        raise ValueError(f"{path}: missing hyperparameters")
+    try:
+        model = kinds[meta["kind"]](domain, **hyper)
+        model._restore(arrays, meta)
+    except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as error:
+        raise ValueError(f"{path}: corrupt or inconsistent model file ({type(error).__name__}: {error})") from error
+    return model
+
+
+def encode_keys(keys, base):
+    """Encode tuples of small non-negative ints as int64 (``sum k_j base^(L-1-j)``)."""
+    keys = np.asarray(keys, dtype=np.int64)
+    powers = base ** np.arange(keys.shape[-1] - 1, -1, -1, dtype=np.int64)
+    return keys @ powers
+
+
+def _json_ready(value):
+    return json.loads(json.dumps(value, default=float))

@@ -1,0 +1,92 @@
+"""Model selection by holdout (Sec. 4.3): 2/3 train, 1/3 validation."""
+
+from __future__ import annotations
+
+import itertools
+import time
+import warnings
+
+from sklearn.exceptions import ConvergenceWarning
+
+from .._validation import check_random_state
+from ..data import Transitions
+from .mt_factors import MTFactors
+from .st_factors import STFactors
+
+#: The paper's grid (Sec. 4.3).
+PAPER_GRID = {"mt": {"n_components": (2, 4, 6), "ridge": (1.0, 0.1, 0.01)}, "st": {"ridge": (1.0, 0.1, 0.01)}}
+
+_METHODS = {"mt": MTFactors, "st": STFactors}
+
+
+def select_model(transitions, method, random_state=None, *, grid=None, domain=None, train_fraction=2 / 3,
+                 **fixed):
+    """Choose hyperparameters by held-out log-likelihood, then refit on all data.
+
+    Parameters
+    ----------
+    transitions : Transitions
+    method : {"mt", "st"}
+    random_state : None, int or numpy.random.Generator
+        Seeds the split and every fit.
+    grid : dict {name: sequence of values}, optional
+        The values to try (every combination); the paper's by default:
+        ``C in {2, 4, 6}``, ``lambda in {1, 0.1, 0.01}`` for MT, ``lambda``
+        alone for ST.
+    domain : optional
+        Passed to the model.
+    train_fraction : float, default 2/3
+    **fixed
+        Other hyperparameters passed unchanged to every fit (e.g.
+        ``n_gibbs_samples``).
+
+    Returns
+    -------
+    model : STFactors or MTFactors
+        Refitted on all ``transitions`` with the best values. Its
+        ``selection_`` attribute records, for every grid point, the values,
+        the total validation log-likelihood and the seconds taken, and
+        ``selected_`` the chosen values.
+
+    Raises
+    ------
+    ValueError, TypeError
+        For an unknown method, an empty or unknown grid entry, or bad data.
+    """
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {sorted(_METHODS)}, got {method!r}")
+    if not isinstance(transitions, Transitions):
+        raise TypeError(f"transitions must be a mtfactors.Transitions, got {type(transitions).__name__}")
+    cls = _METHODS[method]
+    grid = dict(PAPER_GRID[method] if grid is None else grid)
+    if not grid:
+        raise ValueError("grid must name at least one hyperparameter")
+    allowed = set(cls().get_params()) - {"domain", "random_state"}
+    for name, values in grid.items():
+        if name not in allowed:
+            raise ValueError(f"grid: {name!r} is not a hyperparameter of {cls.__name__} (one of {sorted(allowed)})")
+        if isinstance(values, (str, bytes)) or len(values) == 0:
+            raise ValueError(f"grid[{name!r}] must be a non-empty sequence, got {values!r}")
+    rng = check_random_state(random_state)
+    train, validation = transitions.split(train_fraction, rng)
+    seeds = rng.integers(2**31, size=2)
+    if method == "mt":
+        fixed = dict(fixed, random_state=int(seeds[0]))
+    names = list(grid)
+    records = []
+    for values in itertools.product(*(grid[name] for name in names)):
+        params = dict(zip(names, values))
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            model = cls(domain, **fixed, **params).fit(train)
+        score = float(model.log_likelihood(validation).sum())
+        records.append({**params, "validation_log_likelihood": score, "seconds": time.perf_counter() - start})
+    best = max(records, key=lambda record: record["validation_log_likelihood"])
+    chosen = {name: best[name] for name in names}
+    if method == "mt":
+        fixed = dict(fixed, random_state=int(seeds[1]))
+    model = cls(domain, **fixed, **chosen).fit(transitions)
+    model.selection_ = records
+    model.selected_ = chosen
+    return model

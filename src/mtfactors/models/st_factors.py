@@ -1,0 +1,119 @@
+"""ST-factors: one Gaussian model per factor and dependency tuple (eq. 1, Sec. 5.3)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..gaussian import GaussianParameters, grouped_statistics
+from .base import FactoredGaussianModel, build_blocks, encode_keys, single_threaded_blas
+
+
+class STFactors(FactoredGaussianModel):
+    """Single-task factored model: no sharing between factors.
+
+    One ``beta_{f,h} = (W, Sigma)`` is fitted by the ridge MAP (App. B with
+    ``K = 1``) for every factor ``f`` and every dependency tuple ``h`` seen in
+    the data. A tuple never seen in the data falls back to the tuple without
+    its farthest factor (``(f, f', f'')`` -> ``(f, f')`` -> ``(f)``), i.e. the
+    model predicts as if the unknown interaction were absent; a factor never
+    seen alone falls back to the pooled model of all factors alone.
+
+    Parameters
+    ----------
+    domain : LakeCrossing or compatible, optional
+        Gives the dependency function, the action table and the feature
+        scales; the paper's lake by default.
+    ridge : float, default 0.1
+        ``lambda`` of the prior ``log P(W) = -lambda ||W||^2``.
+    covariance_prior : float or None, default None
+        ``nu``: pseudo-rows of a prior on every covariance,
+        ``Sigma = (RSS + nu Sigma_0) / (L + nu)`` with ``Sigma_0`` the
+        covariance of the pooled model of all factors alone; None means
+        ``D + 2`` (7 for the lake). 0 is the paper's ``Sigma = RSS / L``,
+        which collapses to the floor for a model with fewer rows than
+        features and then dominates every likelihood (see docs/models.md).
+    covariance_floor : float, default 1e-6
+        Added to the diagonal of every covariance.
+
+    Attributes
+    ----------
+    parameters_ : dict {length: GaussianParameters}
+        One model per tuple seen (``keys_[length]``); at length 1 the last
+        model is the pooled fallback.
+    keys_ : dict {length: ndarray of shape (n_tuples, length)}
+        The tuples that have a model, sorted by their code.
+    n_rows_ : dict {length: ndarray of shape (n_tuples,)}
+        Number of training rows behind each model.
+    fit_seconds_ : float
+    """
+
+    _kind = "st"
+
+    def fit(self, transitions):
+        """Fit one model per (factor, tuple) seen. Returns self."""
+        with single_threaded_blas():
+            return self._fit_groups(transitions)
+
+    def _fit_groups(self, transitions):
+        start = time.perf_counter()
+        self._check_hyperparameters()
+        transitions = self._check_transitions(transitions)
+        self._prepare()
+        domain = self._domain()
+        dependency = domain.dependency(transitions.states)
+        blocks = build_blocks(self.features_, transitions.states, transitions.actions, dependency,
+                              transitions.next_states)
+        self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
+        pooled = None
+        for length in sorted(blocks):
+            block = blocks[length]
+            codes, first, group = np.unique(encode_keys(block.keys, domain.n_factors), return_index=True,
+                                            return_inverse=True)
+            stats = grouped_statistics(block.phi, block.dx, group.ravel(), codes.size)
+            if length == 1:
+                pooled = self._fit_pooled(stats.combine(np.ones((1, codes.size))))
+            self.parameters_[length] = self._fit(stats)
+            self.keys_[length] = block.keys[first]
+            self.n_rows_[length] = stats.count.astype(np.int64)
+        self.parameters_[1] = GaussianParameters.concatenate([self.parameters_[1], pooled])
+        self._codes = {length: encode_keys(keys, domain.n_factors) for length, keys in self.keys_.items()}
+        self.fit_seconds_ = time.perf_counter() - start
+        return self
+
+    def _model_index(self, keys, type_sample, length):
+        codes = self._codes.get(length)
+        if codes is None or codes.size == 0:
+            return np.full(keys.shape[0], -1, dtype=np.int64)
+        code = encode_keys(keys, self._domain().n_factors)
+        position = np.minimum(np.searchsorted(codes, code), codes.size - 1)
+        return np.where(codes[position] == code, position, -1)
+
+    # ------------------------------------------------------------------ I/O
+    def _hyperparameters(self):
+        return {"ridge": float(self.ridge), "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
+                "covariance_floor": float(self.covariance_floor)}
+
+    def _state_arrays(self):
+        arrays = super()._state_arrays()
+        for length, keys in self.keys_.items():
+            arrays[f"keys_{length}"] = keys
+            arrays[f"n_rows_{length}"] = self.n_rows_[length]
+        return arrays
+
+    def _restore(self, arrays, meta):
+        super()._restore(arrays, meta)
+        n = self._domain().n_factors
+        self.keys_ = {length: arrays[f"keys_{length}"].astype(np.int64) for length in meta["lengths"]}
+        self.n_rows_ = {length: arrays[f"n_rows_{length}"].astype(np.int64) for length in meta["lengths"]}
+        for length, keys in self.keys_.items():
+            extra = 1 if length == 1 else 0
+            if keys.shape != (self.parameters_[length].n_models - extra, length) or keys.min() < 0 or keys.max() >= n:
+                raise ValueError(f"keys_{length} do not match the parameters")
+        self._codes = {length: encode_keys(keys, n) for length, keys in self.keys_.items()}
+        if np.any(np.diff(self._codes.get(1, np.zeros(1))) <= 0):
+            raise ValueError("keys are not sorted")
+
+    def _summary(self):
+        return {"n_models": {str(k): int(v.shape[0]) for k, v in self.keys_.items()}}
