@@ -55,6 +55,16 @@ def test_k_iterations_carry_the_reward_k_steps_back(iterations):
     np.testing.assert_allclose(q.q_values(np.arange(GOAL, dtype=float)[:, None]), analytic_q(iterations), atol=1e-12)
 
 
+def test_monitor_records_q_after_every_iteration():
+    q = FittedQ(n_iterations=6, n_estimators=2, min_samples_leaf=1).fit_transitions(
+        *chain(), n_actions=2, gamma=GAMMA, random_state=0, monitor=[[0.0], [4.0]]
+    )
+    for k, record in enumerate(q.history_, start=1):
+        np.testing.assert_allclose(record["monitor"], analytic_q(k)[[0, 4]], atol=1e-12)
+    with pytest.raises(ValueError, match="monitor must be finite states of shape"):
+        fit_chain(n_iterations=1).fit_transitions(*chain(), n_actions=2, gamma=GAMMA, monitor=[0.0])
+
+
 def test_frozen_iterations_continue_the_iteration():
     # Structures from 6 rebuilt iterations separate every state; the frozen
     # iterations then only refresh the leaves and carry the values further.

@@ -87,8 +87,9 @@ class FittedQ:
     validation_mse_ : dict {int: float}
         Holdout error of each candidate leaf size (empty for a fixed size).
     history_ : list of dict
-        Per iteration: ``iteration``, ``frozen``, ``seconds`` and ``delta``
-        (largest change of ``max_a' Q(s', a')`` over the transitions).
+        Per iteration: ``iteration``, ``frozen``, ``seconds``, ``delta``
+        (largest change of ``max_a' Q(s', a')`` over the transitions) and,
+        with ``monitor``, ``monitor`` (m, n_actions).
     n_nodes_ : int
         Nodes in all the trees.
     """
@@ -141,7 +142,7 @@ class FittedQ:
         return self.n_jobs if self.n_jobs is not None else numba.config.NUMBA_NUM_THREADS
 
     # ---------------------------------------------------------------- fit
-    def fit(self, model, *, domain=None, random_state=None, progress=False):
+    def fit(self, model, *, domain=None, random_state=None, progress=False, monitor=None):
         """Learn the Q-function of the agent alone from a transition model.
 
         Draws ``n_samples`` agent states uniform over
@@ -161,6 +162,10 @@ class FittedQ:
         random_state : None, int or numpy.random.Generator
         progress : bool
             Show a tqdm progress bar over the iterations.
+        monitor : array of shape (m, D), optional
+            Agent states whose ``Q(s, .)`` is recorded after every iteration
+            in ``history_[k]["monitor"]`` (e.g. the start state, to see when
+            the goal's reward reaches it).
 
         Returns
         -------
@@ -178,11 +183,11 @@ class FittedQ:
         )
         return self.fit_transitions(
             states, actions, rewards, next_states, absorbing,
-            n_actions=domain.n_actions, gamma=domain.gamma, random_state=rng, progress=progress,
+            n_actions=domain.n_actions, gamma=domain.gamma, random_state=rng, progress=progress, monitor=monitor,
         )
 
     def fit_transitions(self, states, actions, rewards, next_states, absorbing, *, n_actions, gamma,
-                        random_state=None, progress=False):
+                        random_state=None, progress=False, monitor=None):
         """Run Fitted-Q iteration on given transitions.
 
         Parameters
@@ -197,6 +202,8 @@ class FittedQ:
         gamma : float in [0, 1)
         random_state : None, int or numpy.random.Generator
         progress : bool
+        monitor : array of shape (m, d), optional
+            States whose ``Q(s, .)`` is recorded after every iteration.
 
         Returns
         -------
@@ -214,6 +221,11 @@ class FittedQ:
         )
         rng = check_random_state(random_state)
         n, d = states.shape
+        if monitor is not None:
+            monitor = as_float_array(monitor, "monitor")
+            if monitor.ndim != 2 or monitor.shape[1] != d or not np.all(np.isfinite(monitor)):
+                raise ValueError(f"monitor must be finite states of shape (m, {d}), got shape {monitor.shape}")
+            monitor = monitor.astype(np.float32)
         by_action = [np.flatnonzero(actions == a) for a in range(n_actions)]
         x = states.astype(np.float32)
         x_next = next_states.astype(np.float32)
@@ -267,6 +279,8 @@ class FittedQ:
                 new_value = forest.predict(x_next, threads).max(axis=1)
                 targets, next_value = _bellman(rewards, continuing, gamma, new_value, next_value, iteration, start,
                                                self.history_, frozen=False)
+                if monitor is not None:
+                    self.history_[-1]["monitor"] = forest.predict(monitor, threads)
                 bar.update(1)
             if self.n_frozen_iterations:
                 leaves = [forest.apply(x[index], a, threads) for a, index in enumerate(by_action)]
@@ -278,6 +292,8 @@ class FittedQ:
                     new_value = np.max([forest.value[ids].mean(axis=1) for ids in next_leaves], axis=0)
                     targets, next_value = _bellman(rewards, continuing, gamma, new_value, next_value, iteration,
                                                    start, self.history_, frozen=True)
+                    if monitor is not None:
+                        self.history_[-1]["monitor"] = forest.predict(monitor, threads)
                     bar.update(1)
         finally:
             bar.close()
