@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import collect, evaluate, render, reproduce
+from . import collect, evaluate, fit, render, reproduce, types
 
-COMMANDS = (collect, render, reproduce, evaluate)
+COMMANDS = (collect, render, fit, types, reproduce, evaluate)
 
 
 class _Parser(argparse.ArgumentParser):

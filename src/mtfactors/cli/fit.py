@@ -1,0 +1,123 @@
+"""``mtfactors fit``: fit ST-factors or MT-factors to transitions and save the model.
+
+With ``--select`` the hyperparameters are chosen by
+:func:`mtfactors.models.select_model` (2/3 train, 1/3 validation over the
+paper's grid, then a refit on all data) and the reported held-out
+log-likelihood is the validation score of the chosen grid point. Without it,
+the given ``--components``/``--ridge`` are used: the model is first fitted on
+a random 2/3 of the data and scored on the other 1/3 (the reported held-out
+log-likelihood, the same split as selection uses), then refitted on all data,
+which is the model saved. The summary is one JSON line.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+
+
+def add_parser(subparsers):
+    parser = subparsers.add_parser(
+        "fit",
+        help="fit ST-factors or MT-factors to transitions (.npz) and save the model",
+        description="Fit a factored Gaussian transition model (ST-factors: one model per factor and dependency "
+        "tuple; MT-factors: objects grouped into latent types by EM) to the transitions in DATA, with given "
+        "hyperparameters or chosen by holdout (--select), and save it as .npz. Prints a JSON summary with the "
+        "held-out log-likelihood (validation third of a 2/3-1/3 split).",
+    )
+    parser.add_argument("data", help="transitions (.npz from `mtfactors collect`)")
+    parser.add_argument("--method", choices=("mt", "st"), required=True, help="mt = MT-factors, st = ST-factors")
+    parser.add_argument("--components", type=int, default=None,
+                        help="number of object types C (mt only; default 4)")
+    parser.add_argument("--ridge", type=float, default=None, help="ridge lambda (default 0.1)")
+    parser.add_argument("--select", action="store_true",
+                        help="choose C and lambda by holdout over the paper's grid (C in 2,4,6; lambda in 1,0.1,0.01)")
+    parser.add_argument("--gibbs-samples", type=int, default=10, help="Gibbs samples K per E-step (mt; default 10)")
+    parser.add_argument("--max-iter", type=int, default=30, help="Gibbs EM iterations at most (mt; default 30)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--out", required=True, help="output model file (.npz)")
+    parser.set_defaults(run=run)
+
+
+def run(args):
+    import numpy as np
+    from sklearn.exceptions import ConvergenceWarning
+
+    from .._validation import check_random_state
+    from ..data import Transitions
+    from ..models import MTFactors, STFactors, select_model
+
+    start = time.perf_counter()
+    if args.select and (args.components is not None or args.ridge is not None):
+        raise ValueError("--select chooses C and lambda itself: drop --components/--ridge")
+    if args.method == "st" and args.components is not None:
+        raise ValueError("--components is for --method mt only")
+    if not str(args.out).endswith(".npz"):
+        raise ValueError(f"--out must end with .npz, got {args.out!r}")
+    rng = check_random_state(args.seed, "--seed")
+    data = Transitions.load(args.data)
+    domain = _domain_of(data, args.data)
+    fixed = {}
+    if args.method == "mt":
+        fixed = {"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter}
+    cls = MTFactors if args.method == "mt" else STFactors
+    # Validate every hyperparameter before any (possibly long) fit.
+    chosen = {} if args.select else {"ridge": 0.1 if args.ridge is None else args.ridge}
+    if args.method == "mt" and not args.select:
+        chosen["n_components"] = 4 if args.components is None else args.components
+    cls(domain, **fixed, **chosen)._check_hyperparameters()
+
+    summary = {"method": args.method, "data": args.data, "n_samples": data.n_samples, "seed": args.seed}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        if args.select:
+            model = select_model(data, args.method, random_state=rng, domain=domain, **fixed)
+            best = max(model.selection_, key=lambda record: record["validation_log_likelihood"])
+            n_validation = data.n_samples - int(round(2 / 3 * data.n_samples))
+            held_out, source = best["validation_log_likelihood"], "validation third of select_model's split"
+            summary["selection"] = model.selection_
+            chosen = model.selected_
+        else:
+            split_rng, fit_rng = rng.spawn(2)
+            train, validation = data.split(2 / 3, split_rng)
+            seeds = fit_rng.integers(2**31, size=2)
+            extra = {"random_state": int(seeds[0])} if args.method == "mt" else {}
+            held_out = float(cls(domain, **fixed, **chosen, **extra).fit(train).log_likelihood(validation).sum())
+            n_validation, source = validation.n_samples, "fit on a random 2/3, scored on the other 1/3, then refit on all"
+            extra = {"random_state": int(seeds[1])} if args.method == "mt" else {}
+            model = cls(domain, **fixed, **chosen, **extra).fit(data)
+    model.save(args.out)
+    summary.update({
+        "components": int(chosen["n_components"]) if "n_components" in chosen else None,
+        "ridge": float(chosen["ridge"]),
+        "held_out_log_likelihood": float(held_out),
+        "held_out_log_likelihood_per_transition": float(held_out) / n_validation,
+        "held_out_transitions": int(n_validation),
+        "held_out": source,
+    })
+    if args.method == "mt":
+        summary.update({"analytic_iterations": int(model.analytic_n_iter_), "iterations": int(model.n_iter_),
+                        "converged": bool(model.converged_),
+                        "convergence_warnings": sum(issubclass(w.category, ConvergenceWarning) for w in caught)})
+    else:
+        summary["n_models"] = {str(length): int(keys.shape[0]) for length, keys in model.keys_.items()}
+    summary["fit_seconds"] = float(model.fit_seconds_)
+    summary["seconds"] = time.perf_counter() - start
+    summary["out"] = args.out
+    print(json.dumps(summary, default=lambda value: value.item() if isinstance(value, np.generic) else str(value)))
+
+
+def _domain_of(data, path):
+    """The lake the data were drawn from (rebuilt from their config)."""
+    from ..envs.lake import LakeCrossing
+
+    if data.domain is None:
+        return LakeCrossing()
+    if data.domain.get("domain") != "lake":
+        raise ValueError(f"{path}: the command line fits lake data only; got domain {data.domain.get('domain')!r} "
+                         "(use mtfactors.models from Python for other domains)")
+    try:
+        return LakeCrossing.from_config(data.domain)
+    except (TypeError, ValueError, KeyError) as error:
+        raise ValueError(f"{path}: invalid lake config: {error}") from error
