@@ -84,17 +84,19 @@ class FeatureMap:
         ndarray of shape (n_rows, n_features(length))
         """
         n_rows, length = x_h.shape[0], x_h.shape[1]
-        z = np.empty((n_rows, self.z_dim(length)))
+        # Column-major throughout: every product is a contiguous column, and
+        # the Gram matrices Phi^T Phi that follow are fast on tall arrays.
+        z = np.empty((n_rows, self.z_dim(length)), order="F")
         z[:, 0] = 1.0
         z[:, 1 : 1 + length * self.factor_dim] = (x_h / self.state_scale).reshape(n_rows, -1)
         z[:, 1 + length * self.factor_dim :] = self._scaled_actions[actions]
-        # Row-major upper triangle: for each i, the products z_i z_j, j >= i.
         width = z.shape[1]
-        phi = np.empty((n_rows, width * (width + 1) // 2))
-        start = 0
-        for i in range(width):
-            np.multiply(z[:, i : i + 1], z[:, i:], out=phi[:, start : start + width - i])
-            start += width - i
+        phi = np.empty((n_rows, width * (width + 1) // 2), order="F")
+        column = 0
+        for i in range(width):  # row-major upper triangle: z_i z_j for j >= i
+            for j in range(i, width):
+                np.multiply(z[:, i], z[:, j], out=phi[:, column])
+                column += 1
         return phi
 
     @functools.lru_cache(maxsize=32)

@@ -109,11 +109,14 @@ def grouped_statistics(phi, dx, group, n_groups, weight=None):
     out = Statistics.zeros((n_groups,), phi.shape[1], dx.shape[1])
     if phi.shape[0] == 0:
         return out
-    order = np.argsort(group, kind="stable")
-    sorted_group = group[order]
+    if np.all(group[1:] >= group[:-1]):  # already sorted: no copy of the rows
+        sorted_group = group
+    else:
+        order = np.argsort(group, kind="stable")
+        sorted_group = group[order]
+        phi, dx = phi[order], dx[order]
+        weight = None if weight is None else weight[order]
     bounds = np.flatnonzero(np.r_[True, sorted_group[1:] != sorted_group[:-1], True])
-    phi, dx = phi[order], dx[order]
-    weight = None if weight is None else weight[order]
     for start, stop in zip(bounds[:-1], bounds[1:]):
         g = sorted_group[start]
         w = None if weight is None else weight[start:stop]

@@ -85,7 +85,7 @@ def build_blocks(features, states, actions, dependency, next_states=None, length
     blocks = {}
     for length in np.unique(lengths):
         length = int(length)
-        sample, factor = np.nonzero(lengths == length)
+        factor, sample = np.nonzero((lengths == length).T)  # factor-major: rows of a factor together
         keys = dependency[sample, factor, :length]
         x_h = states[sample[:, None], keys]
         phi = features.transform(x_h, actions[sample])

@@ -448,22 +448,29 @@ class MTFactors(FactoredGaussianModel):
         one_hot = np.eye(c)[types].T  # (C, n_objects)
         sums = [stats.combine(one_hot) for _, _, stats, _ in roles]  # per role: (C, ...)
         objective = np.array([self._own_log_likelihood(total) for total in sums]).sum(0)
+        sizes = [role[2].xtx.shape[-1] for role in roles]
+        batches = [[i for i, size in enumerate(sizes) if size == b] for b in sorted(set(sizes))]
         for _ in range(max_sweeps):
             moved = False
             for f in rng.permutation(n_objects):
                 old = types[f]
                 with_f = np.zeros(c)
                 without = 0.0
-                for (_, _, stats, _), total in zip(roles, sums):
-                    own = stats[np.array([f])]
-                    # f added to every type, and f removed from its own: one batch.
-                    trial = Statistics(
-                        np.concatenate([total.xtx + own.xtx, total.xtx[[old]] - own.xtx]),
-                        np.concatenate([total.xty + own.xty, total.xty[[old]] - own.xty]),
-                        np.concatenate([total.yty + own.yty, total.yty[[old]] - own.yty]),
-                        np.concatenate([total.count + own.count, np.maximum(total.count[[old]] - own.count, 0.0)]),
-                    )
-                    value = self._own_log_likelihood(trial)
+                for batch in batches:  # roles with features of one size: one call
+                    parts = []
+                    for index in batch:
+                        own, total = roles[index][2][np.array([f])], sums[index]
+                        # f added to every type, and f removed from its own.
+                        parts.append(Statistics(
+                            np.concatenate([total.xtx + own.xtx, total.xtx[[old]] - own.xtx]),
+                            np.concatenate([total.xty + own.xty, total.xty[[old]] - own.xty]),
+                            np.concatenate([total.yty + own.yty, total.yty[[old]] - own.yty]),
+                            np.concatenate([total.count + own.count,
+                                            np.maximum(total.count[[old]] - own.count, 0.0)]),
+                        ))
+                    trial = Statistics(*(np.concatenate([getattr(p, name) for p in parts])
+                                         for name in ("xtx", "xty", "yty", "count")))
+                    value = self._own_log_likelihood(trial).reshape(len(batch), c + 1).sum(0)
                     with_f += value[:c]
                     without += value[c]
                 with_f[old] = objective[old]  # ...but it is already in its own
