@@ -79,9 +79,10 @@ def _grid(config, method):
 def _select(config, data, domain, method, size, trial, stream=None):
     from ..models import select_model
 
+    fixed = config["mt_factors"] if method == "mt" else {}
     return select_model(
         data, method, random_state=_rng(config, stream or f"{method}-fit", size, trial),
-        grid=_grid(config, method), domain=domain,
+        grid=_grid(config, method), domain=domain, **fixed,
     )
 
 

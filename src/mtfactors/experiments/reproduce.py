@@ -131,6 +131,11 @@ _SCHEMA = {
         "min_samples_leaf": lambda v, w: _int_list(v, w, 1),
         "n_frozen_iterations": lambda v, w: _int(v, w, 0),
     },
+    "mt_factors": {
+        "n_gibbs_samples": lambda v, w: _int(v, w, 1),
+        "max_iter": lambda v, w: _int(v, w, 1),
+        "n_init": lambda v, w: _int(v, w, 1),
+    },
     "lookahead": {
         "depth": lambda v, w: _int(v, w, 1),
         "n_rollouts": lambda v, w: _int(v, w, 1),
