@@ -70,7 +70,7 @@ class FeatureMap:
         z = self.z_dim(length)
         return z * (z + 1) // 2
 
-    def transform(self, x_h, actions):
+    def transform(self, x_h, actions, order="F"):
         """Features of a batch of rows.
 
         Parameters
@@ -78,18 +78,18 @@ class FeatureMap:
         x_h : array of shape (n_rows, length, factor_dim)
             The factors of each row's dependency tuple, the factor itself first.
         actions : int array of shape (n_rows,)
+        order : {"F", "C"}, default "F"
+            Memory layout of the result: column-major is fastest for the
+            Gram matrices of fitting, row-major for gathering rows.
 
         Returns
         -------
         ndarray of shape (n_rows, n_features(length))
         """
-        n_rows, length = x_h.shape[0], x_h.shape[1]
+        z = self.z(x_h, actions, order="F")
+        n_rows = z.shape[0]
         # Column-major throughout: every product is a contiguous column, and
         # the Gram matrices Phi^T Phi that follow are fast on tall arrays.
-        z = np.empty((n_rows, self.z_dim(length)), order="F")
-        z[:, 0] = 1.0
-        z[:, 1 : 1 + length * self.factor_dim] = (x_h / self.state_scale).reshape(n_rows, -1)
-        z[:, 1 + length * self.factor_dim :] = self._scaled_actions[actions]
         width = z.shape[1]
         phi = np.empty((n_rows, width * (width + 1) // 2), order="F")
         column = 0
@@ -97,7 +97,20 @@ class FeatureMap:
             for j in range(i, width):
                 np.multiply(z[:, i], z[:, j], out=phi[:, column])
                 column += 1
-        return phi
+        return phi if order == "F" else np.ascontiguousarray(phi)
+
+    def z(self, x_h, actions, order="C"):
+        """``z = (1, x_h / state_scale, a / action_scale)`` of every row.
+
+        x_h : (n_rows, length, factor_dim), actions : (n_rows,) ->
+        ndarray of shape (n_rows, z_dim(length)).
+        """
+        n_rows, length = x_h.shape[0], x_h.shape[1]
+        z = np.empty((n_rows, self.z_dim(length)), order=order)
+        z[:, 0] = 1.0
+        z[:, 1 : 1 + length * self.factor_dim] = (x_h / self.state_scale).reshape(n_rows, -1)
+        z[:, 1 + length * self.factor_dim :] = self._scaled_actions[actions]
+        return z
 
     @functools.lru_cache(maxsize=32)
     def prefix_columns(self, length, prefix_length):

@@ -26,6 +26,7 @@ import dataclasses
 import functools
 import math
 
+import numba
 import numpy as np
 
 DEFAULT_COVARIANCE_FLOOR = 1e-6
@@ -280,18 +281,67 @@ def sample_assigned(phi, params, model, noise):
     """Draw ``dx`` of each row from its model: mean ``W^T phi`` plus
     ``cholesky @ noise`` (``noise`` standard normal of shape (n, D))."""
     mean = grouped_matmul(phi, model, params.weights)
-    return mean + grouped_matmul(noise, model, np.swapaxes(params.cholesky, -1, -2))
+    return mean + np.einsum("nde,ne->nd", params.cholesky[model], noise)
+
+
+def sample_from_z(z, params, model, noise):
+    """Like :func:`sample_assigned` from ``z`` instead of ``phi``: the
+    features are formed on the fly, row by row (the planner's hot path).
+
+    z : (n, z_dim), model : (n,), noise : (n, D) -> dx of shape (n, D).
+    """
+    return _sample_from_z(np.ascontiguousarray(z), np.ascontiguousarray(model, dtype=np.int64),
+                          params.weights, params.cholesky, np.ascontiguousarray(noise))
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_from_z(z, model, weights, cholesky, noise):
+    n, width = z.shape
+    d = weights.shape[2]
+    out = np.empty((n, d))
+    for r in range(n):
+        m = model[r]
+        for k in range(d):
+            out[r, k] = 0.0
+        column = 0
+        for i in range(width):
+            zi = z[r, i]
+            for j in range(i, width):
+                p = zi * z[r, j]
+                for k in range(d):
+                    out[r, k] += p * weights[m, column, k]
+                column += 1
+        for k in range(d):
+            acc = 0.0
+            for e in range(k + 1):
+                acc += cholesky[m, k, e] * noise[r, e]
+            out[r, k] += acc
+    return out
 
 
 def grouped_matmul(x, model, matrices):
     """``out[i] = x[i] @ matrices[model[i]]`` for x (n, B), matrices (M, B, D).
 
-    One matrix product per distinct model present (rows sorted by model), not
-    per row.
+    The rows are sorted by model once; then one matrix product per distinct
+    model on a contiguous slice, not one per row.
     """
-    out = np.empty((x.shape[0], matrices.shape[-1]))
-    for index, rows in _segments(model):
-        out[rows] = x[rows] @ matrices[index]
+    n, d = x.shape[0], matrices.shape[-1]
+    out = np.empty((n, d))
+    if n == 0:
+        return out
+    if np.all(model[1:] >= model[:-1]):  # already sorted: contiguous slices, no copy
+        bounds = np.flatnonzero(np.r_[True, model[1:] != model[:-1], True])
+        for start, stop in zip(bounds[:-1], bounds[1:]):
+            np.matmul(x[start:stop], matrices[model[start]], out=out[start:stop])
+        return out
+    order = np.argsort(model, kind="stable")
+    sorted_model = model[order]
+    bounds = np.flatnonzero(np.r_[True, sorted_model[1:] != sorted_model[:-1], True])
+    x_sorted = np.ascontiguousarray(x[order])
+    result = np.empty_like(out)
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        np.matmul(x_sorted[start:stop], matrices[sorted_model[start]], out=result[start:stop])
+    out[order] = result
     return out
 
 

@@ -33,6 +33,7 @@ from ..gaussian import (
     fit_ridge,
     log_density_assigned,
     sample_assigned,
+    sample_from_z,
 )
 
 MODEL_FORMAT = "mtfactors.model"
@@ -61,7 +62,7 @@ class RowBlock:
     dx: np.ndarray | None
 
 
-def build_blocks(features, states, actions, dependency, next_states=None, lengths=None):
+def build_blocks(features, states, actions, dependency, next_states=None, lengths=None, order="F"):
     """Split the rows of a batch into blocks by tuple length.
 
     Parameters
@@ -88,7 +89,7 @@ def build_blocks(features, states, actions, dependency, next_states=None, length
         factor, sample = np.nonzero((lengths == length).T)  # factor-major: rows of a factor together
         keys = dependency[sample, factor, :length]
         x_h = states[sample[:, None], keys]
-        phi = features.transform(x_h, actions[sample])
+        phi = features.transform(x_h, actions[sample], order=order)
         dx = None if next_states is None else next_states[sample, factor] - states[sample, factor]
         blocks[length] = RowBlock(length, sample, factor, keys, phi, dx)
     return blocks
@@ -285,9 +286,12 @@ class FactoredGaussianModel:
         dependency = domain.dependency(flat)
         lengths, model = self._resolve(dependency, np.asarray(type_sample).reshape(-1))
         out = flat.copy()
-        for length, block in build_blocks(self.features_, flat, flat_actions, dependency, lengths=lengths).items():
-            rows = (block.sample, block.factor)
-            out[rows] += sample_assigned(block.phi, self.parameters_[length], model[rows], noise[rows])
+        for length in np.unique(lengths):
+            factor, sample = np.nonzero((lengths == length).T)
+            keys = dependency[sample, factor, :length]
+            z = self.features_.z(flat[sample[:, None], keys], flat_actions[sample])
+            rows = (sample, factor)
+            out[rows] += sample_from_z(z, self.parameters_[int(length)], model[rows], noise[rows])
         return out.reshape(states.shape)
 
     def sample_agent_alone(self, agent_states, actions, rng):
