@@ -1,0 +1,201 @@
+"""The Gaussian factor model from sufficient statistics (eq. 2, App. B), against independent references."""
+
+import numpy as np
+import pytest
+import scipy.sparse
+from scipy.stats import multivariate_normal
+from sklearn.linear_model import Ridge
+
+from mtfactors.gaussian import (
+    GaussianParameters,
+    Statistics,
+    fit_ridge,
+    grouped_matmul,
+    grouped_statistics,
+    log_density_assigned,
+    log_density_rows,
+    log_likelihood_from_statistics,
+    log_likelihood_paired,
+    sample_assigned,
+)
+
+
+def make_rows(n=200, b=10, d=3, seed=0, noise=0.3):
+    rng = np.random.default_rng(seed)
+    phi = np.c_[np.ones(n), rng.normal(size=(n, b - 1))]
+    w = rng.normal(size=(b, d))
+    mix = rng.normal(size=(d, d))
+    dx = phi @ w + noise * rng.normal(size=(n, d)) @ mix
+    return phi, dx
+
+
+def random_parameters(m, b, d, seed=1):
+    rng = np.random.default_rng(seed)
+    weights = rng.normal(size=(m, b, d))
+    a = rng.normal(size=(m, d, d))
+    covariance = a @ np.swapaxes(a, -1, -2) + 0.5 * np.eye(d)
+    return GaussianParameters.from_weights_and_covariance(weights, covariance)
+
+
+@pytest.mark.parametrize("ridge", [0.0, 0.01, 1.0, 25.0])
+def test_ridge_weights_match_sklearn(ridge):
+    # Our prior penalises every column of phi, the constant included:
+    # sklearn's Ridge without its own intercept on phi is the same problem.
+    phi, dx = make_rows()
+    params = fit_ridge(_batched(phi, dx), ridge)
+    reference = Ridge(alpha=ridge, fit_intercept=False, solver="cholesky" if ridge else "svd").fit(phi, dx)
+    np.testing.assert_allclose(params.weights[0], reference.coef_.T, rtol=1e-7, atol=1e-9)
+
+
+def _batched(phi, dx, weight=None):
+    stats = Statistics.from_rows(phi, dx, weight)
+    return Statistics(stats.xtx[None], stats.xty[None], stats.yty[None], np.asarray(stats.count)[None])
+
+
+def test_ridge_weights_and_covariance_match_the_closed_form():
+    phi, dx = make_rows(n=150, b=8, d=4, seed=3)
+    ridge, floor = 0.7, 1e-4
+    params = fit_ridge(_batched(phi, dx), ridge, covariance_floor=floor)
+    w = np.linalg.solve(phi.T @ phi + ridge * np.eye(8), phi.T @ dx)
+    resid = dx - phi @ w
+    np.testing.assert_allclose(params.weights[0], w, rtol=1e-10)
+    np.testing.assert_allclose(params.covariance[0], resid.T @ resid / 150 + floor * np.eye(4), rtol=1e-9)
+    np.testing.assert_allclose(params.cholesky[0] @ params.cholesky[0].T, params.covariance[0], rtol=1e-12)
+    np.testing.assert_allclose(params.precision[0], np.linalg.inv(params.covariance[0]), rtol=1e-9)
+    sign, logdet = np.linalg.slogdet(params.covariance[0])
+    np.testing.assert_allclose(params.log_norm[0], 4 * np.log(2 * np.pi) + logdet, rtol=1e-12)
+
+
+def test_covariance_prior_adds_pseudo_rows():
+    phi, dx = make_rows(n=40, b=6, d=2, seed=4)
+    sigma0 = np.array([[2.0, 0.3], [0.3, 1.0]])
+    nu, ridge = 4.0, 0.1
+    params = fit_ridge(_batched(phi, dx), ridge, covariance_floor=1e-6, prior_count=nu, prior_covariance=sigma0)
+    w = np.linalg.solve(phi.T @ phi + ridge * np.eye(6), phi.T @ dx)
+    rss = (dx - phi @ w).T @ (dx - phi @ w)
+    np.testing.assert_allclose(params.covariance[0], (rss + nu * sigma0) / (40 + nu) + 1e-6 * np.eye(2), rtol=1e-10)
+
+
+def test_gibbs_average_is_app_b_with_k_lambda():
+    # App. B: W = (Phi'Phi + K lambda I)^-1 Phi'dX over the rows of K samples;
+    # fit_ridge receives statistics averaged over the samples (weights 1/K).
+    k, ridge = 3, 0.5
+    parts = [make_rows(n=30 + 10 * i, b=5, d=2, seed=10 + i) for i in range(k)]
+    phi = np.concatenate([p for p, _ in parts])
+    dx = np.concatenate([x for _, x in parts])
+    averaged = _batched(phi, dx, np.full(phi.shape[0], 1.0 / k))
+    params = fit_ridge(averaged, ridge)
+    w = np.linalg.solve(phi.T @ phi + k * ridge * np.eye(5), phi.T @ dx)
+    np.testing.assert_allclose(params.weights[0], w, rtol=1e-10)
+    resid = dx - phi @ w
+    np.testing.assert_allclose(params.covariance[0] - 1e-6 * np.eye(2), resid.T @ resid / phi.shape[0], rtol=1e-9)
+
+
+def test_ridge_zero_with_a_singular_gram_is_solvable():
+    phi, dx = make_rows(n=4, b=10, d=2)  # fewer rows than features
+    params = fit_ridge(_batched(phi, dx), 0.0)
+    assert np.all(np.isfinite(params.weights)) and np.all(np.linalg.eigvalsh(params.covariance[0]) > 0)
+
+
+def test_statistics_add_over_rows_and_groups():
+    phi, dx = make_rows(n=120, b=7, d=3, seed=5)
+    rng = np.random.default_rng(0)
+    group = rng.integers(0, 5, size=120)
+    group[group == 3] = 4  # group 3 stays empty
+    stats = grouped_statistics(phi, dx, group, 5)
+    for g in range(5):
+        rows = group == g
+        np.testing.assert_allclose(stats.xtx[g], phi[rows].T @ phi[rows], atol=1e-12)
+        np.testing.assert_allclose(stats.xty[g], phi[rows].T @ dx[rows], atol=1e-12)
+        np.testing.assert_allclose(stats.yty[g], dx[rows].T @ dx[rows], atol=1e-12)
+        assert stats.count[g] == rows.sum()
+    total = stats.combine(np.ones((1, 5)))
+    stacked = Statistics.from_rows(phi, dx)
+    for name in ("xtx", "xty", "yty"):
+        np.testing.assert_allclose(getattr(total, name)[0], getattr(stacked, name), rtol=1e-12)
+    assert total.count[0] == 120
+    # __add__ of two halves is the statistics of all rows
+    half = Statistics.from_rows(phi[:50], dx[:50]) + Statistics.from_rows(phi[50:], dx[50:])
+    np.testing.assert_allclose(half.xtx, stacked.xtx, rtol=1e-12)
+    assert half.count == 120
+
+
+def test_weighted_and_sparse_combinations():
+    phi, dx = make_rows(n=60, b=4, d=2, seed=6)
+    weight = np.random.default_rng(1).random(60)
+    group = np.arange(60) % 3
+    weighted = grouped_statistics(phi, dx, group, 3, weight)
+    rows = group == 1
+    np.testing.assert_allclose(weighted.xtx[1], (phi[rows] * weight[rows, None]).T @ phi[rows], rtol=1e-12)
+    np.testing.assert_allclose(weighted.count[1], weight[rows].sum())
+    matrix = np.array([[1.0, 0.0, 2.0], [0.5, 0.5, 0.0]])
+    dense = weighted.combine(matrix)
+    sparse = weighted.combine(scipy.sparse.csr_matrix(matrix))
+    np.testing.assert_allclose(dense.xty, sparse.xty)
+    np.testing.assert_allclose(dense.xtx[0], weighted.xtx[0] + 2 * weighted.xtx[2])
+
+
+def test_select_features_is_the_statistics_of_the_columns():
+    phi, dx = make_rows(n=50, b=6, d=2, seed=7)
+    columns = np.array([0, 2, 5])
+    sub = _batched(phi, dx).select_features(columns)
+    np.testing.assert_allclose(sub.xtx[0], phi[:, columns].T @ phi[:, columns])
+    np.testing.assert_allclose(sub.xty[0], phi[:, columns].T @ dx)
+
+
+def test_log_density_matches_scipy():
+    phi, dx = make_rows(n=25, b=5, d=3, seed=8)
+    params = random_parameters(4, 5, 3)
+    table = log_density_rows(phi, dx, params)
+    assert table.shape == (25, 4)
+    for m in range(4):
+        for i in range(25):
+            expected = multivariate_normal(phi[i] @ params.weights[m], params.covariance[m]).logpdf(dx[i])
+            np.testing.assert_allclose(table[i, m], expected, rtol=1e-10)
+    model = np.random.default_rng(0).integers(0, 4, size=25)
+    np.testing.assert_allclose(log_density_assigned(phi, dx, params, model), table[np.arange(25), model], rtol=1e-10)
+
+
+def test_log_likelihood_from_statistics_is_the_sum_of_row_densities():
+    phi, dx = make_rows(n=90, b=6, d=3, seed=9)
+    params = random_parameters(3, 6, 3, seed=2)
+    group = np.arange(90) % 4
+    stats = grouped_statistics(phi, dx, group, 4)
+    rows = log_density_rows(phi, dx, params)
+    expected = np.stack([rows[group == g].sum(0) for g in range(4)])
+    np.testing.assert_allclose(log_likelihood_from_statistics(stats, params), expected, rtol=1e-9)
+    paired = stats[np.array([0, 1, 2])]
+    np.testing.assert_allclose(log_likelihood_paired(paired, params), np.diag(expected[:3]), rtol=1e-9)
+
+
+def test_sample_assigned_moments_match_the_model():
+    rng = np.random.default_rng(11)
+    params = random_parameters(2, 4, 3, seed=3)
+    n = 40000
+    phi = np.tile(np.array([1.0, 0.5, -0.2, 2.0]), (n, 1))
+    model = np.r_[np.zeros(n // 2, int), np.ones(n // 2, int)]
+    draws = sample_assigned(phi, params, model, rng.standard_normal((n, 3)))
+    for m in range(2):
+        part = draws[model == m]
+        mean = phi[0] @ params.weights[m]
+        scale = np.sqrt(np.diag(params.covariance[m]))
+        # 5 standard errors of the mean and of the covariance entries
+        assert np.all(np.abs(part.mean(0) - mean) < 5 * scale / np.sqrt(part.shape[0]))
+        err = np.cov(part.T) - params.covariance[m]
+        assert np.all(np.abs(err) < 5 * np.outer(scale, scale) * np.sqrt(2.0 / part.shape[0]))
+
+
+def test_grouped_matmul_is_per_row_product():
+    rng = np.random.default_rng(12)
+    x = rng.normal(size=(30, 4))
+    matrices = rng.normal(size=(5, 4, 2))
+    model = rng.integers(0, 5, size=30)
+    expected = np.stack([x[i] @ matrices[model[i]] for i in range(30)])
+    np.testing.assert_allclose(grouped_matmul(x, model, matrices), expected, rtol=1e-12)
+    assert grouped_matmul(x[:0], model[:0], matrices).shape == (0, 2)
+
+
+def test_an_indefinite_covariance_is_repaired_not_fatal():
+    covariance = np.array([[[1.0, 1.0], [1.0, 1.0 - 1e-17]]])  # singular/indefinite by round-off
+    params = GaussianParameters.from_weights_and_covariance(np.zeros((1, 3, 2)), covariance)
+    assert np.all(np.isfinite(params.log_norm)) and np.all(np.linalg.eigvalsh(params.covariance) > 0)
