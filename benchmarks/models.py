@@ -295,9 +295,10 @@ def report(results, args, started):
                   "| type | " + " | ".join(str(k) for k in kinds) + " |",
                   "|---|" + "---|" * kinds.size]
         lines += [f"| {k} | " + " | ".join(f"{v:.2f}" for v in table[a]) + " |" for a, k in enumerate(kinds)]
-        FIGURE.parent.mkdir(parents=True, exist_ok=True)
-        draw_coassignment(average, str(FIGURE), true_types=types,
-                          title=f"MT-factors, N = {args.recovery_n}, mean over {len(recovery)} seeds")
+        if not args.no_write:
+            FIGURE.parent.mkdir(parents=True, exist_ok=True)
+            draw_coassignment(average, str(FIGURE), true_types=types,
+                              title=f"MT-factors, N = {args.recovery_n}, mean over {len(recovery)} seeds")
         lines += ["", f"Figure: `docs/figures/{FIGURE.name}` (dot area = frequency).", ""]
 
     speed = results.get("speed")

@@ -368,6 +368,10 @@ class FactoredGaussianModel:
         self._prepare()
         self.parameters_ = {}
         for length in meta["lengths"]:
+            if not (np.all(np.isfinite(arrays[f"weights_{length}"])) and np.all(np.isfinite(arrays[f"covariance_{length}"]))):
+                raise ValueError(f"weights_{length} or covariance_{length} are not finite")
+            # A saved covariance is positive definite: refuse (LinAlgError) rather than repair a corrupt one.
+            np.linalg.cholesky(arrays[f"covariance_{length}"])
             self.parameters_[length] = GaussianParameters.from_weights_and_covariance(
                 arrays[f"weights_{length}"], arrays[f"covariance_{length}"]
             )

@@ -1,0 +1,90 @@
+"""Model selection by holdout (Sec. 4.3): 2/3 train, 1/3 validation, refit on all."""
+
+import warnings
+
+import numpy as np
+import pytest
+from sklearn.exceptions import ConvergenceWarning
+
+from mtfactors import collect_uniform
+from mtfactors.models import PAPER_GRID, MTFactors, STFactors, select_model
+
+from synthetic_domain import BeadsOnAWire
+
+BEADS = BeadsOnAWire()
+
+
+@pytest.fixture(scope="module")
+def data():
+    return collect_uniform(300, random_state=4, domain=BEADS)
+
+
+def test_paper_grid():
+    assert PAPER_GRID["mt"] == {"n_components": (2, 4, 6), "ridge": (1.0, 0.1, 0.01)}
+    assert PAPER_GRID["st"] == {"ridge": (1.0, 0.1, 0.01)}
+
+
+def test_st_selection_scores_every_value_on_the_holdout_and_refits_on_all(data):
+    model = select_model(data, "st", random_state=3, domain=BEADS)
+    assert isinstance(model, STFactors)
+    assert [record["ridge"] for record in model.selection_] == [1.0, 0.1, 0.01]
+    # the same split by hand: the score of each value is its held-out log-likelihood
+    train, validation = data.split(2 / 3, np.random.default_rng(3))
+    assert train.n_samples == 200 and validation.n_samples == 100
+    for record in model.selection_:
+        expected = STFactors(BEADS, ridge=record["ridge"]).fit(train).log_likelihood(validation).sum()
+        assert record["validation_log_likelihood"] == pytest.approx(expected, rel=1e-10)
+        assert record["seconds"] > 0
+    best = max(model.selection_, key=lambda record: record["validation_log_likelihood"])
+    assert model.selected_ == {"ridge": best["ridge"]} and model.ridge == best["ridge"]
+    # refitted on all the data: every row of every transition is behind some model
+    assert sum(int(rows.sum()) for rows in model.n_rows_.values()) == data.n_samples * BEADS.n_factors
+
+
+def test_mt_selection_over_a_custom_grid(data):
+    model = select_model(data, "mt", random_state=0, domain=BEADS, grid={"n_components": [1, 2]},
+                         n_gibbs_samples=3)
+    assert isinstance(model, MTFactors)
+    assert [record["n_components"] for record in model.selection_] == [1, 2]
+    # two clearly different types: two components explain the validation third better than one
+    scores = {record["n_components"]: record["validation_log_likelihood"] for record in model.selection_}
+    assert scores[2] > scores[1]
+    assert model.selected_ == {"n_components": 2} and model.n_components == 2
+    assert model.n_gibbs_samples == 3 and model.assignments_.shape == (3, 12)
+
+
+def test_same_seed_same_selection(data):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        a = select_model(data, "mt", random_state=5, domain=BEADS, grid={"ridge": [0.1, 1.0]}, n_components=2)
+        b = select_model(data, "mt", random_state=5, domain=BEADS, grid={"ridge": [0.1, 1.0]}, n_components=2)
+    assert [r["validation_log_likelihood"] for r in a.selection_] == [r["validation_log_likelihood"] for r in b.selection_]
+    np.testing.assert_array_equal(a.assignments_, b.assignments_)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        ({"method": "lstm"}, ValueError, "method must be one of"),
+        ({"grid": {}}, ValueError, "grid must name at least one hyperparameter"),
+        ({"grid": {"n_components": [2]}}, ValueError, "'n_components' is not a hyperparameter of STFactors"),
+        ({"grid": {"ridge": []}}, ValueError, r"grid\['ridge'\] must be a non-empty sequence"),
+        ({"grid": {"ridge": "0.1"}}, ValueError, r"grid\['ridge'\] must be a non-empty sequence"),
+        ({"grid": {"ridge": [-1.0]}}, ValueError, "ridge must be >= 0"),
+        ({"train_fraction": 1.5}, ValueError, r"fraction must be in \(0, 1\)"),
+    ],
+)
+def test_bad_arguments(data, kwargs, error, message):
+    arguments = {"method": "st", "random_state": 0, "domain": BEADS, **kwargs}
+    with pytest.raises(error, match=message):
+        select_model(data, **arguments)
+
+
+def test_bad_data():
+    with pytest.raises(TypeError, match="transitions must be a mtfactors.Transitions"):
+        select_model(np.zeros((10, 13, 3)), "st")
+    with pytest.raises(ValueError, match="cannot split 1 samples"):
+        select_model(collect_uniform(1, random_state=0, domain=BEADS), "st", domain=BEADS)
+    few = collect_uniform(6, random_state=0, domain=BEADS)
+    with pytest.raises(ValueError, match=r"n_components must be <= the number of objects \(12\)"):
+        select_model(few, "mt", domain=BEADS, grid={"n_components": [13]})
