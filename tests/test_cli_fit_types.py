@@ -110,6 +110,19 @@ def test_most_frequent_assignment():
         most_frequent_assignment(np.zeros((0, 3)))
 
 
+@pytest.fixture(scope="module")
+def files(data_path, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("files")
+    lake_data = Transitions.load(data_path)
+    STFactors(SMALL_LAKE).fit(lake_data).save(tmp / "st.npz")
+    MTFactors(SMALL_LAKE, n_components=2, n_gibbs_samples=2, max_iter=2, random_state=0).fit(
+        lake_data.subset(np.arange(60))).save(tmp / "mt.npz")
+    collect_uniform(20, random_state=0, domain=BeadsOnAWire()).save(tmp / "beads.npz")
+    Transitions(lake_data.states, lake_data.actions, lake_data.next_states).save(tmp / "notypes.npz")
+    return {"data": data_path, "beads": tmp / "beads.npz", "st": tmp / "st.npz", "mt": tmp / "mt.npz",
+            "notypes": tmp / "notypes.npz"}
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -131,19 +144,6 @@ def test_most_frequent_assignment():
         (["types", "{mt}", "--out", "{tmp}/no/such/dir/t.png"], "cannot write"),
     ],
 )
-@pytest.fixture(scope="module")
-def files(data_path, tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("files")
-    lake_data = Transitions.load(data_path)
-    STFactors(SMALL_LAKE).fit(lake_data).save(tmp / "st.npz")
-    MTFactors(SMALL_LAKE, n_components=2, n_gibbs_samples=2, max_iter=2, random_state=0).fit(
-        lake_data.subset(np.arange(60))).save(tmp / "mt.npz")
-    collect_uniform(20, random_state=0, domain=BeadsOnAWire()).save(tmp / "beads.npz")
-    Transitions(lake_data.states, lake_data.actions, lake_data.next_states).save(tmp / "notypes.npz")
-    return {"data": data_path, "beads": tmp / "beads.npz", "st": tmp / "st.npz", "mt": tmp / "mt.npz",
-            "notypes": tmp / "notypes.npz"}
-
-
 def test_errors_are_one_line_and_exit_2(argv, message, files, tmp_path, capsys):
     argv = [a.format(tmp=tmp_path, **files) for a in argv]
     try:
