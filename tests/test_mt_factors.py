@@ -91,7 +91,7 @@ def test_analytic_phase_never_decreases_on_lake_data(lake_data):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             model = MTFactors(n_components=4, tol=0.0, analytic_max_iter=15, max_iter=1, n_init=1,
-                             random_state=seed).fit(lake_data)
+                              random_state=seed).fit(lake_data)
         history = np.array(model.analytic_log_likelihood_)
         assert history.size >= 2
         assert np.diff(history).min() >= -1e-9 * np.abs(history).max()
