@@ -89,12 +89,15 @@ def test_type_blocks_and_claims_of_figure_5():
     assert "lowest within-type frequency 1.00 | yes" in lines
     assert "Types 3 and 4 almost always merged | frequency 1.00 | yes" in lines
     assert "Types 1 and 4 never merged | frequency 0.00 | yes" in lines
+    assert "| Which types merged: {1}, {2}, {3, 4} | {1}, {2}, {3, 4} (frequency >= 0.5) | yes |" in lines
+    assert report.merged_types(np.arange(1, 5), np.eye(4) + np.eye(4, k=1) * 0.6) == [[1, 2, 3, 4]]
     # MT no better than ST: the claim is reported as not holding.
     runs = report.collect_runs(_results([0.0, 0.1, 0.2, 0.3], [2.5, 2.6, 2.7, 2.8], [0.0, 0.1, 0.2, 0.4]))
     lines = report._claims(config, report.summarize(runs), _blocks_matrix(types, merged=((1, 4),)), types)
     st_claim = [line for line in lines if "better than ST-factors at 2000" in line][0]
     assert st_claim.endswith("| no |")
     assert [line for line in lines if "Types 1 and 4" in line][0].endswith("| no |")
+    assert [line for line in lines if "Which types merged" in line][0].endswith("{1, 4}, {2}, {3} (frequency >= 0.5) | no |")
 
 
 def test_write_report_files_and_csv_round_trip(tmp_path):

@@ -253,7 +253,7 @@ def _claims(config, summary, matrix, object_types):
         lines.append(
             f"| {LABELS[method]}: value {value}, success {success:.0%} | value {_fmt(row['value_mean'])}, "
             f"success {row['success_mean']:.0%} ({row['trials']} trials) | {'yes' if close else 'no'} "
-            f"(within 0.3 and 10 points) |"
+            f"(criterion: value within 0.3, success within 10 points) |"
         )
     true_model = _entry(summary, "true-model")
     learned = [r for r in summary if r["method"] in ("mt", "st", "plain-fqi")]
@@ -276,7 +276,27 @@ def _claims(config, summary, matrix, object_types):
                          f"{'yes' if blocks[2, 3] >= 0.8 else 'no'} |")
             lines.append(f"| Types 1 and 4 never merged | frequency {blocks[0, 3]:.2f} | "
                          f"{'yes' if blocks[0, 3] == 0 else 'no'} |")
+        groups = merged_types(types, blocks)
+        paper_groups = [[1], [2], [3, 4]]
+        lines.append(
+            "| Which types merged: {1}, {2}, {3, 4} | "
+            + ", ".join("{" + ", ".join(str(t) for t in group) + "}" for group in groups)
+            + f" (frequency >= 0.5) | {'yes' if groups == paper_groups else 'no'} |"
+        )
     return lines
+
+
+def merged_types(types, blocks, threshold=0.5):
+    """Groups of true types whose objects share a fitted type with frequency
+    >= ``threshold`` (linked types joined transitively), sorted."""
+    group = {int(t): {int(t)} for t in types}
+    for i in range(types.size):
+        for j in range(i + 1, types.size):
+            if blocks[i, j] >= threshold:
+                joined = group[int(types[i])] | group[int(types[j])]
+                for t in joined:
+                    group[t] = joined
+    return [list(g) for g in sorted({tuple(sorted(g)) for g in group.values()})]
 
 
 def write_report(directory, config, results):
@@ -322,6 +342,7 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows):
         f"{fq['n_iterations']} iterations, {fq['n_estimators']} trees. Lookahead depth {look['depth']}, "
         f"{look['n_rollouts']} rollouts. True-Model: Q-function from {grid['true_model_size']} samples.",
         "",
+        *_caveat(config),
         f"Compute: {sum(r['seconds'] for r in runs) + _shared_seconds(runs) + sum(r['seconds'] for r in type_rows):.0f} s "
         "summed over jobs (see `runs.csv`: `seconds` per method, `shared_seconds` for the data and Q-function "
         "of its trial).",
@@ -379,6 +400,13 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows):
             "",
         ]
     return "\n".join(out) + "\n"
+
+
+def _caveat(config):
+    if config["name"] == "paper":
+        return []
+    return [f"Preset `{config['name']}` is smaller than the paper's grid (`--preset paper`): its numbers check that "
+            "the pipeline runs, they do not test the paper's claims.", ""]
 
 
 def _shared_seconds(runs):

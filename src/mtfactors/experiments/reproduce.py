@@ -395,14 +395,33 @@ def _execute(jobs, config, workers, scheduler):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_die_with_parent)
+        finished = False
         try:
             threads = max(1, (os.cpu_count() or 1) // workers)
             futures = {pool.submit(run_job, job, config, threads): job for job in jobs}
             for future in as_completed(futures):
                 yield futures[future], future.result()
+            finished = True
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            if not finished:  # interrupted or failed: stop the jobs in flight now
+                for process in list(getattr(pool, "_processes", {}).values()):
+                    process.terminate()
+            pool.shutdown(wait=finished, cancel_futures=True)
+
+
+def _die_with_parent():
+    """In a local worker: end when the launching process ends, even by SIGKILL
+    (Linux ``PR_SET_PDEATHSIG``; elsewhere a worker ends after its job)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG = 1
+        except OSError:
+            pass
 
 
 def reproduce(config, out, *, workers=None, scheduler=None, quiet=False, stream=None):
