@@ -11,9 +11,10 @@ CPUs) into a fresh directory and reports its wall time; ``--figure`` copies
 its ``fig3_value.png`` (for the README).
 
 ``paper`` runs, at the paper's settings (``presets/paper.toml``) and in two
-worker processes side by side as a real run would, two ``trial`` jobs at each
-of ``--sizes`` (the largest also evaluates the True-Model), two ``types`` jobs
-(Figure 5) and two ``random`` jobs, and times each. The time of a ``trial``
+worker processes side by side as a real run would, ``--trials-per-size``
+``trial`` jobs at each of ``--sizes`` (the 12000 one also evaluates the
+True-Model), two ``types`` jobs (Figure 5) and two ``random`` jobs, and times
+each. The time of a ``trial``
 job at a size not measured is interpolated linearly in the size between the
 measured ones (the Q-function's cost does not depend on the size; model
 selection and the lookahead grow with it). The whole grid is then scheduled
@@ -45,9 +46,11 @@ from mtfactors.experiments.reproduce import _execute, job_name, make_jobs, resol
 def quick(args):
     out = Path(tempfile.mkdtemp(prefix="mtfactors-quick-")) / "run"
     command = ["mtfactors", "reproduce", "--preset", "quick", "--out", str(out), "--quiet"]
+    load_before = os.getloadavg()[0]
     start = time.perf_counter()
     subprocess.run(command, check=True)
     seconds = time.perf_counter() - start
+    load = f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 = both cores busy)"
     config = resolve_config("quick")
     summary = (out / "summary.csv").read_text()
     if args.figure:
@@ -61,7 +64,7 @@ def quick(args):
         f"Wall time: **{seconds:.0f} s** ({seconds / 60:.1f} min; target < 5 min) for {len(make_jobs(config))} jobs "
         f"on {os.cpu_count()} local worker processes: sizes {grid['sizes']}, {grid['trials']} trials, "
         f"{config['evaluation']['episodes']} episodes, Fitted-Q on {config['fitted_q']['n_samples']} samples, "
-        f"{config['types']['runs']} Figure-5 runs at {config['types']['size']} samples.",
+        f"{config['types']['runs']} Figure-5 runs at {config['types']['size']} samples; {load}.",
         "",
         "Its summary.csv:",
         "",
@@ -86,15 +89,18 @@ def paper(args):
     config = resolve_config("paper")
     all_jobs = make_jobs(config)
     sizes = sorted(args.sizes)
-    measured = [job for job in all_jobs if job["kind"] == "trial" and job["size"] in sizes and job["trial"] < 2]
+    per_size = args.trials_per_size
+    measured = [job for job in all_jobs if job["kind"] == "trial" and job["size"] in sizes and job["trial"] < per_size]
     measured += [job for job in all_jobs if job["kind"] in ("types", "random") and job["trial"] < 2]
     print(f"running {len(measured)} paper jobs on 2 workers: {[job_name(j) for j in measured]}", flush=True)
     results = {}
+    load_before = os.getloadavg()[0]
     start = time.perf_counter()
     for job, result in _execute(measured, config, 2, None):
         results[job_name(job)] = result
         print(f"{job_name(job)}: {result['seconds']:.1f} s  {json.dumps(result['rows'])[:300]}", flush=True)
     wall = time.perf_counter() - start
+    load = f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 = both cores busy)"
 
     def mean_of(kind, size=None, without_true_model=False):
         values = []
@@ -137,7 +143,7 @@ def paper(args):
         "",
         f"Machine: {machine()}. Jobs at the paper's settings (presets/paper.toml: Fitted-Q on 500,000 samples, "
         "40 iterations, 15 trees; 100 episodes; selection over C in {2,4,6} x lambda in {1,0.1,0.01}), "
-        f"run two at a time in 2 worker processes; {wall:.0f} s wall for these {len(measured)} jobs.",
+        f"run two at a time in 2 worker processes; {wall:.0f} s wall for these {len(measured)} jobs; {load}.",
         "",
         "| Job | Seconds | Shared (data, agent model, Q-function) | Per method (selection + evaluation) |",
         "|---|---:|---:|---|",
@@ -166,6 +172,7 @@ def main(argv=None):
     q.add_argument("--no-write", action="store_true")
     p = sub.add_parser("paper")
     p.add_argument("--sizes", type=lambda t: [int(x) for x in t.split(",")], default=[1000, 12000])
+    p.add_argument("--trials-per-size", type=int, default=1, help="trial jobs measured per size (default 1)")
     p.add_argument("--no-write", action="store_true")
     args = parser.parse_args(argv)
     quick(args) if args.mode == "quick" else paper(args)
