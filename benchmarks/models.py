@@ -72,6 +72,7 @@ from mtfactors.models import MTFactors, STFactors, select_model  # noqa: E402
 from mtfactors.models.base import build_blocks  # noqa: E402
 
 SIZES = (1000, 2000, 4000, 8000, 12000)
+FIXED = ((4, 1.0), (4, 0.1), (6, 1.0))  # C, lambda of the fixed-C runs at the recovery N
 FIGURE = HERE.parent / "docs" / "figures" / "coassignment_n8000.png"
 
 
@@ -135,7 +136,7 @@ def accuracy_run(n, seed, test, lake):
         touching_test = test.subset(touching)
         mean = predicted_mean(model, touching_test.states, touching_test.actions)
         row[method] = {
-            "selected": model.selected_, "select_seconds": seconds,
+            "selected": model.selected_, "select_seconds": seconds, "selection": model.selection_,
             "ll": float(ll.mean()), "ll_unclipped": float(ll[unclipped].mean()) if unclipped.any() else None,
             "boat_velocity_rmse": boat_velocity_rmse(mean, touching_test, np.ones(touching_test.n_samples, bool)),
         }
@@ -171,6 +172,19 @@ def prior_run(seed, test, lake, n=4000):
                                  covariance_prior=prior)
         out[name] = {"ll": float(model.log_likelihood(test).mean()), "ari": ari(model, lake),
                      "selected": model.selected_}
+    return out
+
+
+def fixed_run(seed, test, lake, n, settings):
+    """MT with C and lambda fixed (not selected) on the same data as accuracy_run."""
+    data = collect_uniform(n, random_state=np.random.default_rng([seed, n]), domain=lake)
+    out = {"seed": seed, "n": n}
+    for c, ridge in settings:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = MTFactors(lake, n_components=c, ridge=ridge, random_state=seed).fit(data)
+        out[f"{c},{ridge:g}"] = {"ll": float(model.log_likelihood(test).mean()), "ari": ari(model, lake),
+                                 "coassignment": model.coassignment_.tolist()}
     return out
 
 
@@ -301,6 +315,23 @@ def report(results, args, started):
                               title=f"MT-factors, N = {args.recovery_n}, mean over {len(recovery)} seeds")
         lines += ["", f"Figure: `docs/figures/{FIGURE.name}` (dot area = frequency).", ""]
 
+    fixed = results.get("fixed")
+    if fixed:
+        lake = LakeCrossing()
+        types = lake.object_types[1:]
+        lines += [f"### MT-factors with C fixed, N = {fixed[0]['n']}", "",
+                  "Selection always chose C = 2. The same data with C and λ fixed instead: held-out LL per test "
+                  "transition and ARI (mean ± std over seeds), and the mean co-assignment between true types "
+                  "(rows 1-4, as above).", "",
+                  "| C, λ | LL | ARI | co-assignment by true type (rows 1..4) |", "|---|---|---|---|"]
+        for key in [k for k in fixed[0] if "," in k]:
+            average = np.mean([np.asarray(r[key]["coassignment"]) for r in fixed], axis=0)
+            kinds, table = type_block_table(average, types)
+            block = "; ".join(" ".join(f"{v:.2f}" for v in row) for row in table)
+            lines.append(f"| {key.replace(',', ', ')} | {mean_std([r[key]['ll'] for r in fixed])} | "
+                         f"{mean_std3([r[key]['ari'] for r in fixed])} | {block} |")
+        lines.append("")
+
     speed = results.get("speed")
     if speed:
         lines += ["### Speed and memory", "",
@@ -312,8 +343,8 @@ def report(results, args, started):
                   "|---|---|---|---|---|---|"]
         for m in speed:
             its = f"{m['analytic_n_iter']}+{m['n_iter']}" if "n_iter" in m else ""
-            lines.append(f"| {m['kind']} | {m['n']} | {m['seconds']:.2f} | {m['peak_rss_mb']:.0f} | "
-                         f"{m.get('tracemalloc_peak_mb', float('nan')):.0f} | {its} |")
+            traced = f"{m['tracemalloc_peak_mb']:.0f}" if "tracemalloc_peak_mb" in m else ""
+            lines.append(f"| {m['kind']} | {m['n']} | {m['seconds']:.2f} | {m['peak_rss_mb']:.0f} | {traced} | {its} |")
         fits = sorted((m["n"], m["seconds"]) for m in speed if m["kind"] == "mt_fit")
         if len(fits) > 1:
             ns, ts = np.array(fits).T
@@ -347,7 +378,7 @@ def main(argv=None):
     parser.add_argument("--sizes", type=int, nargs="+", default=None)
     parser.add_argument("--test", type=int, default=None, help="test transitions per seed (default 10000)")
     parser.add_argument("--no-write", action="store_true", help="do not touch docs/")
-    parser.add_argument("--skip", nargs="*", default=(), choices=("accuracy", "speed", "prior"))
+    parser.add_argument("--skip", nargs="*", default=(), choices=("accuracy", "speed", "prior", "fixed"))
     parser.add_argument("--resume", action="store_true", help="keep the results already in --json, run the rest")
     parser.add_argument("--json", default=str(HERE / "results" / "models.json"))
     parser.add_argument("--measure", help=argparse.SUPPRESS)
@@ -399,6 +430,11 @@ def main(argv=None):
         todo = [(n, seed) for seed in args.seeds for n in args.sizes if (n, seed) not in done]
         for n, seed in tqdm(todo, desc="accuracy (seed, N)"):
             results["accuracy"].append(accuracy_run(n, seed, tests[seed], lake))
+            save()
+    if "fixed" not in args.skip:
+        done = {r["seed"] for r in results.setdefault("fixed", [])}
+        for seed in tqdm([seed for seed in args.seeds if seed not in done], desc="fixed C"):
+            results["fixed"].append(fixed_run(seed, tests[seed], lake, args.recovery_n, FIXED))
             save()
     if "prior" not in args.skip:
         done = {r["seed"] for r in results["prior"]}
