@@ -103,13 +103,17 @@ def paper(args):
     load = f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 = both cores busy)"
 
     def mean_of(kind, size=None, without_true_model=False):
+        """Mean CPU seconds of the measured jobs of a kind (and size): the
+        machine is shared, so CPU time, not wall time, is what transfers to
+        an idle 2-core run (each job is single-threaded there)."""
         values = []
         for job in measured:
             if job["kind"] == kind and (size is None or job["size"] == size):
                 result = results[job_name(job)]
-                seconds = result["seconds"]
+                seconds = result["cpu_seconds"]
                 if without_true_model:
-                    seconds -= sum(r["seconds"] for r in result["rows"] if r["method"] == "true-model")
+                    share = result["cpu_seconds"] / result["seconds"]
+                    seconds -= share * sum(r["seconds"] for r in result["rows"] if r["method"] == "true-model")
                 values.append(seconds)
         return float(np.mean(values))
 
@@ -137,7 +141,8 @@ def paper(args):
         result = results[job_name(job)]
         methods = ", ".join(f"{r['method']} {r['seconds']:.0f} s" for r in result["rows"] if r["method"] != "types")
         shared = result["rows"][0].get("shared_seconds", 0.0) if job["kind"] == "trial" else 0.0
-        rows.append(f"| {job_name(job)} | {result['seconds']:.0f} | {shared:.0f} | {methods or '-'} |")
+        rows.append(f"| {job_name(job)} | {result['seconds']:.0f} | {result['cpu_seconds']:.0f} | {shared:.0f} "
+                    f"| {methods or '-'} |")
     body = "\n".join([
         "## Paper preset: per-job times and the whole grid (benchmarks/reproduce.py paper)",
         "",
@@ -145,17 +150,18 @@ def paper(args):
         "40 iterations, 15 trees; 100 episodes; selection over C in {2,4,6} x lambda in {1,0.1,0.01}), "
         f"run two at a time in 2 worker processes; {wall:.0f} s wall for these {len(measured)} jobs; {load}.",
         "",
-        "| Job | Seconds | Shared (data, agent model, Q-function) | Per method (selection + evaluation) |",
-        "|---|---:|---:|---|",
+        "| Job | Wall s | CPU s | Shared wall s (data, agent model, Q-function) | Per method wall s "
+        "(selection + evaluation) |",
+        "|---|---:|---:|---:|---|",
         *rows,
         "",
         f"Estimate for the whole paper grid ({len(all_jobs)} jobs: {sum(j['kind'] == 'trial' for j in all_jobs)} "
         f"trial, {sum(j['kind'] == 'types' for j in all_jobs)} types, {sum(j['kind'] == 'random' for j in all_jobs)} "
-        f"random), trial jobs interpolated linearly in the size between {sizes}: "
-        f"**{sum(durations) / 3600:.2f} h of job time, {makespan / 3600:.2f} h wall on 2 workers** "
-        "(longest first; target < 4 h).",
+        f"random) from the jobs' CPU seconds, trial jobs interpolated linearly in the size between {sizes}: "
+        f"**{sum(durations) / 3600:.2f} CPU hours, {makespan / 3600:.2f} h wall on 2 idle cores** "
+        "(2 single-threaded workers, longest job first; target < 4 h).",
         "",
-        "| Part | Job hours |",
+        "| Part | CPU hours |",
         "|---|---:|",
         *[f"| {key} | {seconds / 3600:.2f} |" for key, seconds in parts.items()],
     ])

@@ -32,13 +32,14 @@ def run_job(job, config, threads=1):
     Returns
     -------
     dict
-        ``{"rows": [dict, ...], "arrays": {name: ndarray}, "seconds": float}``;
+        ``{"rows": [dict, ...], "arrays": {name: ndarray}, "seconds": float,
+        "cpu_seconds": float}`` (wall and CPU time of this process);
         a row per evaluated method (``method, size, trial, value, value_std,
         success, mean_length, n_components, ridge, seconds, shared_seconds``).
     """
     from threadpoolctl import threadpool_limits
 
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     # One BLAS thread per job: jobs run side by side in workers, and the
     # same arithmetic whatever the backend.
     with threadpool_limits(limits=1):
@@ -50,7 +51,8 @@ def run_job(job, config, threads=1):
             rows, arrays = _types(job, config)
         else:
             raise ValueError(f"job kind must be trial, random or types, got {job['kind']!r}")
-    return {"rows": rows, "arrays": arrays, "seconds": time.perf_counter() - start}
+    return {"rows": rows, "arrays": arrays, "seconds": time.perf_counter() - start,
+            "cpu_seconds": time.process_time() - start_cpu}
 
 
 def _domain(config):

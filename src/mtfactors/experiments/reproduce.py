@@ -316,13 +316,14 @@ class RunDirectory:
         meta, arrays = load_npz(path, JOB_FORMAT, JOB_FORMAT_VERSION)
         if meta.get("job") != job or meta.get("config_digest") != self.digest:
             raise ValueError(f"{path}: result of another job or configuration; remove it to run the job again")
-        return {"rows": meta["rows"], "seconds": meta["seconds"], "arrays": arrays}
+        return {"rows": meta["rows"], "seconds": meta["seconds"], "cpu_seconds": meta.get("cpu_seconds"),
+                "arrays": arrays}
 
     def save(self, job, result):
         """Write a finished job atomically."""
         meta = {
             "format": JOB_FORMAT, "version": JOB_FORMAT_VERSION, "job": job, "config_digest": self.digest,
-            "rows": result["rows"], "seconds": result["seconds"],
+            "rows": result["rows"], "seconds": result["seconds"], "cpu_seconds": result.get("cpu_seconds"),
         }
         atomic_savez(self.job_path(job), meta, result.get("arrays", {}))
 
