@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .reproduce import atomic_write_text
+
 METHOD_ORDER = ("mt", "st", "plain-fqi", "true-model", "random")
 LABELS = {
     "mt": "MT-factors", "st": "ST-factors", "plain-fqi": "Plain Fitted-Q",
@@ -108,18 +110,7 @@ def write_csv(path, columns, rows):
     writer.writerow(columns)
     for row in rows:
         writer.writerow([_cell(row.get(column)) for column in columns])
-    _atomic_write(path, buffer.getvalue())
-
-
-def _atomic_write(path, text):
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    atomic_write_text(path, buffer.getvalue())
 
 
 def coassignment(results, n_factors):
@@ -321,11 +312,11 @@ def write_report(directory, config, results):
         header = ",".join(f"o{i + 1}" for i in range(matrix.shape[0]))
         buffer = io.StringIO()
         np.savetxt(buffer, matrix, delimiter=",", fmt="%.6g", header=header, comments="")
-        _atomic_write(directory / "fig5_coassignment.csv", buffer.getvalue())
+        atomic_write_text(directory / "fig5_coassignment.csv", buffer.getvalue())
         plot_coassignment(matrix, object_types, n_runs, directory / "fig5_coassignment.png")
         written += ["fig5_coassignment.png", "fig5_coassignment.csv"]
     type_rows = [row for _, result in results for row in result["rows"] if row["method"] == "types"]
-    _atomic_write(directory / "report.md", _markdown(config, runs, summary, matrix, object_types, type_rows))
+    atomic_write_text(directory / "report.md", _markdown(config, runs, summary, matrix, object_types, type_rows))
     written.append("report.md")
     return written
 

@@ -301,7 +301,7 @@ class RunDirectory:
             if self.path.exists() and any(self.path.iterdir()):
                 raise ValueError(f"--out {self.path}: not empty and not a reproduce run (no {CONFIG_FILE}); use a new directory")
             self.path.mkdir(parents=True, exist_ok=True)
-            _atomic_write_text(config_path, json.dumps(_config_record(config), indent=2) + "\n")
+            atomic_write_text(config_path, json.dumps(_config_record(config), indent=2) + "\n")
             self.resumed = False
         self.jobs_path.mkdir(exist_ok=True)
 
@@ -355,7 +355,8 @@ def _config_record(config):
     }
 
 
-def _atomic_write_text(path, text):
+def atomic_write_text(path, text):
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
