@@ -210,7 +210,7 @@ def measure(kind, n, seed, trace):
         else:
             raise ValueError(kind)
     seconds = time.perf_counter() - start
-    result = {"kind": kind, "n": n, "seconds": seconds,
+    result = {"kind": kind, "n": n, "seconds": seconds, "load": os.getloadavg()[0],
               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
               "rss_before_mb": base_rss / 1024}
     if trace:
@@ -258,7 +258,9 @@ def report(results, args, started):
     load = os.getloadavg()
     lines = ["## Transition models: ST- and MT-factors (`benchmarks/models.py`)", "",
              f"Machine: {machine()}; load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f} "
-             f"(other jobs shared the 2 cores); commit {results.get('commit', '?')}; last run {(time.perf_counter() - started) / 60:.1f} min.", "",
+             f"(other jobs shared the 2 cores); measured at commit: "
+             + ", ".join(f"{part} {at}" for part, at in results.get("commits", {}).items())
+             + f"; last invocation {(time.perf_counter() - started) / 60:.1f} min.", "",
              f"Training data: `collect_uniform(N)`; {len(args.seeds)} seeds per N; both models chosen by "
              "`select_model` (paper's grid, 2/3-1/3 holdout, refit on all N). Test: an independent uniform set of "
              f"{args.test} transitions per seed. *LL*: held-out log-likelihood per test transition (41 factors). "
@@ -290,7 +292,9 @@ def report(results, args, started):
             f"{chosen_mt} | {chosen_st} | {iters} |")
     lines += ["", "MT iterations: analytic + Gibbs EM iterations of the final refit, per seed.", ""]
     wins = [r["mt"]["ll"] > r["st"]["ll"] for r in results["accuracy"]]
-    lines.append(f"MT-factors has the higher held-out LL in {sum(wins)} of {len(wins)} (N, seed) runs.")
+    rmse_wins = [r["mt"]["boat_velocity_rmse"] < r["st"]["boat_velocity_rmse"] for r in results["accuracy"]]
+    lines.append(f"MT-factors has the higher held-out LL in {sum(wins)} of {len(wins)} (N, seed) runs and the "
+                 f"lower boat RMSE in {sum(rmse_wins)} of {len(rmse_wins)}.")
     lines.append("")
 
     recovery = [r for r in results["accuracy"] if r["n"] == args.recovery_n]
@@ -339,17 +343,30 @@ def report(results, args, started):
                   "process (interpreter, numpy, numba, data included) and tracemalloc peak of the call alone "
                   "(separate run). Targets at N = 12000: one fit < 1 s, selection < 15 s, memory < 2 GB, fit "
                   "time growing no faster than linearly in N.", "",
-                  "| what | N | seconds | peak RSS MB | tracemalloc peak MB | iterations (analytic+Gibbs) |",
-                  "|---|---|---|---|---|---|"]
+                  "| what | N | seconds | peak RSS MB | tracemalloc peak MB | iterations (analytic+Gibbs) | load |",
+                  "|---|---|---|---|---|---|---|"]
         for m in speed:
             its = f"{m['analytic_n_iter']}+{m['n_iter']}" if "n_iter" in m else ""
             traced = f"{m['tracemalloc_peak_mb']:.0f}" if "tracemalloc_peak_mb" in m else ""
-            lines.append(f"| {m['kind']} | {m['n']} | {m['seconds']:.2f} | {m['peak_rss_mb']:.0f} | {traced} | {its} |")
+            lines.append(f"| {m['kind']} | {m['n']} | {m['seconds']:.2f} | {m['peak_rss_mb']:.0f} | {traced} | {its} | {m.get('load', float('nan')):.1f} |")
         fits = sorted((m["n"], m["seconds"]) for m in speed if m["kind"] == "mt_fit")
         if len(fits) > 1:
             ns, ts = np.array(fits).T
             slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
             lines += ["", f"Log-log slope of one MT fit's time against N: {slope:.2f} (1 = linear)."]
+        verdict = lambda ok: "met" if ok else "NOT met"  # noqa: E731
+        largest = max(m["n"] for m in speed)
+        fit = [m for m in speed if m["kind"] == "mt_fit" and m["n"] == largest]
+        select = [m for m in speed if m["kind"] == "mt_select" and m["n"] == largest]
+        peak = max(m["peak_rss_mb"] for m in speed)
+        if fit and select:
+            lines.append(f"At N = {largest}: one MT fit {fit[0]['seconds']:.2f} s (target < 1 s: "
+                         f"{verdict(fit[0]['seconds'] < 1)}), selection {select[0]['seconds']:.1f} s (target < 15 s: "
+                         f"{verdict(select[0]['seconds'] < 15)}), largest peak RSS {peak:.0f} MB (target < 2 GB: "
+                         f"{verdict(peak < 2048)})"
+                         + (f"; 1-min load average during the measurements {min(m['load'] for m in speed):.1f} to "
+                            f"{max(m['load'] for m in speed):.1f} on 2 cores." if all("load" in m for m in speed)
+                            else "."))
         lines.append("")
 
     prior = results.get("prior")
@@ -401,8 +418,12 @@ def main(argv=None):
     results = {"accuracy": [], "speed": [], "prior": []}
     if args.resume and Path(args.json).exists():
         results.update(json.loads(Path(args.json).read_text()))
-    results["commit"] = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"],
-                                       capture_output=True, text=True).stdout.strip()
+    head = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()
+    commits = results.setdefault("commits", {})
+
+    def ran(part):  # record the commit and date a part was measured at
+        commits[part] = f"{head} ({time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC)"
 
     def save():
         path = Path(args.json)
@@ -416,6 +437,7 @@ def main(argv=None):
                                                              ("mt_select", max(args.sizes), False),
                                                              ("mt_fit", max(args.sizes), True),
                                                              ("mt_select", max(args.sizes), True)]
+        ran("speed")
         for kind, n, trace in tqdm(jobs, desc="speed"):
             result = run_measure(kind, n, trace=trace)
             if trace:  # attach the tracemalloc peak to the untraced measurement
@@ -428,16 +450,22 @@ def main(argv=None):
     if "accuracy" not in args.skip:
         done = {(r["n"], r["seed"]) for r in results["accuracy"]}
         todo = [(n, seed) for seed in args.seeds for n in args.sizes if (n, seed) not in done]
+        if todo:
+            ran("accuracy")
         for n, seed in tqdm(todo, desc="accuracy (seed, N)"):
             results["accuracy"].append(accuracy_run(n, seed, tests[seed], lake))
             save()
     if "fixed" not in args.skip:
         done = {r["seed"] for r in results.setdefault("fixed", [])}
+        if len(done) < len(args.seeds):
+            ran("fixed")
         for seed in tqdm([seed for seed in args.seeds if seed not in done], desc="fixed C"):
             results["fixed"].append(fixed_run(seed, tests[seed], lake, args.recovery_n, FIXED))
             save()
     if "prior" not in args.skip:
         done = {r["seed"] for r in results["prior"]}
+        if len(done) < len(args.seeds):
+            ran("prior")
         for seed in tqdm([seed for seed in args.seeds if seed not in done], desc="covariance prior"):
             results["prior"].append(prior_run(seed, tests[seed], lake, n=4000))
             save()
