@@ -188,7 +188,9 @@ class MTFactors(FactoredGaussianModel):
         log-likelihood ``log P(S'|S, A, beta, zeta_k)`` (eq. 10, times K).
     analytic_log_likelihood_ : list of float
         Per analytic iteration: the marginal log-likelihood of the rows I(f)
-        (and of the agent alone) under the mixture, non-decreasing.
+        (and of the agent alone) under the mixture: non-decreasing up to
+        round-off for an exact M-step (``covariance_prior=0``, tiny ridge);
+        the ridge and covariance prior can make it dip (docs/models.md).
     n_iter_, analytic_n_iter_ : int
     converged_ : bool
     parameters_ : dict {length: GaussianParameters}
