@@ -92,7 +92,7 @@ class Statistics:
         return Statistics(self.xtx[..., columns[:, None], columns[None, :]], self.xty[..., columns, :], self.yty, self.count)
 
 
-def grouped_statistics(phi, dx, group, n_groups, weight=None):
+def grouped_statistics(phi, dx, group, n_groups, weight=None, out=None):
     """Statistics of the rows of each group: one matrix product per non-empty group.
 
     Parameters
@@ -102,12 +102,15 @@ def grouped_statistics(phi, dx, group, n_groups, weight=None):
     group : int array of shape (n_rows,), values in [0, n_groups)
     n_groups : int
     weight : array of shape (n_rows,), optional
+    out : Statistics with leading axis ``n_groups``, optional
+        Add into these statistics (for rows processed in chunks).
 
     Returns
     -------
     Statistics with leading axis ``n_groups`` (empty groups are zero).
     """
-    out = Statistics.zeros((n_groups,), phi.shape[1], dx.shape[1])
+    if out is None:
+        out = Statistics.zeros((n_groups,), phi.shape[1], dx.shape[1])
     if phi.shape[0] == 0:
         return out
     if np.all(group[1:] >= group[:-1]):  # already sorted: no copy of the rows
@@ -122,7 +125,10 @@ def grouped_statistics(phi, dx, group, n_groups, weight=None):
         g = sorted_group[start]
         w = None if weight is None else weight[start:stop]
         s = Statistics.from_rows(phi[start:stop], dx[start:stop], w)
-        out.xtx[g], out.xty[g], out.yty[g], out.count[g] = s.xtx, s.xty, s.yty, s.count
+        out.xtx[g] += s.xtx
+        out.xty[g] += s.xty
+        out.yty[g] += s.yty
+        out.count[g] += s.count
     return out
 
 
@@ -264,9 +270,11 @@ def log_density_rows(phi, dx, params):
     phi : (n, B), dx : (n, D) -> ndarray of shape (n, M).
     """
     n, d = dx.shape
-    mean = (phi @ np.moveaxis(params.weights, 0, 1).reshape(phi.shape[1], -1)).reshape(n, params.n_models, d)
-    resid = dx[:, None, :] - mean
-    quad = np.einsum("nmd,mde,nme->nm", resid, params.precision, resid, optimize=True)
+    m = params.n_models
+    mean = (phi @ np.moveaxis(params.weights, 0, 1).reshape(phi.shape[1], m * d)).reshape(n, m, d)
+    resid = np.moveaxis(dx[:, None, :] - mean, 1, 0)  # (M, n, D)
+    whitened = resid @ np.swapaxes(np.linalg.inv(params.cholesky), -1, -2)  # L^-1 r, batched over models
+    quad = np.einsum("mnd,mnd->nm", whitened, whitened)
     return -0.5 * (params.log_norm[None, :] + quad)
 
 

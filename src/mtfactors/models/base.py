@@ -17,7 +17,7 @@ The interface shared with the simulator (a ``TransitionModel``):
 
 from __future__ import annotations
 
-import dataclasses
+import functools
 import inspect
 import json
 
@@ -30,7 +30,9 @@ from ..features import FeatureMap
 from ..gaussian import (
     DEFAULT_COVARIANCE_FLOOR,
     GaussianParameters,
+    Statistics,
     fit_ridge,
+    grouped_statistics,
     log_density_assigned,
     sample_assigned,
     sample_from_z,
@@ -40,7 +42,6 @@ MODEL_FORMAT = "mtfactors.model"
 MODEL_VERSION = 1
 
 
-@dataclasses.dataclass
 class RowBlock:
     """All rows whose dependency tuple has ``length`` factors.
 
@@ -50,19 +51,44 @@ class RowBlock:
     sample : int array (R,)   transition index n of each row
     factor : int array (R,)   factor f of each row
     keys : int array (R, length)   the tuple h (f first)
-    phi : array (R, B)
+    x_h : array (R, length, D)    the factors of the tuple
+    actions : int array (R,)
     dx : array (R, D) or None (prediction)
+    phi : array (R, B)
+        The features, formed on first use (column-major).
     """
 
-    length: int
-    sample: np.ndarray
-    factor: np.ndarray
-    keys: np.ndarray
-    phi: np.ndarray
-    dx: np.ndarray | None
+    #: Rows whose features are formed at once by :meth:`statistics`.
+    chunk_rows = 16384
+
+    def __init__(self, length, sample, factor, keys, x_h, actions, dx, features):
+        self.length, self.sample, self.factor, self.keys = length, sample, factor, keys
+        self.x_h, self.actions, self.dx, self.features = x_h, actions, dx, features
+
+    @property
+    def n_rows(self):
+        return self.sample.size
+
+    @functools.cached_property
+    def phi(self):
+        return self.features.transform(self.x_h, self.actions)
+
+    def statistics(self, group, n_groups):
+        """Statistics of the rows of each group, forming the features chunk
+        by chunk (never all rows' features at once: the rows of factors
+        alone are most of the data)."""
+        if "phi" in self.__dict__:
+            return grouped_statistics(self.phi, self.dx, group, n_groups)
+        order = None if np.all(group[1:] >= group[:-1]) else np.argsort(group, kind="stable")
+        out = Statistics.zeros((n_groups,), self.features.n_features(self.length), self.dx.shape[1])
+        for start in range(0, self.n_rows, self.chunk_rows):
+            rows = slice(start, start + self.chunk_rows) if order is None else order[start:start + self.chunk_rows]
+            phi = self.features.transform(self.x_h[rows], self.actions[rows])
+            grouped_statistics(phi, self.dx[rows], group[rows], n_groups, out=out)
+        return out
 
 
-def build_blocks(features, states, actions, dependency, next_states=None, lengths=None, order="F"):
+def build_blocks(features, states, actions, dependency, next_states=None, lengths=None):
     """Split the rows of a batch into blocks by tuple length.
 
     Parameters
@@ -79,19 +105,19 @@ def build_blocks(features, states, actions, dependency, next_states=None, length
 
     Returns
     -------
-    dict {length: RowBlock} for the lengths present.
+    dict {length: RowBlock} for the lengths present; rows are factor-major
+    (the rows of one factor together).
     """
     if lengths is None:
         lengths = (dependency >= 0).sum(-1)
     blocks = {}
     for length in np.unique(lengths):
         length = int(length)
-        factor, sample = np.nonzero((lengths == length).T)  # factor-major: rows of a factor together
+        factor, sample = np.nonzero((lengths == length).T)
         keys = dependency[sample, factor, :length]
         x_h = states[sample[:, None], keys]
-        phi = features.transform(x_h, actions[sample], order=order)
         dx = None if next_states is None else next_states[sample, factor] - states[sample, factor]
-        blocks[length] = RowBlock(length, sample, factor, keys, phi, dx)
+        blocks[length] = RowBlock(length, sample, factor, keys, x_h, actions[sample], dx, features)
     return blocks
 
 

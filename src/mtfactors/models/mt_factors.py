@@ -71,15 +71,15 @@ class _GroupBlock:
         group = group.ravel()
         self.keys = block.keys[first]
         self.sizes = np.bincount(group, minlength=codes.size)
-        n_groups, n_features = codes.size, block.phi.shape[1]
-        self.rows_mode = n_groups * n_features > block.phi.shape[0]
+        n_groups, n_features = codes.size, features.n_features(block.length)
+        self.rows_mode = n_groups * n_features > block.n_rows
         if self.rows_mode:
             order = np.argsort(group, kind="stable")
             self.phi, self.dx = block.phi[order], block.dx[order]
             self.starts = np.r_[0, np.cumsum(self.sizes)[:-1]]
             self.stats = None
         else:
-            self.stats = grouped_statistics(block.phi, block.dx, group, n_groups)
+            self.stats = block.statistics(group, n_groups)
             self.phi = self.dx = self.starts = None
 
     @property

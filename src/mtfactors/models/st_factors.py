@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from ..gaussian import GaussianParameters, grouped_statistics
+from ..gaussian import GaussianParameters
 from .base import FactoredGaussianModel, build_blocks, encode_keys, single_threaded_blas
 
 
@@ -71,7 +71,7 @@ class STFactors(FactoredGaussianModel):
             block = blocks[length]
             codes, first, group = np.unique(encode_keys(block.keys, domain.n_factors), return_index=True,
                                             return_inverse=True)
-            stats = grouped_statistics(block.phi, block.dx, group.ravel(), codes.size)
+            stats = block.statistics(group.ravel(), codes.size)
             if length == 1:
                 pooled = self._fit_pooled(stats.combine(np.ones((1, codes.size))))
             self.parameters_[length] = self._fit(stats)
