@@ -201,3 +201,10 @@ def test_job_seed_does_not_depend_on_the_process():
     assert outputs == {str(list(job_seed(3, "mt", 2000, 4).generate_state(4))) + "\n"}
     states = {tuple(job_seed(0, s, n, t).generate_state(2)) for s in ("mt", "st") for n in (1, 2) for t in (0, 1)}
     assert len(states) == 8
+
+
+def test_a_failing_job_is_named():
+    from mtfactors.experiments.reproduce import JobError, _execute
+
+    with pytest.raises(JobError, match="job nope-s00001-t000 failed: ValueError: job kind must be"):
+        list(_execute([{"kind": "nope", "size": 1, "trial": 0}], resolve_config("tiny"), 1, None))

@@ -384,7 +384,7 @@ def _execute(jobs, config, workers, scheduler):
             }
             try:
                 for future in as_completed(futures):
-                    yield futures[future], future.result()
+                    yield futures[future], _result(futures[future], future.result)
             finally:
                 client.cancel(list(futures))
         finally:
@@ -392,7 +392,7 @@ def _execute(jobs, config, workers, scheduler):
                 client.close()
     elif workers == 1:
         for job in jobs:
-            yield job, run_job(job, config, os.cpu_count() or 1)
+            yield job, _result(job, lambda: run_job(job, config, os.cpu_count() or 1))
     else:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -404,13 +404,24 @@ def _execute(jobs, config, workers, scheduler):
             threads = max(1, (os.cpu_count() or 1) // workers)
             futures = {pool.submit(run_job, job, config, threads): job for job in jobs}
             for future in as_completed(futures):
-                yield futures[future], future.result()
+                yield futures[future], _result(futures[future], future.result)
             finished = True
         finally:
             if not finished:  # interrupted or failed: stop the jobs in flight now
                 for process in list(getattr(pool, "_processes", {}).values()):
                     process.terminate()
             pool.shutdown(wait=finished, cancel_futures=True)
+
+
+class JobError(RuntimeError):
+    """A job of the experiment failed (a bug, not a user error)."""
+
+
+def _result(job, get):
+    try:
+        return get()
+    except Exception as error:
+        raise JobError(f"job {job_name(job)} failed: {type(error).__name__}: {error}") from error
 
 
 def _die_with_parent():
