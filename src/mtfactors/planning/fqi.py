@@ -480,24 +480,56 @@ class _numba_threads:
         numba.set_num_threads(self.saved)
 
 
-@numba.njit(parallel=True, cache=True)
-def _forest_predict(x, roots, feature, threshold, left, right, value):
-    n = x.shape[0]
+# Rows are processed in blocks of _BLOCK: within a block the loop runs over the
+# trees outside and the rows inside, so one tree's upper nodes stay in cache
+# for the whole block (on 500,000 rows three times faster than a row-outer
+# loop over all the trees, and faster than scikit-learn's predict). One
+# parallel region per call, over the blocks: many small parallel regions
+# stall badly when the cores are shared with other processes (each region
+# ends at a barrier that waits for a descheduled thread). Batches of at most
+# two blocks run serially. Each row's sum runs over the trees in a fixed
+# order, so the result does not depend on the number of threads.
+_BLOCK = 4096
+
+
+@numba.njit(inline="always")
+def _predict_block(x, start, stop, roots, feature, threshold, left, right, value, out):
     n_actions, n_trees = roots.shape
-    out = np.empty((n, n_actions))
-    for i in numba.prange(n):
-        for a in range(n_actions):
-            total = 0.0
-            for t in range(n_trees):
-                node = roots[a, t]
+    for a in range(n_actions):
+        for t in range(n_trees):
+            root = roots[a, t]
+            for i in range(start, stop):
+                node = root
                 while left[node] >= 0:
                     if x[i, feature[node]] <= threshold[node]:
                         node = left[node]
                     else:
                         node = right[node]
-                total += value[node]
-            out[i, a] = total / n_trees
+                out[i, a] += value[node]
+        for i in range(start, stop):
+            out[i, a] /= n_trees
+
+
+@numba.njit(parallel=True, cache=True)
+def _forest_predict_parallel(x, roots, feature, threshold, left, right, value):
+    n = x.shape[0]
+    out = np.zeros((n, roots.shape[0]))
+    n_blocks = (n + _BLOCK - 1) // _BLOCK
+    for b in numba.prange(n_blocks):
+        _predict_block(x, b * _BLOCK, min(n, (b + 1) * _BLOCK), roots, feature, threshold, left, right, value, out)
     return out
+
+
+@numba.njit(cache=True)
+def _forest_predict_serial(x, roots, feature, threshold, left, right, value):
+    out = np.zeros((x.shape[0], roots.shape[0]))
+    _predict_block(x, 0, x.shape[0], roots, feature, threshold, left, right, value, out)
+    return out
+
+
+def _forest_predict(x, roots, feature, threshold, left, right, value):
+    kernel = _forest_predict_parallel if x.shape[0] > 2 * _BLOCK else _forest_predict_serial
+    return kernel(x, roots, feature, threshold, left, right, value)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -505,13 +537,16 @@ def _forest_apply(x, roots, feature, threshold, left, right):
     n = x.shape[0]
     n_trees = roots.shape[0]
     out = np.empty((n, n_trees), dtype=np.int64)
-    for i in numba.prange(n):
+    n_blocks = (n + _BLOCK - 1) // _BLOCK
+    for b in numba.prange(n_blocks):
         for t in range(n_trees):
-            node = roots[t]
-            while left[node] >= 0:
-                if x[i, feature[node]] <= threshold[node]:
-                    node = left[node]
-                else:
-                    node = right[node]
-            out[i, t] = node
+            root = roots[t]
+            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+                node = root
+                while left[node] >= 0:
+                    if x[i, feature[node]] <= threshold[node]:
+                        node = left[node]
+                    else:
+                        node = right[node]
+                out[i, t] = node
     return out
