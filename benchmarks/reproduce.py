@@ -100,6 +100,9 @@ def paper(args):
         results[job_name(job)] = result
         print(f"{job_name(job)}: {result['seconds']:.1f} s  {json.dumps(result['rows'])[:300]}", flush=True)
     wall = time.perf_counter() - start
+    if args.save:
+        Path(args.save).write_text(json.dumps(
+            {name: {k: v for k, v in result.items() if k != "arrays"} for name, result in results.items()}, indent=1))
     load = f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 = both cores busy)"
 
     def mean_of(kind, size=None, without_true_model=False):
@@ -179,6 +182,7 @@ def main(argv=None):
     p = sub.add_parser("paper")
     p.add_argument("--sizes", type=lambda t: [int(x) for x in t.split(",")], default=[1000, 12000])
     p.add_argument("--trials-per-size", type=int, default=1, help="trial jobs measured per size (default 1)")
+    p.add_argument("--save", help="also write every measured job's rows and times to this JSON file")
     p.add_argument("--no-write", action="store_true")
     args = parser.parse_args(argv)
     quick(args) if args.mode == "quick" else paper(args)
