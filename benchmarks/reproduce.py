@@ -46,10 +46,14 @@ from mtfactors.experiments.reproduce import _execute, job_name, make_jobs, resol
 def quick(args):
     out = Path(tempfile.mkdtemp(prefix="mtfactors-quick-")) / "run"
     command = ["mtfactors", "reproduce", "--preset", "quick", "--out", str(out), "--quiet"]
+    import resource
+
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
     subprocess.run(command, check=True)
     seconds = time.perf_counter() - start
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = usage.ru_utime + usage.ru_stime
     load = f"load average {load_before:.1f} before, {os.getloadavg()[0]:.1f} after (2 = both cores busy)"
     config = resolve_config("quick")
     summary = (out / "summary.csv").read_text()
@@ -61,7 +65,8 @@ def quick(args):
         "",
         f"Machine: {machine()}.",
         "",
-        f"Wall time: **{seconds:.0f} s** ({seconds / 60:.1f} min; target < 5 min) for {len(make_jobs(config))} jobs "
+        f"Wall time: **{seconds:.0f} s** ({seconds / 60:.1f} min; target < 5 min; {cpu:.0f} CPU s in all, "
+        f"i.e. {cpu / max(seconds, 1e-9):.2f} of the cores on average) for {len(make_jobs(config))} jobs "
         f"on {os.cpu_count()} local worker processes: sizes {grid['sizes']}, {grid['trials']} trials, "
         f"{config['evaluation']['episodes']} episodes, Fitted-Q on {config['fitted_q']['n_samples']} samples, "
         f"{config['types']['runs']} Figure-5 runs at {config['types']['size']} samples; {load}.",
