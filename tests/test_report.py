@@ -33,7 +33,7 @@ def _results(mt_values, st_values, plain_values, sizes=(1000, 2000)):
                     _row("st", size, trial, b, 0.2, ridge=0.1),
                     _row("plain-fqi", size, trial, c, 0.1)]
             results.append(({"kind": "trial", "size": size, "trial": trial, "methods": ["mt", "st", "plain-fqi"]},
-                            {"rows": rows, "arrays": {}, "seconds": 3.0}))
+                            {"rows": rows, "arrays": {}, "seconds": 3.0, "cpu_seconds": 2.5}))
     for trial in range(len(mt_values)):
         results.append(({"kind": "random", "size": 0, "trial": trial},
                         {"rows": [_row("random", 0, trial, -0.3 + 0.01 * trial, 0.0)], "arrays": {}, "seconds": 1.0}))
@@ -119,6 +119,7 @@ def test_write_report_files_and_csv_round_trip(tmp_path):
     assert matrix.shape == (40, 40) and np.array_equal(matrix, _blocks_matrix(types[1:]))
     text = (tmp_path / "report.md").read_text()
     assert "Components chosen: C=3: 2 runs" in text and "| MT-factors | 2000 | 3 |" in text
+    assert "Compute: 23 s wall and 15 s CPU summed over the 11 jobs" in text
     for figure in ("fig3_value.png", "fig4_success.png", "fig5_coassignment.png"):
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

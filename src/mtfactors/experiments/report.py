@@ -316,12 +316,15 @@ def write_report(directory, config, results):
         plot_coassignment(matrix, object_types, n_runs, directory / "fig5_coassignment.png")
         written += ["fig5_coassignment.png", "fig5_coassignment.csv"]
     type_rows = [row for _, result in results for row in result["rows"] if row["method"] == "types"]
-    atomic_write_text(directory / "report.md", _markdown(config, runs, summary, matrix, object_types, type_rows))
+    compute = (len(results), sum(result["seconds"] for _, result in results),
+               sum(result.get("cpu_seconds") or 0.0 for _, result in results))
+    atomic_write_text(directory / "report.md",
+                      _markdown(config, runs, summary, matrix, object_types, type_rows, compute))
     written.append("report.md")
     return written
 
 
-def _markdown(config, runs, summary, matrix, object_types, type_rows):
+def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
     grid, evaluation = config["grid"], config["evaluation"]
     fq, look, sel = config["fitted_q"], config["lookahead"], config["selection"]
     out = [
@@ -334,9 +337,9 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows):
         f"{look['n_rollouts']} rollouts. True-Model: Q-function from {grid['true_model_size']} samples.",
         "",
         *_caveat(config),
-        f"Compute: {sum(r['seconds'] for r in runs) + _shared_seconds(runs) + sum(r['seconds'] for r in type_rows):.0f} s "
-        "summed over jobs (see `runs.csv`: `seconds` per method, `shared_seconds` for the data and Q-function "
-        "of its trial).",
+        f"Compute: {compute[1]:.0f} s wall and {compute[2]:.0f} s CPU summed over the {compute[0]} jobs "
+        "(`runs.csv`: `seconds` per method, `shared_seconds` for the data, agent model and Q-function of its "
+        "trial).",
         "",
         "## The paper's claims and this run",
         "",
@@ -400,8 +403,3 @@ def _caveat(config):
             "the pipeline runs, they do not test the paper's claims.", ""]
 
 
-def _shared_seconds(runs):
-    seen = {}
-    for r in runs:
-        seen[(r["size"], r["trial"], r["method"] == "random")] = r["shared_seconds"]
-    return sum(seen.values())
