@@ -69,6 +69,7 @@ from mtfactors.cli.types import draw_coassignment, most_frequent_assignment  # n
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
 from mtfactors.gaussian import grouped_matmul  # noqa: E402
 from mtfactors.models import MTFactors, STFactors, select_model  # noqa: E402
+from mtfactors.experiments.report import type_blocks  # noqa: E402
 from mtfactors.models.base import build_blocks  # noqa: E402
 
 SIZES = (1000, 2000, 4000, 8000, 12000)
@@ -242,18 +243,6 @@ def mean_std3(values):
     return f"{values.mean():.3f} ± {values.std():.3f}" if values.size > 1 else f"{values.mean():.3f}"
 
 
-def type_block_table(coassignment, types):
-    kinds = np.unique(types)
-    table = np.zeros((kinds.size, kinds.size))
-    for a, ta in enumerate(kinds):
-        for b, tb in enumerate(kinds):
-            block = coassignment[np.ix_(types == ta, types == tb)]
-            if ta == tb:  # leave out the diagonal (always 1)
-                block = block[~np.eye(block.shape[0], dtype=bool)]
-            table[a, b] = block.mean()
-    return kinds, table
-
-
 def report(results, args, started):
     load = os.getloadavg()
     lines = ["## Transition models: ST- and MT-factors (`benchmarks/models.py`)", "",
@@ -302,7 +291,7 @@ def report(results, args, started):
         lake = LakeCrossing()
         types = lake.object_types[1:]
         average = np.mean([np.asarray(r["mt"]["coassignment"]) for r in recovery], axis=0)
-        kinds, table = type_block_table(average, types)
+        kinds, table = type_blocks(average, types)
         lines += [f"### Type recovery at N = {args.recovery_n}", "",
                   "Adjusted Rand index of the most frequent type sample vs the true types, per seed: "
                   + ", ".join(f"{r['mt']['ari']:.3f}" for r in recovery)
@@ -330,7 +319,7 @@ def report(results, args, started):
                   "| C, λ | LL | ARI | co-assignment by true type (rows 1..4) |", "|---|---|---|---|"]
         for key in [k for k in fixed[0] if "," in k]:
             average = np.mean([np.asarray(r[key]["coassignment"]) for r in fixed], axis=0)
-            kinds, table = type_block_table(average, types)
+            kinds, table = type_blocks(average, types)
             block = "; ".join(" ".join(f"{v:.2f}" for v in row) for row in table)
             lines.append(f"| {key.replace(',', ', ')} | {mean_std([r[key]['ll'] for r in fixed])} | "
                          f"{mean_std3([r[key]['ari'] for r in fixed])} | {block} |")

@@ -157,8 +157,6 @@ def save_gif(frames, path, fps=10):
     OSError
         When the file cannot be written.
     """
-    from PIL import Image
-
     path = os.fspath(path)
     if not path.lower().endswith(".gif"):
         raise ValueError(f"path must end with .gif, got {path!r}")

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import functools
 import inspect
-import json
 
 import numpy as np
 from scipy.special import logsumexp
@@ -478,7 +477,3 @@ def encode_keys(keys, base):
     keys = np.asarray(keys, dtype=np.int64)
     powers = base ** np.arange(keys.shape[-1] - 1, -1, -1, dtype=np.int64)
     return keys @ powers
-
-
-def _json_ready(value):
-    return json.loads(json.dumps(value, default=float))

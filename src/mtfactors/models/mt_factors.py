@@ -42,7 +42,6 @@ from .._validation import check_int, check_random_state
 from ..gaussian import (
     GaussianParameters,
     Statistics,
-    fit_ridge,
     grouped_statistics,
     log_density_rows,
     log_likelihood_from_statistics,

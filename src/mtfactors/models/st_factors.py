@@ -112,8 +112,8 @@ class STFactors(FactoredGaussianModel):
             if keys.shape != (self.parameters_[length].n_models - extra, length) or keys.min() < 0 or keys.max() >= n:
                 raise ValueError(f"keys_{length} do not match the parameters")
         self._codes = {length: encode_keys(keys, n) for length, keys in self.keys_.items()}
-        if np.any(np.diff(self._codes.get(1, np.zeros(1))) <= 0):
-            raise ValueError("keys are not sorted")
+        if any(np.any(np.diff(codes) <= 0) for codes in self._codes.values()):
+            raise ValueError("keys are not sorted and unique")
 
     def _summary(self):
         return {"n_models": {str(k): int(v.shape[0]) for k, v in self.keys_.items()}}
