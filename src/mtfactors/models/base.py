@@ -236,6 +236,10 @@ class FactoredGaussianModel:
     def n_type_samples(self):
         return 1
 
+    def _distinct_type_samples(self):
+        """Indices of the distinct type samples and how often each was drawn."""
+        return np.zeros(1, dtype=np.int64), np.ones(1)
+
     # ------------------------------------------------------ model assignment
     def _model_index(self, keys, type_sample, length):
         """Model of each row of a block, -1 where no model is fitted.
@@ -359,8 +363,9 @@ class FactoredGaussianModel:
         # Features once per row at its full tuple length; a row that falls
         # back to a prefix uses a subset of their columns.
         blocks = build_blocks(self.features_, states, actions, dependency, next_states)
-        per_sample = np.empty((self.n_type_samples, n))
-        for k in range(self.n_type_samples):
+        distinct, counts = self._distinct_type_samples()
+        per_sample = np.empty((distinct.size, n))
+        for row, k in enumerate(distinct):
             lengths, model = self._resolve(dependency, np.full(n, k))
             total = np.zeros(n)
             for full_length, block in blocks.items():
@@ -373,8 +378,9 @@ class FactoredGaussianModel:
                     index = (block.sample[rows], block.factor[rows])
                     density = log_density_assigned(phi, block.dx[rows], self.parameters_[int(length)], model[index])
                     total += np.bincount(block.sample[rows], weights=density, minlength=n)
-            per_sample[k] = total
-        return logsumexp(per_sample, axis=0) - np.log(self.n_type_samples)
+            per_sample[row] = total
+        # log (1/K) sum_k exp(ll_k), each distinct sample counted as often as drawn
+        return logsumexp(per_sample, axis=0, b=(counts / counts.sum())[:, None])
 
     def score(self, transitions):
         """Mean log-likelihood per transition (scikit-learn's convention)."""

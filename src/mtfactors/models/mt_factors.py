@@ -218,6 +218,11 @@ class MTFactors(FactoredGaussianModel):
     def n_type_samples(self):
         return self.assignments_.shape[0] if hasattr(self, "assignments_") else 1
 
+    def _distinct_type_samples(self):
+        # The posterior is often so sharp that all K samples are equal: score each distinct one once.
+        _, first, counts = np.unique(self.assignments_, axis=0, return_index=True, return_counts=True)
+        return first.astype(np.int64), counts.astype(float)
+
     # ------------------------------------------------------------------ fit
     def _check_hyperparameters(self):
         super()._check_hyperparameters()
