@@ -10,6 +10,8 @@
 * One 100-episode evaluation of the lookahead policy (depth 5, 4 rollouts)
   on the simulator (True-Model) and, when the models are available, with the
   ST-factors model.
+* The True-Model on an empty lake (no objects), to separate what the
+  objects cost from what the Q-function costs.
 * Peak resident memory of the process after each phase.
 
 Targets (2 cores): Fitted-Q < 6 min, one 100-episode lookahead evaluation
@@ -49,7 +51,7 @@ def main(argv=None):
     parser.add_argument("--out", default="benchmarks/planning.json")
     args = parser.parse_args(argv)
 
-    from mtfactors import LakeCrossing, collect_uniform
+    from mtfactors import LakeCrossing, LakeParams, collect_uniform
     from mtfactors.models import STFactors
     from mtfactors.planning import FittedQ, LookaheadPolicy, RandomPolicy, evaluate
 
@@ -90,13 +92,20 @@ def main(argv=None):
         "true-model": LookaheadPolicy(domain, q, domain=domain),
         "st-lookahead": LookaheadPolicy(st_model, q, domain=domain),
     }
+    # The same True-Model on an empty lake (no objects): what the objects cost.
+    empty = LakeCrossing(LakeParams(n_objects_per_type=(0,) * domain.n_types))
+    evaluations["true-model, empty lake"] = LookaheadPolicy(empty, q, domain=empty)
     results["evaluations"] = {}
     for name, policy in evaluations.items():
-        result = evaluate(policy, n_episodes=args.episodes, random_state=eval_rng.spawn(1)[0], domain=domain,
-                          progress=True)
+        result = evaluate(policy, n_episodes=args.episodes, random_state=eval_rng.spawn(1)[0],
+                          domain=empty if "empty" in name else domain, progress=True)
         results["evaluations"][name] = {
             "seconds": result["seconds"], "value": result["value"], "success_rate": result["success_rate"],
             "mean_length": result["mean_length"], "peak_mb": peak_mb(),
+            "shore_share": float(np.mean(~result["success"] & (result["lengths"] < result["max_steps"]))),
+            "truncated_share": float(np.mean(~result["success"] & (result["lengths"] == result["max_steps"]))),
+            "success_mean_length": float(result["lengths"][result["success"]].mean()) if result["success"].any()
+            else None,
         }
     results["peak_mb"] = peak_mb()
 
@@ -114,7 +123,8 @@ def main(argv=None):
           f"{fq['peak_mb']:.0f} MB |")
     for name, e in results["evaluations"].items():
         print(f"| {args.episodes} episodes, {name} | {e['seconds']:.1f} s | value {e['value']:.3f}, "
-              f"success {100 * e['success_rate']:.0f}%, mean length {e['mean_length']:.1f} |")
+              f"success {100 * e['success_rate']:.0f}%, mean length {e['mean_length']:.1f}, "
+              f"shore {100 * e['shore_share']:.0f}%, truncated {100 * e['truncated_share']:.0f}% |")
     print(f"peak memory {results['peak_mb']:.0f} MB; Q(start) after the last iteration: "
           f"{np.round(fq['q_start'][-1], 3).tolist()}")
 
