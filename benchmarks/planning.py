@@ -114,6 +114,7 @@ def main(argv=None):
     fd, tmp = tempfile.mkstemp(dir=directory, suffix=".json.tmp")
     with os.fdopen(fd, "w") as handle:
         json.dump(results, handle, indent=1)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, args.out)
 
     fq = results["fqi"]
