@@ -132,6 +132,26 @@ def test_batch_equals_one_by_one_on_the_simulator(lake_q):
     assert batch.shape == (4, domain.n_actions)
 
 
+@pytest.mark.parametrize("method", ["st", "mt"])
+def test_batch_equals_one_by_one_with_a_learned_model(lake_q, method):
+    # The learned models take each episode's own noise (transition_with_noise),
+    # so a batch of episodes scores exactly as the episodes one by one.
+    from mtfactors import collect_uniform
+    from mtfactors.models import MTFactors, STFactors
+
+    domain = LakeCrossing()
+    data = collect_uniform(600, random_state=3)
+    model = STFactors(ridge=1.0) if method == "st" else MTFactors(n_components=2, ridge=1.0, n_gibbs_samples=3,
+                                                                  random_state=0)
+    model.fit(data)
+    policy = LookaheadPolicy(model, lake_q, depth=2, n_rollouts=2, domain=domain)
+    states = domain.sample_initial(1, (3,))
+    seeds = [21, 22, 23]
+    batch = policy.scores(states, [np.random.default_rng(s) for s in seeds])
+    single = np.concatenate([policy.scores(states[i : i + 1], [np.random.default_rng(seeds[i])]) for i in range(3)])
+    np.testing.assert_array_equal(batch, single)
+
+
 def test_true_model_rollouts_use_the_simulator_dynamics(lake_q):
     # Without noise, one rollout of depth 1 scores r(s, a, s') + gamma * max Q(s').
     domain = LakeCrossing(LakeParams(noise_std=(0.0,) * 5))

@@ -309,9 +309,42 @@ class FactoredGaussianModel:
         actions = check_actions(actions, domain.n_actions, batch_shape)
         rng = check_random_state(rng, "rng")
         type_sample = self._draw_type_sample(type_sample, batch_shape, rng)
+        noise = rng.standard_normal(states.shape)
+        return self._transition(states, actions, noise, type_sample)
+
+    def transition_with_noise(self, states, actions, noise, *, type_sample=None):
+        """:meth:`sample_next` driven by pre-drawn standard-normal ``noise``.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, D)
+        actions : int array of shape (...)
+        noise : array of shape (..., n_factors, D)
+            Standard normal; factor ``f`` of element ``n`` moves by its
+            model's mean plus ``cholesky @ noise[n, f]``.
+        type_sample : int array broadcastable to (...), optional
+            Type sample of each batch element; the first (0) when omitted.
+
+        The lookahead policy draws each episode's noise from that episode's
+        own Generator and calls this, so a batch of episodes decides exactly
+        as the episodes one by one.
+        """
+        self._check_fitted()
+        domain = self._domain()
+        states = check_states(states, domain.n_factors, domain.factor_dim)
+        batch_shape = states.shape[:-2]
+        actions = check_actions(actions, domain.n_actions, batch_shape)
+        noise = check_states(noise, domain.n_factors, domain.factor_dim, "noise")
+        if noise.shape != states.shape:
+            raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
+        type_sample = self._draw_type_sample(0 if type_sample is None else type_sample, batch_shape, None)
+        return self._transition(states, actions, noise, type_sample)
+
+    def _transition(self, states, actions, noise, type_sample):
+        domain = self._domain()
         flat = states.reshape((-1,) + states.shape[-2:])
         flat_actions = actions.reshape(-1)
-        noise = rng.standard_normal(flat.shape)
+        noise = noise.reshape(flat.shape)
         dependency = domain.dependency(flat)
         lengths, model = self._resolve(dependency, np.asarray(type_sample).reshape(-1))
         out = flat.copy()
