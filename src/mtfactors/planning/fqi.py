@@ -493,19 +493,24 @@ _BLOCK = 4096
 
 
 @numba.njit(inline="always")
+def _leaf(x, i, node, feature, threshold, left, right):
+    """The leaf that row ``i`` of ``x`` reaches from ``node``."""
+    while left[node] >= 0:
+        if x[i, feature[node]] <= threshold[node]:
+            node = left[node]
+        else:
+            node = right[node]
+    return node
+
+
+@numba.njit(inline="always")
 def _predict_block(x, start, stop, roots, feature, threshold, left, right, value, out):
     n_actions, n_trees = roots.shape
     for a in range(n_actions):
         for t in range(n_trees):
             root = roots[a, t]
             for i in range(start, stop):
-                node = root
-                while left[node] >= 0:
-                    if x[i, feature[node]] <= threshold[node]:
-                        node = left[node]
-                    else:
-                        node = right[node]
-                out[i, a] += value[node]
+                out[i, a] += value[_leaf(x, i, root, feature, threshold, left, right)]
         for i in range(start, stop):
             out[i, a] /= n_trees
 
@@ -542,11 +547,5 @@ def _forest_apply(x, roots, feature, threshold, left, right):
         for t in range(n_trees):
             root = roots[t]
             for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
-                node = root
-                while left[node] >= 0:
-                    if x[i, feature[node]] <= threshold[node]:
-                        node = left[node]
-                    else:
-                        node = right[node]
-                out[i, t] = node
+                out[i, t] = _leaf(x, i, root, feature, threshold, left, right)
     return out
