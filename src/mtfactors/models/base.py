@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import time
 
 import numpy as np
 from scipy.special import logsumexp
@@ -231,6 +232,21 @@ class FactoredGaussianModel:
         domain = self._domain()
         self.features_ = FeatureMap.for_domain(domain)
         self.max_length_ = int(getattr(domain, "max_dependencies", 3))
+
+    def fit(self, transitions):
+        """Validate, fit the models (:meth:`_fit_models` of the subclass) on
+        single-threaded BLAS, record ``fit_seconds_``. Returns self."""
+        start = time.perf_counter()
+        self._check_hyperparameters()
+        transitions = self._check_transitions(transitions)
+        self._prepare()
+        with single_threaded_blas():
+            self._fit_models(transitions)
+        self.fit_seconds_ = time.perf_counter() - start
+        return self
+
+    def _fit_models(self, transitions):
+        raise NotImplementedError
 
     @property
     def n_type_samples(self):

@@ -30,7 +30,6 @@ their rows.
 
 from __future__ import annotations
 
-import time
 import warnings
 
 import numpy as np
@@ -38,7 +37,7 @@ import scipy.sparse
 from scipy.special import logsumexp
 from sklearn.exceptions import ConvergenceWarning
 
-from .._validation import check_int, check_random_state
+from .._validation import check_float, check_int, check_random_state
 from ..gaussian import (
     GaussianParameters,
     Statistics,
@@ -47,7 +46,7 @@ from ..gaussian import (
     log_likelihood_from_statistics,
     log_likelihood_paired,
 )
-from .base import FactoredGaussianModel, build_blocks, encode_keys, single_threaded_blas
+from .base import FactoredGaussianModel, build_blocks, encode_keys
 
 
 class _GroupBlock:
@@ -236,21 +235,11 @@ class MTFactors(FactoredGaussianModel):
         check_int(self.max_iter, "max_iter", minimum=1)
         check_int(self.analytic_max_iter, "analytic_max_iter", minimum=0)
         check_int(self.n_init, "n_init", minimum=1)
-        from .._validation import check_float
-
         check_float(self.tol, "tol", minimum=0.0)
 
-    def fit(self, transitions):
-        """Fit MT-factors by the two-phase EM. Returns self."""
-        with single_threaded_blas():
-            return self._fit_em(transitions)
-
-    def _fit_em(self, transitions):
-        start = time.perf_counter()
-        self._check_hyperparameters()
-        transitions = self._check_transitions(transitions)
+    def _fit_models(self, transitions):
+        """The two-phase EM (called by ``fit``)."""
         rng = check_random_state(self.random_state)
-        self._prepare()
         domain = self._domain()
         n_factors = domain.n_factors
         self._base = self.n_components + 1
@@ -272,8 +261,6 @@ class MTFactors(FactoredGaussianModel):
         self._gibbs_phase(blocks, types, rng)
         self.coassignment_ = (self.assignments_[:, :, None] == self.assignments_[:, None, :]).mean(axis=0)
         del self._blocks, self._occurrences
-        self.fit_seconds_ = time.perf_counter() - start
-        return self
 
     @staticmethod
     def _find_occurrences(blocks, n_factors):

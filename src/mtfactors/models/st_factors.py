@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
 from ..gaussian import GaussianParameters
-from .base import FactoredGaussianModel, build_blocks, encode_keys, single_threaded_blas
+from .base import FactoredGaussianModel, build_blocks, encode_keys
 
 
 class STFactors(FactoredGaussianModel):
@@ -51,16 +50,8 @@ class STFactors(FactoredGaussianModel):
 
     _kind = "st"
 
-    def fit(self, transitions):
-        """Fit one model per (factor, tuple) seen. Returns self."""
-        with single_threaded_blas():
-            return self._fit_groups(transitions)
-
-    def _fit_groups(self, transitions):
-        start = time.perf_counter()
-        self._check_hyperparameters()
-        transitions = self._check_transitions(transitions)
-        self._prepare()
+    def _fit_models(self, transitions):
+        """One model per (factor, tuple) seen (called by ``fit``)."""
         domain = self._domain()
         dependency = domain.dependency(transitions.states)
         blocks = build_blocks(self.features_, transitions.states, transitions.actions, dependency,
@@ -79,8 +70,7 @@ class STFactors(FactoredGaussianModel):
             self.n_rows_[length] = stats.count.astype(np.int64)
         self.parameters_[1] = GaussianParameters.concatenate([self.parameters_[1], pooled])
         self._codes = {length: encode_keys(keys, domain.n_factors) for length, keys in self.keys_.items()}
-        self.fit_seconds_ = time.perf_counter() - start
-        return self
+
 
     def _model_index(self, keys, type_sample, length):
         codes = self._codes.get(length)
