@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mtfactors.envs.lake import LakeCrossing, LakeParams
+from mtfactors.envs.lake import DEFAULT_RHO, LakeCrossing, LakeParams
 
 PAPER = LakeCrossing()
 QUIET = LakeCrossing(LakeParams(noise_std=0.0))
@@ -44,6 +44,10 @@ def test_paper_constants():
     assert p.gamma == 0.98 and p.max_steps == 200 and p.radius == 5.0
     assert p.actions == ((0.0, 0.0), (2.0, 0.0), (5.0, 0.0), (1.0, -math.pi / 6), (1.0, math.pi / 6))
     assert PAPER.n_factors == 41
+    # rho: the calibrated default strength between different types, 1 within
+    np.testing.assert_array_equal(np.asarray(p.rho), np.where(np.eye(5, dtype=bool), 1.0, DEFAULT_RHO))
+    assert LakeParams(rho=0.3).rho == LakeParams(rho=np.where(np.eye(5, dtype=bool), 1.0, 0.3)).rho
+    assert np.asarray(LakeParams(n_objects_per_type=(1, 2), rho=0.5, inertia=(1, 1, 1)).rho).shape == (3, 3)
     assert PAPER.object_types.tolist() == [0] + [1] * 10 + [2] * 10 + [3] * 10 + [4] * 10
 
 
@@ -61,7 +65,10 @@ def test_params_round_trip_through_json():
         ({"inertia": (0.05, 0.01, 0.04, 0.3)}, "inertia must have 5 entries"),
         ({"inertia": (0.05, 0.01, 0.04, 0.3, -0.6)}, "inertia must be > 0"),
         ({"inertia": (0.05, 0.01, float("nan"), 0.3, 0.6)}, "inertia must be finite"),
-        ({"rho": np.full((4, 4), 1.0)}, r"rho must have shape \(5, 5\)"),
+        ({"rho": np.full((4, 4), 1.0)}, r"rho must be a number or have shape \(5, 5\)"),
+        ({"rho": 1.5}, r"rho must lie in \[0, 1\]"),
+        ({"rho": -0.1}, r"rho must lie in \[0, 1\]"),
+        ({"rho": "strong"}, "rho must be numbers"),
         ({"rho": np.full((5, 5), 0.5)}, "ones on the diagonal"),
         ({"rho": np.full((5, 5), 2.0)}, r"rho must lie in \[0, 1\]"),
         ({"noise_std": -0.1}, "noise_std must be >= 0"),
@@ -114,9 +121,11 @@ def test_two_interacting_objects_mix_rotated_velocities_by_inertia():
     state[f, 2:] = (1.0, 2.0, 0.2)
     state[g, 2:] = (-2.0, 0.5, -0.4)
     out = PAPER.expected_next(state, 0)
+    rho = PAPER.params.rho
     for a, b in ((f, g), (g, f)):
-        w_a = 1.0 * PAPER.params.inertia[PAPER.object_types[a]]
-        w_b = 1.0 * PAPER.params.inertia[PAPER.object_types[b]]
+        t_a, t_b = PAPER.object_types[a], PAPER.object_types[b]
+        w_a = rho[t_a][t_a] * PAPER.params.inertia[t_a]
+        w_b = rho[t_a][t_b] * PAPER.params.inertia[t_b]
         expected = (w_a * rotate(state[a, 2:4], state[a, 4]) + w_b * rotate(state[b, 2:4], state[b, 4])) / (w_a + w_b)
         np.testing.assert_allclose(out[a, 2:4], expected, rtol=0, atol=1e-12)
         np.testing.assert_allclose(out[a, :2], state[a, :2] + state[a, 2:4], rtol=0, atol=1e-12)
@@ -165,7 +174,8 @@ def test_only_the_two_nearest_neighbours_act():
     t = PAPER.object_types
     inertia = np.asarray(PAPER.params.inertia)
     members = [f, 20, 30]
-    w = inertia[t[members]] / inertia[t[members]].sum()
+    w = np.asarray(PAPER.params.rho)[t[f], t[members]] * inertia[t[members]]
+    w /= w.sum()
     expected = sum(wi * rotate(state[k, 2:4], state[k, 4]) for wi, k in zip(w, members))
     np.testing.assert_allclose(out[f, 2:4], expected, rtol=0, atol=1e-12)
 

@@ -32,8 +32,8 @@ from .._validation import check_actions, check_int, check_random_state, check_st
 _OBJECT_SHORE_RULES = ("none", "reflect")
 
 
-def _default_rho():
-    return tuple(tuple(1.0 for _ in range(5)) for _ in range(5))
+#: Default off-diagonal interaction strength (calibrated, see docs/lake.md).
+DEFAULT_RHO = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,10 +49,16 @@ class LakeParams:
         Number of floating objects of each type 1..T (paper: 10 of each of 4).
     inertia : tuple of float, default (0.05, 0.01, 0.04, 0.3, 0.6)
         Inertia ``I`` by type, type 0 being the boat (Table 1).
-    rho : tuple of tuple of float, shape (T+1, T+1), default all ones
+    rho : float or array of shape (T+1, T+1), default 0.1
         *Open.* Interaction strength ``rho[type_f, type_f']`` in [0, 1]; the
-        diagonal must be 1 (``rho_{f,f} = 1``). All ones makes inertia the only
-        difference between the types, as the paper describes them.
+        diagonal must be 1 (``rho_{f,f} = 1``). A number ``r`` means ``r``
+        between any two different types (inertia stays the only difference
+        between the types, as the paper describes them). The default 0.1 is
+        calibrated: with all ones a heavy object captures the boat and the
+        True-Model reaches 62% success against the paper's 95%; 0.1 is the
+        largest strength of the sweep at which it reaches the paper's
+        success rate (``docs/lake.md``, "Calibration of rho"). Stored as the
+        full matrix.
     radius : float, default 5.0
         Two factors interact when their distance is strictly below it (eq. 5).
     max_neighbours : int, default 2
@@ -91,7 +97,7 @@ class LakeParams:
 
     n_objects_per_type: tuple = (10, 10, 10, 10)
     inertia: tuple = (0.05, 0.01, 0.04, 0.3, 0.6)
-    rho: tuple = dataclasses.field(default_factory=_default_rho)
+    rho: object = DEFAULT_RHO
     radius: float = 5.0
     max_neighbours: int = 2
     size: float = 200.0
@@ -138,8 +144,14 @@ class LakeParams:
             raise ValueError(f"LakeParams.inertia must be > 0, got {self.inertia!r}")
         object.__setattr__(self, "inertia", tuple(float(v) for v in inertia))
         rho = as_tuple("rho", self.rho)
+        if rho.ndim == 0:
+            if not 0 <= rho <= 1:
+                raise ValueError(f"LakeParams.rho must lie in [0, 1], got {self.rho!r}")
+            rho = np.where(np.eye(n_types, dtype=bool), 1.0, float(rho))
         if rho.shape != (n_types, n_types):
-            raise ValueError(f"LakeParams.rho must have shape ({n_types}, {n_types}), got {rho.shape}")
+            raise ValueError(
+                f"LakeParams.rho must be a number or have shape ({n_types}, {n_types}), got shape {rho.shape}"
+            )
         if np.any(rho < 0) or np.any(rho > 1) or not np.allclose(np.diag(rho), 1.0):
             raise ValueError("LakeParams.rho must lie in [0, 1] with ones on the diagonal")
         object.__setattr__(self, "rho", tuple(tuple(float(v) for v in row) for row in rho))
