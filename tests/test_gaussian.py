@@ -17,7 +17,9 @@ from mtfactors.gaussian import (
     log_likelihood_from_statistics,
     log_likelihood_paired,
     sample_assigned,
+    sample_factors,
 )
+from mtfactors.features import FeatureMap
 
 
 def make_rows(n=200, b=10, d=3, seed=0, noise=0.3):
@@ -183,6 +185,34 @@ def test_sample_assigned_moments_match_the_model():
         assert np.all(np.abs(part.mean(0) - mean) < 5 * scale / np.sqrt(part.shape[0]))
         err = np.cov(part.T) - params.covariance[m]
         assert np.all(np.abs(err) < 5 * np.outer(scale, scale) * np.sqrt(2.0 / part.shape[0]))
+
+
+def test_sample_factors_is_the_naive_per_row_formula():
+    # 6 samples x 4 factors of dimension 2, tuples of length 1..3 (some rows
+    # use a prefix of their dependency), 2 actions of dimension 1.
+    rng = np.random.default_rng(13)
+    n, n_factors, d = 6, 4, 2
+    features = FeatureMap(np.array([[0.0], [2.0]]), d, state_scale=np.array([2.0, 4.0]))
+    params = {length: random_parameters(3, features.n_features(length), d, seed=length) for length in (1, 2, 3)}
+    states = rng.normal(size=(n, n_factors, d))
+    actions = rng.integers(0, 2, n)
+    dependency = np.full((n, n_factors, 3), -1)
+    lengths = rng.integers(1, 4, (n, n_factors))
+    for s in range(n):
+        for f in range(n_factors):
+            others = rng.permutation(np.delete(np.arange(n_factors), f))
+            full = rng.integers(lengths[s, f], 4)  # the dependency may be longer than the length used
+            dependency[s, f, :full] = np.r_[f, others][:full]
+    model = rng.integers(0, 3, (n, n_factors))
+    noise = rng.standard_normal((n, n_factors, d))
+    out = sample_factors(states, actions, dependency, lengths, model, noise, features.state_scale,
+                         features.scaled_actions, params)
+    for s in range(n):
+        for f in range(n_factors):
+            length, m = lengths[s, f], model[s, f]
+            phi = features.transform(states[s, dependency[s, f, :length]][None], actions[s:s + 1])[0]
+            expected = states[s, f] + phi @ params[length].weights[m] + params[length].cholesky[m] @ noise[s, f]
+            np.testing.assert_allclose(out[s, f], expected, rtol=1e-12, atol=1e-12)
 
 
 def test_grouped_matmul_is_per_row_product():

@@ -99,6 +99,11 @@ class FeatureMap:
                 column += 1
         return phi if order == "F" else np.ascontiguousarray(phi)
 
+    @property
+    def scaled_actions(self):
+        """The action table divided by ``action_scale``: shape (n_actions, action_dim)."""
+        return self._scaled_actions
+
     def z(self, x_h, actions, order="C"):
         """``z = (1, x_h / state_scale, a / action_scale)`` of every row.
 

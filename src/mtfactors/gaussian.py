@@ -292,39 +292,94 @@ def sample_assigned(phi, params, model, noise):
     return mean + np.einsum("nde,ne->nd", params.cholesky[model], noise)
 
 
-def sample_from_z(z, params, model, noise):
-    """Like :func:`sample_assigned` from ``z`` instead of ``phi``: the
-    features are formed on the fly, row by row (the planner's hot path).
+def sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions, params):
+    """Draw every factor's next state of a batch in one pass (the planner's
+    hot path): for row ``(n, f)`` the features of
+    ``z = (1, x_{g_1} / state_scale, ..., x_{g_L} / state_scale, a / action_scale)``
+    over the first ``L = lengths[n, f]`` entries of ``dependency[n, f]`` are
+    formed on the fly, and ``x'_{n,f} = x_{n,f} + W_m^T phi + cholesky_m @ noise[n, f]``
+    with ``m = model[n, f]`` of the length-``L`` parameters (eq. 2).
 
-    z : (n, z_dim), model : (n,), noise : (n, D) -> dx of shape (n, D).
+    Parameters
+    ----------
+    states : array of shape (n, n_factors, D)
+    actions : int array of shape (n,)
+    dependency : int array of shape (n, n_factors, L_max)
+        ``g_f(s)``, padded with -1.
+    lengths : int array of shape (n, n_factors)
+        Tuple length used by each row (<= the entries of its dependency).
+    model : int array of shape (n, n_factors)
+        Model of each row among the parameters of its length.
+    noise : array of shape (n, n_factors, D), standard normal
+    state_scale : array of shape (D,)
+    scaled_actions : array of shape (n_actions, action_dim)
+        The action table divided by its scale.
+    params : dict {length: GaussianParameters}
+
+    Returns
+    -------
+    ndarray of shape (n, n_factors, D)
     """
-    return _sample_from_z(np.ascontiguousarray(z), np.ascontiguousarray(model, dtype=np.int64),
-                          params.weights, params.cholesky, np.ascontiguousarray(noise))
+    d = states.shape[-1]
+    top = max(int(dependency.shape[-1]), max(params))
+    empty_w, empty_c = np.zeros((1, 1, d)), np.zeros((1, d, d))
+    weights = tuple(np.ascontiguousarray(params[k].weights) if k in params else empty_w for k in range(1, top + 1))
+    cholesky = tuple(np.ascontiguousarray(params[k].cholesky) if k in params else empty_c for k in range(1, top + 1))
+    return _sample_factors(
+        np.ascontiguousarray(states, dtype=np.float64), np.ascontiguousarray(actions, dtype=np.int64),
+        np.ascontiguousarray(dependency, dtype=np.int64), np.ascontiguousarray(lengths, dtype=np.int64),
+        np.ascontiguousarray(model, dtype=np.int64), np.ascontiguousarray(noise, dtype=np.float64),
+        np.ascontiguousarray(state_scale, dtype=np.float64), np.ascontiguousarray(scaled_actions, dtype=np.float64),
+        weights, cholesky,
+    )
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions,
+                    weights, cholesky):
+    n, n_factors, d = states.shape
+    action_dim = scaled_actions.shape[1]
+    out = np.empty_like(states)
+    for s in numba.prange(n):
+        z = np.empty(1 + dependency.shape[2] * d + action_dim)
+        step = np.empty(d)
+        for f in range(n_factors):
+            length = lengths[s, f]
+            z[0] = 1.0
+            for position in range(length):
+                g = dependency[s, f, position]
+                for k in range(d):
+                    z[1 + position * d + k] = states[s, g, k] / state_scale[k]
+            base = 1 + length * d
+            for k in range(action_dim):
+                z[base + k] = scaled_actions[actions[s], k]
+            m = model[s, f]
+            _quadratic_step(z, base + action_dim, weights[length - 1][m], cholesky[length - 1][m], noise[s, f], step)
+            for k in range(d):
+                out[s, f, k] = states[s, f, k] + step[k]
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _sample_from_z(z, model, weights, cholesky, noise):
-    n, width = z.shape
-    d = weights.shape[2]
-    out = np.empty((n, d))
-    for r in range(n):
-        m = model[r]
-        for k in range(d):
-            out[r, k] = 0.0
-        column = 0
-        for i in range(width):
-            zi = z[r, i]
-            for j in range(i, width):
-                p = zi * z[r, j]
-                for k in range(d):
-                    out[r, k] += p * weights[m, column, k]
-                column += 1
-        for k in range(d):
-            acc = 0.0
-            for e in range(k + 1):
-                acc += cholesky[m, k, e] * noise[r, e]
-            out[r, k] += acc
-    return out
+def _quadratic_step(z, width, weights, cholesky, noise, out):
+    """``out = W^T phi(z[:width]) + cholesky @ noise``, ``phi`` the row-major
+    upper triangle of ``z z^T`` (the column order of ``FeatureMap``)."""
+    d = out.shape[0]
+    for k in range(d):
+        out[k] = 0.0
+    column = 0
+    for i in range(width):
+        zi = z[i]
+        for j in range(i, width):
+            p = zi * z[j]
+            for k in range(d):
+                out[k] += p * weights[column, k]
+            column += 1
+    for k in range(d):
+        acc = 0.0
+        for e in range(k + 1):
+            acc += cholesky[k, e] * noise[e]
+        out[k] += acc
 
 
 def grouped_matmul(x, model, matrices):

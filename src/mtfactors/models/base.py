@@ -35,7 +35,7 @@ from ..gaussian import (
     grouped_statistics,
     log_density_assigned,
     sample_assigned,
-    sample_from_z,
+    sample_factors,
 )
 
 MODEL_FORMAT = "mtfactors.model"
@@ -359,17 +359,10 @@ class FactoredGaussianModel:
     def _transition(self, states, actions, noise, type_sample):
         domain = self._domain()
         flat = states.reshape((-1,) + states.shape[-2:])
-        flat_actions = actions.reshape(-1)
-        noise = noise.reshape(flat.shape)
         dependency = domain.dependency(flat)
         lengths, model = self._resolve(dependency, np.asarray(type_sample).reshape(-1))
-        out = flat.copy()
-        for length in np.unique(lengths):
-            factor, sample = np.nonzero((lengths == length).T)
-            keys = dependency[sample, factor, :length]
-            z = self.features_.z(flat[sample[:, None], keys], flat_actions[sample])
-            rows = (sample, factor)
-            out[rows] += sample_from_z(z, self.parameters_[int(length)], model[rows], noise[rows])
+        out = sample_factors(flat, actions.reshape(-1), dependency, lengths, model, noise.reshape(flat.shape),
+                             self.features_.state_scale, self.features_.scaled_actions, self.parameters_)
         return out.reshape(states.shape)
 
     def sample_agent_alone(self, agent_states, actions, rng):
