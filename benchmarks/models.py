@@ -43,6 +43,17 @@ What is measured (issue 3):
 * **Covariance prior** (docs/models.md): the selected MT model with the
   default covariance prior (nu = D + 2) and with ``covariance_prior=0`` (the
   paper's ``Sigma = RSS/L``) at N = 4000: held-out log-likelihood and ARI.
+
+* **MT with C fixed** (``FIXED``) at the recovery N: held-out LL, ARI and
+  co-assignment, for comparison with the selected model.
+
+With ``--resume`` the parts already in ``--json`` are kept and only the rest
+run (``--skip`` leaves parts out). Every part records the commit, date, the
+lake's ``rho`` between different types, the 1-min load averages and its wall
+time (``commits`` and ``conditions`` in the JSON); the report names the parts
+measured with a ``rho`` other than the current default. ``notes`` in the JSON
+holds remarks written by hand (e.g. ``notes["speed"]``), printed after the
+speed table.
 """
 
 from __future__ import annotations
@@ -111,6 +122,13 @@ def simulator_log_likelihood(lake, test):
     std = np.asarray(lake.params.noise_std)
     z = (test.next_states - mean) / std
     return (-0.5 * z**2 - np.log(std) - 0.5 * np.log(2 * np.pi)).sum(axis=(1, 2))
+
+
+def rho_strength(lake):
+    """The lake's interaction strength between different types: one number, or None if they differ."""
+    rho = np.asarray(lake.params.rho)
+    between = rho[~np.eye(rho.shape[0], dtype=bool)]
+    return float(between[0]) if np.all(between == between[0]) else None
 
 
 def boat_velocity_rmse(prediction, test, touching):
@@ -245,11 +263,37 @@ def mean_std3(values):
 
 def report(results, args, started):
     load = os.getloadavg()
+    current = rho_strength(LakeCrossing())
+    fmt_rho = lambda r: "a matrix (not one number)" if r is None else f"{r:g}"  # noqa: E731
+    conditions = results.get("conditions", {})
+
+    def when(part):  # commit, date, rho and load a part was measured at
+        cond = conditions.get(part, {})
+        text = f"at {results['commits'][part]}"
+        if "rho" in cond:
+            text += f", lake rho = {fmt_rho(cond['rho'])} between different types"
+        if cond.get("load"):
+            low, high = f"{min(cond['load']):.1f}", f"{max(cond['load']):.1f}"
+            text += f", 1-min load {low}" + (f" to {high}" if high != low else "")
+        if "minutes" in cond:
+            text += f", {cond['minutes']:.1f} min"
+        return text
+
+    known = [part for part in results.get("commits", {}) if "rho" in conditions.get(part, {})]
+    stale = [part for part in known if conditions[part]["rho"] != current]
     lines = ["## Transition models: ST- and MT-factors (`benchmarks/models.py`)", "",
              f"Machine: {machine()}; load average at the end {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f} "
-             f"(other jobs shared the 2 cores); measured at commit: "
-             + ", ".join(f"{part} {at}" for part, at in results.get("commits", {}).items())
-             + f"; last invocation {(time.perf_counter() - started) / 60:.1f} min.", "",
+             f"(other jobs shared the 2 cores); this invocation {(time.perf_counter() - started) / 60:.1f} min "
+             "(parts already in the results file are not re-run). "
+             "Measured in parts: " + "; ".join(f"{part} {when(part)}" for part in results.get("commits", {})) + "."]
+    if stale:
+        fresh = [part for part in known if part not in stale]
+        lines.append(
+            "**Not re-run after the change of the lake's default rho** (`docs/lake.md`, \"Interaction strength "
+            "rho\"): " + ", ".join(f"{part} (rho = {fmt_rho(conditions[part]['rho'])})" for part in stale) + "."
+            + (f" Measured with the current default rho = {fmt_rho(current)}: " + ", ".join(fresh) + "."
+               if fresh else ""))
+    lines += ["",
              f"Training data: `collect_uniform(N)`; {len(args.seeds)} seeds per N; both models chosen by "
              "`select_model` (paper's grid, 2/3-1/3 holdout, refit on all N). Test: an independent uniform set of "
              f"{args.test} transitions per seed. *LL*: held-out log-likelihood per test transition (41 factors). "
@@ -312,8 +356,11 @@ def report(results, args, started):
     if fixed:
         lake = LakeCrossing()
         types = lake.object_types[1:]
+        chosen = sorted({(r["mt"]["selected"]["n_components"], r["mt"]["selected"]["ridge"])
+                         for r in results["accuracy"] if r["n"] == fixed[0]["n"]})
         lines += [f"### MT-factors with C fixed, N = {fixed[0]['n']}", "",
-                  "Selection always chose C = 2. The same data with C and λ fixed instead: held-out LL per test "
+                  "Selection chose (C, λ) " + ", ".join(f"({c}, {lam:g})" for c, lam in chosen)
+                  + f" at this N. The same data with C and λ fixed instead: held-out LL per test "
                   "transition and ARI (mean ± std over seeds), and the mean co-assignment between true types "
                   "(rows 1-4, as above).", "",
                   "| C, λ | LL | ARI | co-assignment by true type (rows 1..4) |", "|---|---|---|---|"]
@@ -327,8 +374,12 @@ def report(results, args, started):
 
     speed = results.get("speed")
     if speed:
-        lines += ["### Speed and memory", "",
-                  "Fresh subprocess per measurement, after a warm-up fit; wall seconds; peak RSS of the whole "
+        lines += ["### Speed and memory", ""]
+        if "speed" in stale:
+            lines += [f"Measured {when('speed')}, i.e. before the lake's default rho became {fmt_rho(current)}, "
+                      "and not re-run since: a fit's work per iteration is set by its rows and tuples, which depend "
+                      "only on the states (`collect_uniform` draws them before the step, the same for any rho).", ""]
+        lines += ["Fresh subprocess per measurement, after a warm-up fit; wall seconds; peak RSS of the whole "
                   "process (interpreter, numpy, numba, data included) and tracemalloc peak of the call alone "
                   "(separate run). Targets at N = 12000: one fit < 1 s, selection < 15 s, memory < 2 GB, fit "
                   "time growing no faster than linearly in N.", "",
@@ -343,6 +394,7 @@ def report(results, args, started):
             ns, ts = np.array(fits).T
             slope = np.polyfit(np.log(ns), np.log(ts), 1)[0]
             lines += ["", f"Log-log slope of one MT fit's time against N: {slope:.2f} (1 = linear)."]
+        lines += results.get("notes", {}).get("speed", [])  # by-hand remarks on these measurements
         verdict = lambda ok: "met" if ok else "NOT met"  # noqa: E731
         largest = max(m["n"] for m in speed)
         fit = [m for m in speed if m["kind"] == "mt_fit" and m["n"] == largest]
@@ -410,9 +462,18 @@ def main(argv=None):
     head = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"],
                           capture_output=True, text=True).stdout.strip()
     commits = results.setdefault("commits", {})
+    conditions = results.setdefault("conditions", {})
 
-    def ran(part):  # record the commit and date a part was measured at
+    part_started = {}
+
+    def ran(part):  # record the commit, date and lake rho a part was measured at
         commits[part] = f"{head} ({time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC)"
+        conditions[part] = {"rho": rho_strength(lake), "load": []}
+        part_started[part] = time.perf_counter()
+
+    def loaded(part):  # after each item of a part: the 1-min load average and the part's wall time so far
+        conditions[part]["load"].append(os.getloadavg()[0])
+        conditions[part]["minutes"] = (time.perf_counter() - part_started[part]) / 60
 
     def save():
         path = Path(args.json)
@@ -435,6 +496,7 @@ def main(argv=None):
                         m["tracemalloc_peak_mb"] = result["tracemalloc_peak_mb"]
             else:
                 results["speed"].append(result)
+            loaded("speed")
             save()
     if "accuracy" not in args.skip:
         done = {(r["n"], r["seed"]) for r in results["accuracy"]}
@@ -443,6 +505,7 @@ def main(argv=None):
             ran("accuracy")
         for n, seed in tqdm(todo, desc="accuracy (seed, N)"):
             results["accuracy"].append(accuracy_run(n, seed, tests[seed], lake))
+            loaded("accuracy")
             save()
     if "fixed" not in args.skip:
         done = {r["seed"] for r in results.setdefault("fixed", [])}
@@ -450,6 +513,7 @@ def main(argv=None):
             ran("fixed")
         for seed in tqdm([seed for seed in args.seeds if seed not in done], desc="fixed C"):
             results["fixed"].append(fixed_run(seed, tests[seed], lake, args.recovery_n, FIXED))
+            loaded("fixed")
             save()
     if "prior" not in args.skip:
         done = {r["seed"] for r in results["prior"]}
@@ -457,6 +521,7 @@ def main(argv=None):
             ran("prior")
         for seed in tqdm([seed for seed in args.seeds if seed not in done], desc="covariance prior"):
             results["prior"].append(prior_run(seed, tests[seed], lake, n=4000))
+            loaded("prior")
             save()
     text = report(results, args, started)
     if not args.no_write:
