@@ -1,0 +1,114 @@
+"""The calibration of the lake's open interaction strength ``rho`` (issue 4).
+
+The True-Model (the lookahead policy on the simulator itself, Q-function
+from 12,000 samples, Sec. 5.4) is run for 3 seeds x 100 episodes on lakes
+that differ only in ``rho`` (one number ``r`` between any two different
+types, ``LakeParams(rho=r)``). The Q-function is learned once: it is fitted
+on transitions of the boat alone from ST-factors' no-interaction model of
+the boat (footnote 5), and the rows of the boat alone do not depend on
+``rho`` (``collect_uniform`` draws the states before the step), so the same
+Q-function serves every ``r``.
+
+The rule the default was chosen by (``docs/lake.md``, "Calibration of rho"):
+the largest ``r`` of the sweep at which the True-Model's mean success rate
+reaches the paper's 95%.
+
+Usage::
+
+    python benchmarks/calibrate_rho.py [--frozen 0] [--out benchmarks/calibration.json]
+
+About 10 minutes for the Fitted-Q at the paper's settings plus 30 s per
+100-episode evaluation on 2 idle cores. Writes the JSON atomically after
+every evaluation and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+
+import numpy as np
+
+RHOS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.0)
+
+
+def write_json(results, path):
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".json.tmp")
+    with os.fdopen(fd, "w") as handle:
+        json.dump(results, handle, indent=1)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def table(results):
+    lines = ["| rho | value (mean; per seed) | success (mean; per seed) | mean length | length of the successful | "
+             "shore | truncated |", "|---|---|---|---|---|---|---|"]
+    for rho in sorted({run["rho"] for run in results["runs"]}, reverse=True):
+        runs = [run for run in results["runs"] if run["rho"] == rho]
+        value = [run["value"] for run in runs]
+        success = [run["success"] for run in runs]
+        successful = [run["success_length"] for run in runs if run["success_length"] is not None]
+        successful_length = f"{np.mean(successful):.1f}" if successful else "-"
+        lines.append(
+            f"| {rho:g} | {np.mean(value):.3f} ({', '.join(f'{v:.2f}' for v in value)}) | "
+            f"{100 * np.mean(success):.1f}% ({', '.join(f'{100 * s:.0f}' for s in success)}) | "
+            f"{np.mean([run['length'] for run in runs]):.1f} | {successful_length} | "
+            f"{100 * np.mean([run['shore'] for run in runs]):.1f}% | "
+            f"{100 * np.mean([run['truncated'] for run in runs]):.1f}% |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frozen", type=int, default=0, help="extra frozen-structure Fitted-Q iterations")
+    parser.add_argument("--rhos", type=float, nargs="+", default=RHOS)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--out", default="benchmarks/calibration.json")
+    args = parser.parse_args(argv)
+
+    from mtfactors import LakeCrossing, LakeParams, collect_uniform
+    from mtfactors.models import STFactors
+    from mtfactors.planning import FittedQ, LookaheadPolicy, evaluate
+
+    base = LakeCrossing()
+    data_rng, q_rng = np.random.default_rng(0).spawn(2)
+    data = collect_uniform(12_000, random_state=data_rng, domain=base)
+    agent_model = STFactors(base, ridge=1.0).fit(data)
+    start = time.perf_counter()
+    q = FittedQ(n_frozen_iterations=args.frozen).fit(
+        agent_model, domain=base, random_state=q_rng, monitor=np.asarray(base.params.boat_start)[None]
+    )
+    results = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "fqi_seconds": time.perf_counter() - start, "leaf": q.min_samples_leaf_, "frozen": args.frozen,
+        "q_start": q.history_[-1]["monitor"][0].tolist(), "runs": [],
+    }
+    for rho in args.rhos:
+        lake = LakeCrossing(LakeParams(rho=rho))
+        for seed in range(args.seeds):
+            result = evaluate(LookaheadPolicy(lake, q, domain=lake), n_episodes=args.episodes, random_state=seed,
+                              domain=lake)
+            success, lengths = result["success"], result["lengths"]
+            results["runs"].append({
+                "rho": rho, "seed": seed, "value": result["value"], "success": result["success_rate"],
+                "length": result["mean_length"],
+                "shore": float(np.mean(~success & (lengths < result["max_steps"]))),
+                "truncated": float(np.mean(~success & (lengths == result["max_steps"]))),
+                "success_length": float(lengths[success].mean()) if success.any() else None,
+                "seconds": result["seconds"],
+            })
+            write_json(results, args.out)
+    print(f"Fitted-Q: 40 + {args.frozen} iterations, leaf {results['leaf']}, {results['fqi_seconds']:.0f} s; "
+          f"Q(start, .) = {np.round(results['q_start'], 3).tolist()}")
+    print(table(results))
+
+
+if __name__ == "__main__":
+    main()
