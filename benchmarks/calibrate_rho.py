@@ -15,7 +15,7 @@ reaches the paper's 95%.
 
 Usage::
 
-    python benchmarks/calibrate_rho.py [--frozen 0] [--out benchmarks/calibration.json]
+    python benchmarks/calibrate_rho.py [--frozen 0] [--out benchmarks/calibration.json] [--quick]
 
 About 10 minutes for the Fitted-Q at the paper's settings plus 30 s per
 100-episode evaluation on 2 idle cores. Writes the JSON atomically after
@@ -27,6 +27,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
+import sys
 import tempfile
 import time
 
@@ -71,7 +73,11 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--out", default="benchmarks/calibration.json")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run of the script, not the calibration")
     args = parser.parse_args(argv)
+    sizes = dict(n_samples=20_000, n_iterations=3, n_estimators=3, min_samples_leaf=5) if args.quick else {}
+
+    from tqdm.auto import tqdm
 
     from mtfactors import LakeCrossing, LakeParams, collect_uniform
     from mtfactors.models import STFactors
@@ -82,14 +88,17 @@ def main(argv=None):
     data = collect_uniform(12_000, random_state=data_rng, domain=base)
     agent_model = STFactors(base, ridge=1.0).fit(data)
     start = time.perf_counter()
-    q = FittedQ(n_frozen_iterations=args.frozen).fit(
-        agent_model, domain=base, random_state=q_rng, monitor=np.asarray(base.params.boat_start)[None]
+    q = FittedQ(n_frozen_iterations=args.frozen, **sizes).fit(
+        agent_model, domain=base, random_state=q_rng, progress=True, monitor=np.asarray(base.params.boat_start)[None]
     )
     results = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "command": " ".join(["python", "benchmarks/calibrate_rho.py"] + (argv if argv is not None else sys.argv[1:])),
         "fqi_seconds": time.perf_counter() - start, "leaf": q.min_samples_leaf_, "frozen": args.frozen,
         "q_start": q.history_[-1]["monitor"][0].tolist(), "runs": [],
     }
+    bar = tqdm(total=len(args.rhos) * args.seeds, desc="True-Model evaluations", unit="run")
     for rho in args.rhos:
         lake = LakeCrossing(LakeParams(rho=rho))
         for seed in range(args.seeds):
@@ -105,7 +114,12 @@ def main(argv=None):
                 "seconds": result["seconds"],
             })
             write_json(results, args.out)
-    print(f"Fitted-Q: 40 + {args.frozen} iterations, leaf {results['leaf']}, {results['fqi_seconds']:.0f} s; "
+            run = results["runs"][-1]
+            bar.update(1)
+            bar.write(f"rho {rho:g} seed {seed}: value {run['value']:.3f}, success {100 * run['success']:.0f}%, "
+                      f"mean length {run['length']:.1f}")
+    bar.close()
+    print(f"Fitted-Q: {q.n_iterations} + {args.frozen} iterations, leaf {results['leaf']}, {results['fqi_seconds']:.0f} s; "
           f"Q(start, .) = {np.round(results['q_start'], 3).tolist()}")
     print(table(results))
 

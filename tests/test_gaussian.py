@@ -1,5 +1,7 @@
 """The Gaussian factor model from sufficient statistics (eq. 2, App. B), against independent references."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse
@@ -187,32 +189,83 @@ def test_sample_assigned_moments_match_the_model():
         assert np.all(np.abs(err) < 5 * np.outer(scale, scale) * np.sqrt(2.0 / part.shape[0]))
 
 
-def test_sample_factors_is_the_naive_per_row_formula():
-    # 6 samples x 4 factors of dimension 2, tuples of length 1..3 (some rows
-    # use a prefix of their dependency), 2 actions of dimension 1.
-    rng = np.random.default_rng(13)
+def _sample_factors_case(model_counts, seed=13):
+    """6 samples x 4 factors of dimension 2, tuples of the lengths in
+    ``model_counts`` (some rows use a prefix of their dependency), 2 actions."""
+    rng = np.random.default_rng(seed)
     n, n_factors, d = 6, 4, 2
     features = FeatureMap(np.array([[0.0], [2.0]]), d, state_scale=np.array([2.0, 4.0]))
-    params = {length: random_parameters(3, features.n_features(length), d, seed=length) for length in (1, 2, 3)}
+    params = {length: random_parameters(m, features.n_features(length), d, seed=length)
+              for length, m in model_counts.items()}
     states = rng.normal(size=(n, n_factors, d))
     actions = rng.integers(0, 2, n)
     dependency = np.full((n, n_factors, 3), -1)
-    lengths = rng.integers(1, 4, (n, n_factors))
+    lengths = rng.choice(sorted(params), (n, n_factors))
     for s in range(n):
         for f in range(n_factors):
             others = rng.permutation(np.delete(np.arange(n_factors), f))
             full = rng.integers(lengths[s, f], 4)  # the dependency may be longer than the length used
             dependency[s, f, :full] = np.r_[f, others][:full]
-    model = rng.integers(0, 3, (n, n_factors))
+    model = np.vectorize(lambda length: rng.integers(params[length].n_models))(lengths)
     noise = rng.standard_normal((n, n_factors, d))
+    return features, params, (states, actions, dependency, lengths, model, noise)
+
+
+@pytest.mark.parametrize("model_counts", [{1: 3, 2: 3, 3: 3}, {1: 2, 3: 5}, {1: 4}])
+def test_sample_factors_is_the_naive_per_row_formula(model_counts):
+    # every length present, a missing length (2), only length 1; different model counts per length
+    features, params, (states, actions, dependency, lengths, model, noise) = _sample_factors_case(model_counts)
     out = sample_factors(states, actions, dependency, lengths, model, noise, features.state_scale,
                          features.scaled_actions, params)
-    for s in range(n):
-        for f in range(n_factors):
+    for s in range(states.shape[0]):
+        for f in range(states.shape[1]):
             length, m = lengths[s, f], model[s, f]
             phi = features.transform(states[s, dependency[s, f, :length]][None], actions[s:s + 1])[0]
             expected = states[s, f] + phi @ params[length].weights[m] + params[length].cholesky[m] @ noise[s, f]
             np.testing.assert_allclose(out[s, f], expected, rtol=1e-12, atol=1e-12)
+    # float32 parameters (e.g. from a model file) give the same draws up to float32 rounding
+    single = {k: dataclasses.replace(v, weights=v.weights.astype(np.float32), cholesky=v.cholesky.astype(np.float32))
+              for k, v in params.items()}
+    np.testing.assert_allclose(sample_factors(states, actions, dependency, lengths, model, noise,
+                                              features.state_scale, features.scaled_actions, single),
+                               out, rtol=1e-5, atol=1e-5)
+
+
+def test_sample_factors_does_not_depend_on_the_number_of_threads():
+    import numba
+
+    from mtfactors._threads import numba_threads
+
+    features, params, args = _sample_factors_case({1: 3, 2: 3, 3: 3}, seed=14)
+    runs = []
+    for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
+        with numba_threads(threads):
+            runs.append(sample_factors(*args, features.state_scale, features.scaled_actions, params))
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other, runs[0])
+
+
+def test_sample_factors_rejects_rows_it_cannot_sample():
+    features, params, (states, actions, dependency, lengths, model, noise) = _sample_factors_case({1: 2, 3: 5})
+    scale, table = features.state_scale, features.scaled_actions
+    bad = lengths.copy()
+    bad[0, 0] = 2  # no parameters of length 2
+    with pytest.raises(ValueError, match="got a row of length 2"):
+        sample_factors(states, actions, dependency, bad, model, noise, scale, table, params)
+    bad[0, 0] = 0
+    with pytest.raises(ValueError, match="got a row of length 0"):
+        sample_factors(states, actions, dependency, bad, model, noise, scale, table, params)
+    bad_model = model.copy()
+    bad_model[lengths == 1] = 2  # length 1 has 2 models
+    with pytest.raises(ValueError, match=r"must lie in \[0, 1\], got \[2, 2\]"):
+        sample_factors(states, actions, dependency, lengths, bad_model, noise, scale, table, params)
+    padded = dependency.copy()
+    row = np.argwhere(lengths == 3)[0]
+    padded[row[0], row[1], 2] = -1
+    with pytest.raises(ValueError, match="padding only after them"):
+        sample_factors(states, actions, padded, lengths, model, noise, scale, table, params)
+    with pytest.raises(ValueError, match="lengths and model must have shape"):
+        sample_factors(states, actions, dependency, lengths[:, :2], model, noise, scale, table, params)
 
 
 def test_grouped_matmul_is_per_row_product():

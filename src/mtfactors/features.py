@@ -101,8 +101,10 @@ class FeatureMap:
 
     @property
     def scaled_actions(self):
-        """The action table divided by ``action_scale``: shape (n_actions, action_dim)."""
-        return self._scaled_actions
+        """The action table divided by ``action_scale``: shape (n_actions, action_dim), read-only."""
+        view = self._scaled_actions.view()
+        view.flags.writeable = False
+        return view
 
     def z(self, x_h, actions, order="C"):
         """``z = (1, x_h / state_scale, a / action_scale)`` of every row.

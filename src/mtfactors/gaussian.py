@@ -307,9 +307,11 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     dependency : int array of shape (n, n_factors, L_max)
         ``g_f(s)``, padded with -1.
     lengths : int array of shape (n, n_factors)
-        Tuple length used by each row (<= the entries of its dependency).
+        Tuple length used by each row: in ``[1, L_max]``, a key of
+        ``params``, at most the row's non-padded dependency entries.
     model : int array of shape (n, n_factors)
-        Model of each row among the parameters of its length.
+        Model of each row among the parameters of its length
+        (``0 <= model < params[length].n_models``).
     noise : array of shape (n, n_factors, D), standard normal
     state_scale : array of shape (D,)
     scaled_actions : array of shape (n_actions, action_dim)
@@ -320,11 +322,35 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     -------
     ndarray of shape (n, n_factors, D)
     """
+    states = np.asarray(states)
     d = states.shape[-1]
+    dependency = np.asarray(dependency)
+    if dependency.ndim != 3 or dependency.shape[:2] != states.shape[:2]:
+        raise ValueError(f"dependency must have shape {states.shape[:2]} + (L_max,), got {dependency.shape}")
+    lengths = np.asarray(lengths)
+    model = np.asarray(model)
+    if lengths.shape != states.shape[:2] or model.shape != states.shape[:2]:
+        raise ValueError(f"lengths and model must have shape {states.shape[:2]}, got {lengths.shape} and {model.shape}")
+    for length in np.unique(lengths).tolist():
+        if not 1 <= length <= dependency.shape[-1] or length not in params:
+            raise ValueError(
+                f"lengths must lie in [1, {dependency.shape[-1]}] and have parameters "
+                f"(lengths with parameters: {sorted(params)}), got a row of length {length}"
+            )
+        used = model[lengths == length]
+        if used.min() < 0 or used.max() >= params[length].n_models:
+            raise ValueError(f"model of the rows of length {length} must lie in [0, {params[length].n_models - 1}], "
+                             f"got [{used.min()}, {used.max()}]")
+    used_entries = np.arange(dependency.shape[-1]) < lengths[..., None]
+    if np.any(dependency[used_entries] < 0) or np.any(dependency[used_entries] >= states.shape[1]):
+        raise ValueError(f"the first lengths[n, f] entries of dependency[n, f] must be factors in "
+                         f"[0, {states.shape[1] - 1}] (padding only after them)")
     top = max(int(dependency.shape[-1]), max(params))
     empty_w, empty_c = np.zeros((1, 1, d)), np.zeros((1, d, d))
-    weights = tuple(np.ascontiguousarray(params[k].weights) if k in params else empty_w for k in range(1, top + 1))
-    cholesky = tuple(np.ascontiguousarray(params[k].cholesky) if k in params else empty_c for k in range(1, top + 1))
+    weights = tuple(np.ascontiguousarray(params[k].weights, dtype=np.float64) if k in params else empty_w
+                    for k in range(1, top + 1))
+    cholesky = tuple(np.ascontiguousarray(params[k].cholesky, dtype=np.float64) if k in params else empty_c
+                     for k in range(1, top + 1))
     return _sample_factors(
         np.ascontiguousarray(states, dtype=np.float64), np.ascontiguousarray(actions, dtype=np.int64),
         np.ascontiguousarray(dependency, dtype=np.int64), np.ascontiguousarray(lengths, dtype=np.int64),

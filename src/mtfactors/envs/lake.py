@@ -55,7 +55,7 @@ class LakeParams:
         between any two different types (inertia stays the only difference
         between the types, as the paper describes them). The default 0.1 is
         calibrated: with all ones a heavy object captures the boat and the
-        True-Model reaches 62% success against the paper's 95%; 0.1 is the
+        True-Model reaches 61% success against the paper's 95%; 0.1 is the
         largest strength of the sweep at which it reaches the paper's
         success rate (``docs/lake.md``, "Calibration of rho"). Stored as the
         full matrix.
@@ -143,6 +143,8 @@ class LakeParams:
         if np.any(inertia <= 0):
             raise ValueError(f"LakeParams.inertia must be > 0, got {self.inertia!r}")
         object.__setattr__(self, "inertia", tuple(float(v) for v in inertia))
+        if isinstance(self.rho, (str, bytes, bool, np.bool_)):
+            raise TypeError(f"LakeParams.rho must be a number or a matrix of numbers, got {self.rho!r}")
         rho = as_tuple("rho", self.rho)
         if rho.ndim == 0:
             if not 0 <= rho <= 1:
@@ -153,7 +155,7 @@ class LakeParams:
                 f"LakeParams.rho must be a number or have shape ({n_types}, {n_types}), got shape {rho.shape}"
             )
         if np.any(rho < 0) or np.any(rho > 1) or not np.allclose(np.diag(rho), 1.0):
-            raise ValueError("LakeParams.rho must lie in [0, 1] with ones on the diagonal")
+            raise ValueError(f"LakeParams.rho must lie in [0, 1] with ones on the diagonal, got {rho.tolist()}")
         object.__setattr__(self, "rho", tuple(tuple(float(v) for v in row) for row in rho))
         for name in ("radius", "size", "max_speed", "max_rotation", "goal_radius"):
             value = float(getattr(self, name))

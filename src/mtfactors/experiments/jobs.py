@@ -39,10 +39,13 @@ def run_job(job, config, threads=1):
     """
     from threadpoolctl import threadpool_limits
 
+    from .._threads import numba_threads
+
     start, start_cpu = time.perf_counter(), time.process_time()
     # One BLAS thread per job: jobs run side by side in workers, and the
-    # same arithmetic whatever the backend.
-    with threadpool_limits(limits=1):
+    # same arithmetic whatever the backend; numba's parallel kernels (the
+    # simulator, the models' sampling, the forests) get the job's budget.
+    with threadpool_limits(limits=1), numba_threads(threads):
         if job["kind"] == "trial":
             rows, arrays = _trial(job, config, threads)
         elif job["kind"] == "random":

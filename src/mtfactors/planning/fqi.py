@@ -40,6 +40,7 @@ import time
 import numba
 import numpy as np
 
+from .._threads import numba_threads
 from .._validation import as_float_array, check_float, check_int, check_random_state
 from ._util import default_domain, progress_bar
 
@@ -446,13 +447,13 @@ class _CompactForest:
 
     def predict(self, x, threads):
         """Mean over the trees of each action: x (n, d) float32 -> (n, n_actions)."""
-        with _numba_threads(threads):
+        with numba_threads(threads):
             return _forest_predict(np.ascontiguousarray(x, dtype=np.float32), self.roots, self.feature,
                                    self.threshold, self.left, self.right, self.value)
 
     def apply(self, x, action, threads):
         """Leaf of each row in each tree of one action: (n, n_estimators) int64."""
-        with _numba_threads(threads):
+        with numba_threads(threads):
             return _forest_apply(np.ascontiguousarray(x, dtype=np.float32), self.roots[action], self.feature,
                                  self.threshold, self.left, self.right)
 
@@ -466,18 +467,6 @@ class _CompactForest:
         sums = np.bincount(leaves.ravel(), weights=np.repeat(targets, leaves.shape[1]), minlength=self.value.size)
         used = counts > 0
         self.value[used] = sums[used] / counts[used]
-
-
-class _numba_threads:
-    def __init__(self, threads):
-        self.threads = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))
-
-    def __enter__(self):
-        self.saved = numba.get_num_threads()
-        numba.set_num_threads(self.threads)
-
-    def __exit__(self, *exc):
-        numba.set_num_threads(self.saved)
 
 
 # Rows are processed in blocks of _BLOCK: within a block the loop runs over the
