@@ -257,7 +257,7 @@ def test_sample_factors_rejects_rows_it_cannot_sample():
         sample_factors(states, actions, dependency, bad, model, noise, scale, table, params)
     bad_model = model.copy()
     bad_model[lengths == 1] = 2  # length 1 has 2 models
-    with pytest.raises(ValueError, match=r"must lie in \[0, 1\], got \[2, 2\]"):
+    with pytest.raises(ValueError, match=r"must lie in \[0, 1\] for its length 1, got 2"):
         sample_factors(states, actions, dependency, lengths, bad_model, noise, scale, table, params)
     padded = dependency.copy()
     row = np.argwhere(lengths == 3)[0]

@@ -331,20 +331,36 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     model = np.asarray(model)
     if lengths.shape != states.shape[:2] or model.shape != states.shape[:2]:
         raise ValueError(f"lengths and model must have shape {states.shape[:2]}, got {lengths.shape} and {model.shape}")
-    for length in np.unique(lengths).tolist():
-        if not 1 <= length <= dependency.shape[-1] or length not in params:
+    l_max = dependency.shape[-1]
+    if not lengths.size:
+        present = []
+    elif lengths.min() < 1:
+        present = [int(lengths.min())]  # rejected below
+    else:
+        present = np.flatnonzero(np.bincount(lengths.ravel())).tolist()
+    for length in present:
+        if not 1 <= length <= l_max or length not in params:
             raise ValueError(
-                f"lengths must lie in [1, {dependency.shape[-1]}] and have parameters "
+                f"lengths must lie in [1, {l_max}] and have parameters "
                 f"(lengths with parameters: {sorted(params)}), got a row of length {length}"
             )
-        used = model[lengths == length]
-        if used.min() < 0 or used.max() >= params[length].n_models:
-            raise ValueError(f"model of the rows of length {length} must lie in [0, {params[length].n_models - 1}], "
-                             f"got [{used.min()}, {used.max()}]")
-    used_entries = np.arange(dependency.shape[-1]) < lengths[..., None]
-    if np.any(dependency[used_entries] < 0) or np.any(dependency[used_entries] >= states.shape[1]):
-        raise ValueError(f"the first lengths[n, f] entries of dependency[n, f] must be factors in "
-                         f"[0, {states.shape[1] - 1}] (padding only after them)")
+    if lengths.size:
+        n_models = np.zeros(l_max + 1, dtype=np.int64)
+        for length in present:
+            n_models[length] = params[int(length)].n_models
+        outside = (model < 0) | (model >= n_models[lengths])
+        if outside.any():
+            row = tuple(np.argwhere(outside)[0])
+            raise ValueError(f"model[{row[0]}, {row[1]}] must lie in [0, {n_models[lengths[row]] - 1}] for its "
+                             f"length {lengths[row]}, got {model[row]}")
+        # the first lengths[n, f] entries must be factors
+        bad = np.zeros(lengths.shape, dtype=bool)
+        for position in range(l_max):
+            entry = dependency[..., position]
+            bad |= (lengths > position) & ((entry < 0) | (entry >= states.shape[1]))
+        if bad.any():
+            raise ValueError(f"the first lengths[n, f] entries of dependency[n, f] must be factors in "
+                             f"[0, {states.shape[1] - 1}] (padding only after them)")
     top = max(int(dependency.shape[-1]), max(params))
     empty_w, empty_c = np.zeros((1, 1, d)), np.zeros((1, d, d))
     weights = tuple(np.ascontiguousarray(params[k].weights, dtype=np.float64) if k in params else empty_w
