@@ -7,8 +7,9 @@ import datetime
 import os
 import platform
 import re
-import tempfile
 from pathlib import Path
+
+from mtfactors.data import atomic_write_text
 
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 
@@ -36,8 +37,4 @@ def write_section(name, body, path=BENCHMARKS_MD):
     text = path.read_text() if path.exists() else "# Benchmarks\n\nMeasured by the scripts in `benchmarks/`.\n\n"
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end) + r"\n?", re.S)
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".md.tmp")
-    with os.fdopen(fd, "w") as handle:
-        handle.write(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)

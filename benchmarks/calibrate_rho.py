@@ -29,7 +29,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -38,13 +37,9 @@ RHOS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.0)
 
 
 def write_json(results, path):
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(results, handle, indent=1)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    from mtfactors.data import atomic_write_text
+
+    atomic_write_text(path, json.dumps(results, indent=1))
 
 
 def table(results):

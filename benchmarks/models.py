@@ -76,6 +76,7 @@ sys.path.insert(0, str(HERE))
 from _report import machine, write_section  # noqa: E402
 
 from mtfactors import collect_uniform  # noqa: E402
+from mtfactors.data import atomic_write_text  # noqa: E402
 from mtfactors.cli.types import draw_coassignment, most_frequent_assignment  # noqa: E402
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
 from mtfactors.gaussian import grouped_matmul  # noqa: E402
@@ -360,7 +361,7 @@ def report(results, args, started):
                          for r in results["accuracy"] if r["n"] == fixed[0]["n"]})
         lines += [f"### MT-factors with C fixed, N = {fixed[0]['n']}", "",
                   "Selection chose (C, λ) " + ", ".join(f"({c}, {lam:g})" for c, lam in chosen)
-                  + f" at this N. The same data with C and λ fixed instead: held-out LL per test "
+                  + " at this N. The same data with C and λ fixed instead: held-out LL per test "
                   "transition and ARI (mean ± std over seeds), and the mean co-assignment between true types "
                   "(rows 1-4, as above).", "",
                   "| C, λ | LL | ARI | co-assignment by true type (rows 1..4) |", "|---|---|---|---|"]
@@ -476,11 +477,7 @@ def main(argv=None):
         conditions[part]["minutes"] = (time.perf_counter() - part_started[part]) / 60
 
     def save():
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(results, indent=1))
-        os.replace(tmp, path)
+        atomic_write_text(args.json, json.dumps(results, indent=1))
 
     if "speed" not in args.skip and not results["speed"]:
         jobs = [("mt_fit", n, False) for n in args.sizes] + [("st_fit", max(args.sizes), False),

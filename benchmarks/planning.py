@@ -31,7 +31,6 @@ import json
 import os
 import platform
 import resource
-import tempfile
 import time
 
 import numpy as np
@@ -52,6 +51,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from mtfactors import LakeCrossing, LakeParams, collect_uniform
+    from mtfactors.data import atomic_write_text
     from mtfactors.models import STFactors
     from mtfactors.planning import FittedQ, LookaheadPolicy, RandomPolicy, evaluate
 
@@ -109,13 +109,7 @@ def main(argv=None):
         }
     results["peak_mb"] = peak_mb()
 
-    directory = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(results, handle, indent=1)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, args.out)
+    atomic_write_text(args.out, json.dumps(results, indent=1))
 
     fq = results["fqi"]
     print(f"machine: {results['machine']}; {results['date']}")

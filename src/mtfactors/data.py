@@ -204,17 +204,29 @@ def atomic_savez(path, meta, arrays):
     path = os.fspath(path)
     if not path.endswith(".npz"):
         raise ValueError(f"path must end with .npz, got {path!r}")
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
     payload = {"__meta__": np.array(json.dumps(meta))}
     for name, array in arrays.items():
         if name == "__meta__":
             raise ValueError("'__meta__' is reserved")
         payload[name] = np.asarray(array)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz.tmp")
+    atomic_write(path, lambda handle: np.savez(handle, **payload), binary=True)
+
+
+def atomic_write_text(path, text):
+    """Write ``text`` (UTF-8) to ``path`` through a temporary file in the same
+    directory and a rename, creating the directory if needed."""
+    atomic_write(os.fspath(path), lambda handle: handle.write(text), binary=False)
+
+
+def atomic_write(path, write, binary=True):
+    """Call ``write(handle)`` on a temporary file beside ``path``, then rename
+    it to ``path``; on any error the temporary file is removed."""
+    directory = os.path.dirname(os.path.abspath(path))
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=directory, suffix=os.path.splitext(path)[1] + ".tmp")
     try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **payload)
+        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8")) as handle:
+            write(handle)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:

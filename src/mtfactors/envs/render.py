@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import functools
 import os
-import tempfile
 
 import numpy as np
 
 from .._validation import check_int, check_states
-from ..data import _umask
+from ..data import atomic_write
 
 #: RGB colour of each type: 0 = boat, then the four object types.
 TYPE_COLOURS = np.array(
@@ -173,21 +172,11 @@ def save_gif(frames, path, fps=10):
                 f"and shape {frame.shape}, frame 0 has shape {shape}"
             )
     images = _to_palette(frames)
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".gif.tmp")
-        with os.fdopen(fd, "wb") as handle:
-            images[0].save(handle, format="GIF", save_all=True, append_images=images[1:],
-                           duration=int(round(1000 / fps)), loop=0)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
+        atomic_write(os.fspath(path), lambda handle: images[0].save(
+            handle, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0))
     except OSError as error:
         raise OSError(f"cannot write {path}: {error.strerror or error}") from error
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _to_palette(frames):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .reproduce import atomic_write_text
+from ..data import atomic_write_text
 
 METHOD_ORDER = ("mt", "st", "plain-fqi", "true-model", "random")
 LABELS = {

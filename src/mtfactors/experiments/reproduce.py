@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data import atomic_savez, load_npz
+from ..data import atomic_savez, atomic_write_text, load_npz
 
 try:  # Python >= 3.11
     import tomllib
@@ -353,18 +353,6 @@ def _config_record(config):
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
-
-
-def atomic_write_text(path, text):
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 # -------------------------------------------------------------------- backends
