@@ -18,6 +18,12 @@ actions, 40 iterations, 15 trees, the leaf size chosen by holdout validation.
 ``sample_agent_alone`` (the simulator too); :meth:`FittedQ.fit_transitions`
 runs the iteration on transitions of any small MDP.
 
+The trees are built by this package's own Extra-Trees builder
+(``backend="numba"``, :mod:`mtfactors.planning.trees`), held to
+scikit-learn's ``ExtraTreesRegressor`` (``backend="sklearn"``, the
+reference) by the tests; both backends' trees are evaluated by the same
+numba kernel.
+
 Two things beyond the paper, both off by default:
 
 * ``n_frozen_iterations`` extra iterations with the tree structures of the
@@ -26,10 +32,10 @@ Two things beyond the paper, both off by default:
   and costs a fraction of a rebuilt iteration. It carries the reward further
   back than ``n_iterations`` steps (see ``docs/lake.md``: the boat needs more
   than 40 steps from the start to the goal).
-* Prediction goes through a compact copy of the forests evaluated by a numba
-  kernel, row-parallel with the trees summed in a fixed order, so the result
-  does not depend on the number of threads (scikit-learn sums the trees of a
-  forest in thread-completion order).
+
+Prediction sums each row's trees in a fixed order, so the result does not
+depend on the number of threads (scikit-learn sums the trees of a forest in
+thread-completion order).
 """
 
 from __future__ import annotations
@@ -40,12 +46,13 @@ import time
 import numba
 import numpy as np
 
-from .._threads import numba_threads
 from .._validation import as_float_array, check_float, check_int, check_random_state
 from ._util import default_domain, progress_bar
+from .trees import Forests, build_sorted, locality_order
 
 _DEFAULT_LEAF_GRID = (1, 2, 5, 10, 20, 50)
 _DOMAIN_ATTRIBUTES = ("state_low", "state_high", "n_actions", "gamma", "agent_reward", "agent_terminal")
+_BACKENDS = ("numba", "sklearn")
 
 
 class FittedQ:
@@ -75,6 +82,13 @@ class FittedQ:
     n_frozen_iterations : int, default 0
         Further iterations with the last tree structures frozen, only the
         leaf values refreshed (Ernst et al. 2005, Sec. 4.3). 0 is the paper.
+    backend : {"numba", "sklearn"}, default "numba"
+        Who builds the trees: this package's Extra-Trees builder
+        (:func:`mtfactors.planning.trees.build_forests`, several times
+        faster) or scikit-learn's ``ExtraTreesRegressor`` (the reference).
+        Both follow the same rules (``max_features=1.0``, no bootstrap,
+        scikit-learn's stopping rules); the trees are equal in
+        distribution, not bit for bit.
     n_jobs : int, optional
         Threads for fitting the trees and for prediction (default: all cores).
         The result does not depend on it.
@@ -89,8 +103,11 @@ class FittedQ:
         Holdout error of each candidate leaf size (empty for a fixed size).
     history_ : list of dict
         Per iteration: ``iteration``, ``frozen``, ``seconds``, ``delta``
-        (largest change of ``max_a' Q(s', a')`` over the transitions) and,
-        with ``monitor``, ``monitor`` (m, n_actions).
+        (largest change of ``max_a' Q(s', a')`` over the transitions whose
+        ``s'`` is not absorbing) and, with ``monitor``, ``monitor``
+        (m, n_actions).
+    forest_ : Forests
+        The trees of the last iteration, one forest per action.
     n_nodes_ : int
         Nodes in all the trees.
     """
@@ -104,6 +121,7 @@ class FittedQ:
         validation_fraction=1 / 3,
         selection_iteration=1,
         n_frozen_iterations=0,
+        backend="numba",
         n_jobs=None,
     ):
         self.n_samples = n_samples
@@ -113,6 +131,7 @@ class FittedQ:
         self.validation_fraction = validation_fraction
         self.selection_iteration = selection_iteration
         self.n_frozen_iterations = n_frozen_iterations
+        self.backend = backend
         self.n_jobs = n_jobs
 
     # ------------------------------------------------------------ checking
@@ -127,6 +146,8 @@ class FittedQ:
             raise ValueError(f"validation_fraction must be < 1, got {self.validation_fraction}")
         if self.n_jobs is not None:
             check_int(self.n_jobs, "n_jobs", minimum=1)
+        if not isinstance(self.backend, str) or self.backend not in _BACKENDS:
+            raise ValueError(f"backend must be one of {_BACKENDS}, got {self.backend!r}")
         leaf = self.min_samples_leaf
         grid = (leaf,) if isinstance(leaf, numbers.Integral) and not isinstance(leaf, bool) else leaf
         try:
@@ -210,8 +231,6 @@ class FittedQ:
         -------
         self
         """
-        from sklearn.ensemble import ExtraTreesRegressor
-
         grid = self._check_hyperparameters()
         n_actions = check_int(n_actions, "n_actions", minimum=1)
         gamma = check_float(gamma, "gamma", minimum=0.0, maximum=1.0)
@@ -227,34 +246,34 @@ class FittedQ:
             if monitor.ndim != 2 or monitor.shape[1] != d or not np.all(np.isfinite(monitor)):
                 raise ValueError(f"monitor must be finite states of shape (m, {d}), got shape {monitor.shape}")
             monitor = monitor.astype(np.float32)
-        by_action = [np.flatnonzero(actions == a) for a in range(n_actions)]
         x = states.astype(np.float32)
-        x_next = next_states.astype(np.float32)
         continuing = ~absorbing
+        # The next states are fixed: sort the non-absorbing ones once so that
+        # neighbours in space are evaluated together (a faster descent).
+        bootstrap_rows = np.flatnonzero(continuing)
+        bootstrap_rows = bootstrap_rows[locality_order(next_states[bootstrap_rows])]
+        x_next = np.ascontiguousarray(next_states[bootstrap_rows], dtype=np.float32)
         threads = self._threads()
+
+        held_out = rng.random(n) < self.validation_fraction
+        for a in range(n_actions):
+            index = np.flatnonzero(actions == a)
+            if held_out[index].all() or not held_out[index].any():
+                held_out[index[: max(1, index.size // 3)]] = True
+                held_out[index[max(1, index.size // 3):]] = False
+        all_rows = _ActionRows(x, actions, n_actions)
+
+        def forests(targets, leaf_size, rows):
+            if self.backend == "sklearn":
+                return _sklearn_forests(rows, targets, self.n_estimators, leaf_size, threads, rng)
+            seeds = rng.integers(0, 2**64, size=(n_actions, self.n_estimators), dtype=np.uint64)
+            return build_sorted(rows.columns, targets[rows.order], rows.group_start, n_trees=self.n_estimators,
+                                min_samples_leaf=leaf_size, seeds=seeds, threads=threads)
 
         self.validation_mse_ = {}
         leaf = grid[0]
         if len(grid) == 1:
             self.min_samples_leaf_ = leaf
-        held_out = rng.random(n) < self.validation_fraction
-        for index in by_action:
-            if held_out[index].all() or not held_out[index].any():
-                held_out[index[: max(1, index.size // 3)]] = True
-                held_out[index[max(1, index.size // 3):]] = False
-
-        def forests(targets, leaf_size, rows_of):
-            fitted = []
-            for a in range(n_actions):
-                rows = rows_of[a]
-                fitted.append(
-                    ExtraTreesRegressor(
-                        n_estimators=self.n_estimators, min_samples_leaf=leaf_size, n_jobs=threads,
-                        random_state=int(rng.integers(2**31 - 1)),
-                    ).fit(x[rows], targets[rows])
-                )
-            return fitted
-
         targets = rewards.copy()
         self.history_ = []
         self.gamma_ = gamma
@@ -268,30 +287,36 @@ class FittedQ:
             for iteration in range(1, self.n_iterations + 1):
                 start = time.perf_counter()
                 if len(grid) > 1 and iteration == self.selection_iteration:
-                    train_rows = [index[~held_out[index]] for index in by_action]
+                    train = np.flatnonzero(~held_out)
+                    train_rows = _ActionRows(x[train], actions[train], n_actions)
+                    test = np.flatnonzero(held_out)
                     for candidate in grid:
-                        trial = _CompactForest(forests(targets, candidate, train_rows))
-                        predicted = trial.predict(x[held_out], threads)[np.arange(held_out.sum()), actions[held_out]]
-                        self.validation_mse_[candidate] = float(np.mean((predicted - targets[held_out]) ** 2))
+                        trial = forests(targets[train], candidate, train_rows)
+                        predicted = trial.predict(x[test], threads)[np.arange(test.size), actions[test]]
+                        self.validation_mse_[candidate] = float(np.mean((predicted - targets[test]) ** 2))
                     best = min(self.validation_mse_.values())
                     leaf = max(c for c, e in self.validation_mse_.items() if e == best)
                     self.min_samples_leaf_ = leaf
-                forest = _CompactForest(forests(targets, leaf, by_action))
-                new_value = forest.predict(x_next, threads).max(axis=1)
-                targets, next_value = _bellman(rewards, continuing, gamma, new_value, next_value, iteration, start,
+                forest = forests(targets, leaf, all_rows)
+                new_value = np.zeros(n)
+                new_value[bootstrap_rows] = forest.predict(x_next, threads).max(axis=1)
+                targets, next_value = _bellman(rewards, gamma, new_value, next_value, iteration, start,
                                                self.history_, frozen=False)
                 if monitor is not None:
                     self.history_[-1]["monitor"] = forest.predict(monitor, threads)
                 bar.update(1)
             if self.n_frozen_iterations:
+                by_action = [np.flatnonzero(actions == a) for a in range(n_actions)]
                 leaves = [forest.apply(x[index], a, threads) for a, index in enumerate(by_action)]
                 next_leaves = [forest.apply(x_next, a, threads) for a in range(n_actions)]
                 for iteration in range(self.n_iterations + 1, total + 1):
                     start = time.perf_counter()
                     for a, index in enumerate(by_action):
                         forest.refresh(a, leaves[a], targets[index])
-                    new_value = np.max([forest.value[ids].mean(axis=1) for ids in next_leaves], axis=0)
-                    targets, next_value = _bellman(rewards, continuing, gamma, new_value, next_value, iteration,
+                    new_value = np.zeros(n)
+                    new_value[bootstrap_rows] = np.max([forest.value[ids].mean(axis=1) for ids in next_leaves],
+                                                       axis=0)
+                    targets, next_value = _bellman(rewards, gamma, new_value, next_value, iteration,
                                                    start, self.history_, frozen=True)
                     if monitor is not None:
                         self.history_[-1]["monitor"] = forest.predict(monitor, threads)
@@ -299,7 +324,7 @@ class FittedQ:
         finally:
             bar.close()
         self.forest_ = forest
-        self.n_nodes_ = int(forest.left.size)
+        self.n_nodes_ = forest.n_nodes
         return self
 
     # ------------------------------------------------------------- predict
@@ -367,8 +392,9 @@ def agent_alone_transitions(model, domain, n_samples, random_state=None):
 
 
 # --------------------------------------------------------------- helpers
-def _bellman(rewards, continuing, gamma, new_value, old_value, iteration, start, history, frozen):
-    targets = rewards + gamma * np.where(continuing, new_value, 0.0)
+def _bellman(rewards, gamma, new_value, old_value, iteration, start, history, frozen):
+    """``y = r + gamma * max_a' Q(s', a')`` (``new_value`` is 0 where ``s'`` is absorbing)."""
+    targets = rewards + gamma * new_value
     history.append({
         "iteration": iteration,
         "frozen": frozen,
@@ -413,128 +439,29 @@ def _check_transitions(states, actions, rewards, next_states, absorbing, n_actio
     return states, actions.astype(np.int64), rewards, next_states, absorbing
 
 
-class _CompactForest:
-    """All trees of the per-action forests in flat arrays.
+class _ActionRows:
+    """Training rows sorted by action, as the builder reads them."""
 
-    ``roots[a, t]`` is the root node of tree ``t`` of action ``a``; a node is
-    a leaf where ``left == -1``. Splits follow scikit-learn: go left when
-    ``float32(x[feature]) <= threshold``.
-    """
-
-    def __init__(self, forests):
-        features, thresholds, lefts, rights, values, roots = [], [], [], [], [], []
-        offset = 0
-        for forest in forests:
-            row = []
-            for estimator in forest.estimators_:
-                tree = estimator.tree_
-                leaf = tree.children_left < 0
-                row.append(offset)
-                features.append(np.where(leaf, 0, tree.feature).astype(np.int32))
-                thresholds.append(tree.threshold.astype(np.float64))
-                lefts.append(np.where(leaf, -1, tree.children_left + offset).astype(np.int32))
-                rights.append(np.where(leaf, -1, tree.children_right + offset).astype(np.int32))
-                values.append(tree.value.reshape(tree.node_count).astype(np.float64))
-                offset += tree.node_count
-            roots.append(row)
-        self.feature = np.concatenate(features)
-        self.threshold = np.concatenate(thresholds)
-        self.left = np.concatenate(lefts)
-        self.right = np.concatenate(rights)
-        self.value = np.concatenate(values)
-        self.roots = np.asarray(roots, dtype=np.int64)
-        self._counts = None
-
-    def predict(self, x, threads):
-        """Mean over the trees of each action: x (n, d) float32 -> (n, n_actions)."""
-        with numba_threads(threads):
-            return _forest_predict(np.ascontiguousarray(x, dtype=np.float32), self.roots, self.feature,
-                                   self.threshold, self.left, self.right, self.value)
-
-    def apply(self, x, action, threads):
-        """Leaf of each row in each tree of one action: (n, n_estimators) int64."""
-        with numba_threads(threads):
-            return _forest_apply(np.ascontiguousarray(x, dtype=np.float32), self.roots[action], self.feature,
-                                 self.threshold, self.left, self.right)
-
-    def refresh(self, action, leaves, targets):
-        """Leaf values of one action's trees := mean target of their samples."""
-        if self._counts is None:
-            self._counts = {}
-        if action not in self._counts:
-            self._counts[action] = np.bincount(leaves.ravel(), minlength=self.value.size)
-        counts = self._counts[action]
-        sums = np.bincount(leaves.ravel(), weights=np.repeat(targets, leaves.shape[1]), minlength=self.value.size)
-        used = counts > 0
-        self.value[used] = sums[used] / counts[used]
+    def __init__(self, x, actions, n_actions):
+        self.x = x
+        self.actions = actions
+        self.order = np.argsort(actions, kind="stable")
+        self.columns = np.ascontiguousarray(x[self.order].T)
+        counts = np.bincount(actions, minlength=n_actions)
+        self.group_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 
 
-# Rows are processed in blocks of _BLOCK: within a block the loop runs over the
-# trees outside and the rows inside, so one tree's upper nodes stay in cache
-# for the whole block (on 500,000 rows three times faster than a row-outer
-# loop over all the trees, and faster than scikit-learn's predict). One
-# parallel region per call, over the blocks: many small parallel regions
-# stall badly when the cores are shared with other processes (each region
-# ends at a barrier that waits for a descheduled thread). Batches of at most
-# two blocks run serially. Each row's sum runs over the trees in a fixed
-# order, so the result does not depend on the number of threads.
-_BLOCK = 4096
+def _sklearn_forests(rows, targets, n_estimators, leaf_size, threads, rng):
+    """The reference backend: one scikit-learn ``ExtraTreesRegressor`` per action."""
+    from sklearn.ensemble import ExtraTreesRegressor
 
-
-@numba.njit(inline="always")
-def _leaf(x, i, node, feature, threshold, left, right):
-    """The leaf that row ``i`` of ``x`` reaches from ``node``."""
-    while left[node] >= 0:
-        if x[i, feature[node]] <= threshold[node]:
-            node = left[node]
-        else:
-            node = right[node]
-    return node
-
-
-@numba.njit(inline="always")
-def _predict_block(x, start, stop, roots, feature, threshold, left, right, value, out):
-    n_actions, n_trees = roots.shape
-    for a in range(n_actions):
-        for t in range(n_trees):
-            root = roots[a, t]
-            for i in range(start, stop):
-                out[i, a] += value[_leaf(x, i, root, feature, threshold, left, right)]
-        for i in range(start, stop):
-            out[i, a] /= n_trees
-
-
-@numba.njit(parallel=True, cache=True)
-def _forest_predict_parallel(x, roots, feature, threshold, left, right, value):
-    n = x.shape[0]
-    out = np.zeros((n, roots.shape[0]))
-    n_blocks = (n + _BLOCK - 1) // _BLOCK
-    for b in numba.prange(n_blocks):
-        _predict_block(x, b * _BLOCK, min(n, (b + 1) * _BLOCK), roots, feature, threshold, left, right, value, out)
-    return out
-
-
-@numba.njit(cache=True)
-def _forest_predict_serial(x, roots, feature, threshold, left, right, value):
-    out = np.zeros((x.shape[0], roots.shape[0]))
-    _predict_block(x, 0, x.shape[0], roots, feature, threshold, left, right, value, out)
-    return out
-
-
-def _forest_predict(x, roots, feature, threshold, left, right, value):
-    kernel = _forest_predict_parallel if x.shape[0] > 2 * _BLOCK else _forest_predict_serial
-    return kernel(x, roots, feature, threshold, left, right, value)
-
-
-@numba.njit(parallel=True, cache=True)
-def _forest_apply(x, roots, feature, threshold, left, right):
-    n = x.shape[0]
-    n_trees = roots.shape[0]
-    out = np.empty((n, n_trees), dtype=np.int64)
-    n_blocks = (n + _BLOCK - 1) // _BLOCK
-    for b in numba.prange(n_blocks):
-        for t in range(n_trees):
-            root = roots[t]
-            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
-                out[i, t] = _leaf(x, i, root, feature, threshold, left, right)
-    return out
+    fitted = []
+    for a in range(rows.group_start.size - 1):
+        index = rows.order[rows.group_start[a]:rows.group_start[a + 1]]
+        fitted.append(
+            ExtraTreesRegressor(
+                n_estimators=n_estimators, min_samples_leaf=leaf_size, n_jobs=threads,
+                random_state=int(rng.integers(2**31 - 1)),
+            ).fit(rows.x[index], targets[index])
+        )
+    return Forests.from_sklearn(fitted)
