@@ -81,6 +81,17 @@ def test_exact_properties_of_the_trees(leaf, distinct):
             assert np.all(x[index] == x[index[0]])
 
 
+def test_ties_go_to_a_random_feature():
+    # Two rows: every feature's split separates them alike, so the root's
+    # feature must be uniform over the three, not the first (300 trees:
+    # each count within 5 standard deviations of 100).
+    x = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], dtype=np.float32)
+    forest = build_forests(x, np.array([0.0, 1.0]), np.zeros(2, int), 1, n_trees=300, min_samples_leaf=1,
+                           seeds=seeds_for(1, 300))
+    counts = np.bincount(forest.feature[forest.roots[0]], minlength=3)
+    assert np.all(np.abs(counts - 100) < 5 * np.sqrt(300 * (1 / 3) * (2 / 3))), counts
+
+
 def test_stops_at_constant_targets_and_constant_inputs():
     x, _, groups = small_data(n=200, n_groups=1)
     constant = build_forests(x, np.full(200, 3.5), groups * 0, 1, n_trees=2, min_samples_leaf=1,

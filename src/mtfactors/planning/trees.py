@@ -9,7 +9,9 @@ input feature that is not constant in the node (K = all features, like
 scikit-learn's ``max_features=1.0``), one threshold is drawn uniformly
 between the node's minimum and maximum of that feature; of the candidate
 splits that leave at least ``min_samples_leaf`` rows on each side, the one
-with the largest variance reduction wins. A node is a leaf, holding the
+with the largest variance reduction wins (the features are visited in a
+random order and ties go to the first visited: in a node of two rows every
+split ties). A node is a leaf, holding the
 mean of its rows' targets, when it has fewer than
 ``max(2, 2 * min_samples_leaf)`` rows, when its targets are constant (the
 variance at most machine epsilon), when its inputs are constant, or when no
@@ -402,18 +404,27 @@ def _left_count_and_sum(keys, y, cut):
 
 
 @numba.njit(inline="always")
-def _draw_split(keys, y, start, stop, total, min_leaf, state, cuts):
+def _draw_split(keys, y, start, stop, total, min_leaf, state, cuts, order):
     """Draw one threshold per feature not constant in rows start:stop; the best valid split.
 
-    Returns ``(feature, threshold, n_left)``, feature -1 when no drawn split
-    leaves ``min_leaf`` rows on each side.
+    The features are visited in a random order and a split must beat the
+    best so far strictly, so ties (common in small nodes: with two rows every
+    split separates them alike) go to a uniformly random feature, as in
+    scikit-learn. Returns ``(feature, threshold, n_left)``, feature -1 when
+    no drawn split leaves ``min_leaf`` rows on each side.
     """
     n_features = keys.shape[0]
     n = stop - start
+    for i in range(n_features):
+        order[i] = i
+    for i in range(n_features - 1, 0, -1):  # Fisher-Yates
+        j = min(i, np.int64(_next_uniform(state) * (i + 1)))
+        order[i], order[j] = order[j], order[i]
     best = -1
     best_proxy = -np.inf
     best_count = 0
-    for k in range(n_features):
+    for visit in range(n_features):
+        k = order[visit]
         low_key, high_key = _key_range(keys[k, start:stop])
         if low_key == high_key:
             continue  # constant in this node: no candidate
@@ -494,6 +505,7 @@ def _build_trees(keys, targets, group_start, tree_group, seeds, min_leaf, offset
             ys[0, i] = targets[lo + i]
         destination = np.empty(n, dtype=np.uint32)
         cuts = np.empty(n_features, dtype=np.int32)
+        order = np.empty(n_features, dtype=np.int64)
         state = np.empty(1, dtype=np.uint64)
         state[0] = seeds[t]
         # Pending nodes, depth first: at most one per leaf still to come.
@@ -522,7 +534,7 @@ def _build_trees(keys, targets, group_start, tree_group, seeds, min_leaf, offset
             n_left = 0
             if stop - start >= min_split and variance > EPSILON:
                 best, cut, n_left = _draw_split(cols[source], ys[source], start, stop, mean * (stop - start),
-                                                min_leaf, state, cuts)
+                                                min_leaf, state, cuts, order)
             if best < 0:
                 feature[node] = 0
                 threshold[node] = np.inf
