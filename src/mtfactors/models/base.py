@@ -17,8 +17,11 @@ The interface shared with the simulator (a ``TransitionModel``):
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
+import json
+import threading
 import time
 
 import numpy as np
@@ -119,6 +122,39 @@ def build_blocks(features, states, actions, dependency, next_states=None, length
         dx = None if next_states is None else next_states[sample, factor] - states[sample, factor]
         blocks[length] = RowBlock(length, sample, factor, keys, x_h, actions[sample], dx, features)
     return blocks
+
+
+_shared = threading.local()
+
+
+@contextlib.contextmanager
+def shared_preprocessing():
+    """Within the block, fits and scores on the same ``Transitions`` reuse the
+    work that depends only on the data and the domain: the dependency tuples
+    ``g_f(s)``, the row blocks and their features (the many fits of one
+    :func:`~mtfactors.models.select_model`). The data must not change inside
+    the block. Nested blocks share the outer one's store.
+    """
+    outer = getattr(_shared, "store", None)
+    _shared.store = {} if outer is None else outer
+    try:
+        yield
+    finally:
+        _shared.store = outer
+
+
+def reuse(transitions, domain, tag, compute):
+    """``compute()``, or its result from an earlier call with the same data,
+    domain and tag inside :func:`shared_preprocessing`."""
+    store = getattr(_shared, "store", None)
+    if store is None:
+        return compute()
+    config = getattr(domain, "to_config", None)
+    domain_key = json.dumps(config(), sort_keys=True) if callable(config) else id(domain)
+    key = (id(transitions), domain_key, tag)
+    if key not in store:
+        store[key] = (transitions, compute())  # holding transitions keeps its id unique
+    return store[key][1]
 
 
 def single_threaded_blas():
@@ -247,6 +283,17 @@ class FactoredGaussianModel:
 
     def _fit_models(self, transitions):
         raise NotImplementedError
+
+    def _rows(self, transitions):
+        """``(dependency, blocks)``: the tuples ``g_f(s)`` and :func:`build_blocks` of the data."""
+        domain = self._domain()
+
+        def compute():
+            dependency = domain.dependency(transitions.states)
+            return dependency, build_blocks(self.features_, transitions.states, transitions.actions, dependency,
+                                            transitions.next_states)
+
+        return reuse(transitions, domain, "rows", compute)
 
     @property
     def n_type_samples(self):
@@ -399,12 +446,10 @@ class FactoredGaussianModel:
             return self._log_likelihood(transitions)
 
     def _log_likelihood(self, transitions):
-        states, actions, next_states = transitions.states, transitions.actions, transitions.next_states
         n = transitions.n_samples
-        dependency = self._domain().dependency(states)
         # Features once per row at its full tuple length; a row that falls
         # back to a prefix uses a subset of their columns.
-        blocks = build_blocks(self.features_, states, actions, dependency, next_states)
+        dependency, blocks = self._rows(transitions)
         distinct, counts = self._distinct_type_samples()
         per_sample = np.empty((distinct.size, n))
         for row, k in enumerate(distinct):

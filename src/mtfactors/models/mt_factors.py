@@ -46,7 +46,7 @@ from ..gaussian import (
     log_likelihood_from_statistics,
     log_likelihood_paired,
 )
-from .base import FactoredGaussianModel, build_blocks, encode_keys
+from .base import FactoredGaussianModel, encode_keys, reuse
 
 
 class _GroupBlock:
@@ -243,24 +243,25 @@ class MTFactors(FactoredGaussianModel):
         domain = self._domain()
         n_factors = domain.n_factors
         self._base = self.n_components + 1
-        dependency = domain.dependency(transitions.states)
-        row_blocks = build_blocks(self.features_, transitions.states, transitions.actions, dependency,
-                                  transitions.next_states)
-        blocks = {length: _GroupBlock(block, n_factors, self.features_) for length, block in row_blocks.items()}
-        del row_blocks
-        self._blocks = blocks
+
+        def group_blocks():
+            _, row_blocks = self._rows(transitions)
+            return {length: _GroupBlock(block, n_factors, self.features_) for length, block in row_blocks.items()}
+
+        blocks = reuse(transitions, domain, "mt-groups", group_blocks)
         self._strides = {length: self._base ** np.arange(length - 1, -1, -1) for length in blocks}
         # The pooled fallback: every row of a factor alone.
         alone = blocks[1]
         pooled_stats = alone.model_statistics(np.arange(alone.n_groups), np.zeros(alone.n_groups, dtype=np.int64),
                                               np.ones(alone.n_groups), 1)
         self._pooled = self._fit_pooled(pooled_stats)
-        self._occurrences = self._find_occurrences(blocks, n_factors)
+        self._occurrences = reuse(transitions, domain, "mt-occurrences",
+                                  lambda: self._find_occurrences(blocks, n_factors))
 
         types = self._analytic_phase(blocks, rng)
         self._gibbs_phase(blocks, types, rng)
         self.coassignment_ = (self.assignments_[:, :, None] == self.assignments_[:, None, :]).mean(axis=0)
-        del self._blocks, self._occurrences
+        del self._occurrences
 
     @staticmethod
     def _find_occurrences(blocks, n_factors):
@@ -440,42 +441,63 @@ class MTFactors(FactoredGaussianModel):
         types = rng.integers(c, size=n_objects)
         one_hot = np.eye(c)[types].T  # (C, n_objects)
         sums = [stats.combine(one_hot) for _, _, stats, _ in roles]  # per role: (C, ...)
+        owns = [[stats[np.array([f])] for f in range(n_objects)] for _, _, stats, _ in roles]
         objective = np.array([self._own_log_likelihood(total) for total in sums]).sum(0)
         sizes = [role[2].xtx.shape[-1] for role in roles]
         batches = [[i for i, size in enumerate(sizes) if size == b] for b in sorted(set(sizes))]
+        # The value of "type t with object f added" (and of "f's type without
+        # f") only changes when type t's members change: keep it until then.
+        version = np.zeros(c, dtype=np.int64)
+        with_cache = np.zeros((n_objects, c))
+        with_version = np.full((n_objects, c), -1, dtype=np.int64)
+        without_cache = np.zeros(n_objects)
+        without_key = np.full((n_objects, 2), -1, dtype=np.int64)  # (type, its version)
         for _ in range(max_sweeps):
             moved = False
             for f in rng.permutation(n_objects):
                 old = types[f]
-                with_f = np.zeros(c)
-                without = 0.0
-                for batch in batches:  # roles with features of one size: one call
-                    parts = []
-                    for index in batch:
-                        own, total = roles[index][2][np.array([f])], sums[index]
-                        # f added to every type, and f removed from its own.
-                        parts.append(Statistics(
-                            np.concatenate([total.xtx + own.xtx, total.xtx[[old]] - own.xtx]),
-                            np.concatenate([total.xty + own.xty, total.xty[[old]] - own.xty]),
-                            np.concatenate([total.yty + own.yty, total.yty[[old]] - own.yty]),
-                            np.concatenate([total.count + own.count,
-                                            np.maximum(total.count[[old]] - own.count, 0.0)]),
-                        ))
-                    trial = Statistics(*(np.concatenate([getattr(p, name) for p in parts])
-                                         for name in ("xtx", "xty", "yty", "count")))
-                    value = self._own_log_likelihood(trial).reshape(len(batch), c + 1).sum(0)
-                    with_f += value[:c]
-                    without += value[c]
+                stale = np.flatnonzero(with_version[f] != version)
+                stale = stale[stale != old]
+                need_without = without_key[f, 0] != old or without_key[f, 1] != version[old]
+                if stale.size or need_without:
+                    with_f = np.zeros(stale.size)
+                    without = 0.0
+                    targets = np.concatenate([stale, [old]]) if need_without else stale
+                    for batch in batches:  # roles with features of one size: one call
+                        parts = []
+                        for index in batch:
+                            own, total = owns[index][f], sums[index]
+                            parts.append(Statistics(
+                                np.concatenate([total.xtx[stale] + own.xtx, total.xtx[[old]] - own.xtx]),
+                                np.concatenate([total.xty[stale] + own.xty, total.xty[[old]] - own.xty]),
+                                np.concatenate([total.yty[stale] + own.yty, total.yty[[old]] - own.yty]),
+                                np.concatenate([total.count[stale] + own.count,
+                                                np.maximum(total.count[[old]] - own.count, 0.0)]),
+                            )[:targets.size])  # f added to the stale types, and f removed from its own
+                        trial = Statistics(*(np.concatenate([getattr(p, name) for p in parts])
+                                             for name in ("xtx", "xty", "yty", "count")))
+                        value = self._own_log_likelihood(trial).reshape(len(batch), targets.size).sum(0)
+                        with_f += value[:stale.size]
+                        if need_without:
+                            without += value[stale.size]
+                    with_cache[f, stale] = with_f
+                    with_version[f, stale] = version[stale]
+                    if need_without:
+                        without_cache[f] = without
+                        without_key[f] = old, version[old]
+                with_f = with_cache[f].copy()
+                without = without_cache[f]
                 with_f[old] = objective[old]  # ...but it is already in its own
                 gain = with_f + without - objective - objective[old]
                 gain[old] = 0.0
                 best = int(np.argmax(gain))
                 if gain[best] > 1e-9 * max(1.0, abs(objective.sum())):
-                    for index, ((_, _, stats, _), total) in enumerate(zip(roles, sums)):
-                        own = stats[np.array([f])]
-                        sums[index] = _update_rows(total, old, best, own)
+                    for index, total in enumerate(sums):
+                        sums[index] = _update_rows(total, old, best, owns[index][f])
                     objective[old], objective[best] = without, with_f[best]
                     types[f] = best
+                    version[old] += 1
+                    version[best] += 1
                     moved = True
             if not moved:
                 break

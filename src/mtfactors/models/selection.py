@@ -10,6 +10,7 @@ from sklearn.exceptions import ConvergenceWarning
 
 from .._validation import check_random_state
 from ..data import Transitions
+from .base import shared_preprocessing
 from .mt_factors import MTFactors
 from .st_factors import STFactors
 
@@ -74,19 +75,20 @@ def select_model(transitions, method, random_state=None, *, grid=None, domain=No
         fixed = dict(fixed, random_state=int(seeds[0]))
     names = list(grid)
     records = []
-    for values in itertools.product(*(grid[name] for name in names)):
-        params = dict(zip(names, values))
-        start = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            model = cls(domain, **fixed, **params).fit(train)
-        score = float(model.log_likelihood(validation).sum())
-        records.append({**params, "validation_log_likelihood": score, "seconds": time.perf_counter() - start})
-    best = max(records, key=lambda record: record["validation_log_likelihood"])
-    chosen = {name: best[name] for name in names}
-    if method == "mt":
-        fixed = dict(fixed, random_state=int(seeds[1]))
-    model = cls(domain, **fixed, **chosen).fit(transitions)
+    with shared_preprocessing():  # every fit and score reuses the rows of train, validation and all
+        for values in itertools.product(*(grid[name] for name in names)):
+            params = dict(zip(names, values))
+            start = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                model = cls(domain, **fixed, **params).fit(train)
+            score = float(model.log_likelihood(validation).sum())
+            records.append({**params, "validation_log_likelihood": score, "seconds": time.perf_counter() - start})
+        best = max(records, key=lambda record: record["validation_log_likelihood"])
+        chosen = {name: best[name] for name in names}
+        if method == "mt":
+            fixed = dict(fixed, random_state=int(seeds[1]))
+        model = cls(domain, **fixed, **chosen).fit(transitions)
     model.selection_ = records
     model.selected_ = chosen
     return model

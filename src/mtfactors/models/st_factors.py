@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..gaussian import GaussianParameters
-from .base import FactoredGaussianModel, build_blocks, encode_keys
+from .base import FactoredGaussianModel, encode_keys, reuse
 
 
 class STFactors(FactoredGaussianModel):
@@ -53,24 +53,28 @@ class STFactors(FactoredGaussianModel):
     def _fit_models(self, transitions):
         """One model per (factor, tuple) seen (called by ``fit``)."""
         domain = self._domain()
-        dependency = domain.dependency(transitions.states)
-        blocks = build_blocks(self.features_, transitions.states, transitions.actions, dependency,
-                              transitions.next_states)
+
+        def grouped():
+            """Per length: the distinct tuples and their statistics (independent of the ridge)."""
+            _, blocks = self._rows(transitions)
+            out = {}
+            for length in sorted(blocks):
+                block = blocks[length]
+                codes, first, group = np.unique(encode_keys(block.keys, domain.n_factors), return_index=True,
+                                                return_inverse=True)
+                out[length] = block.keys[first], block.statistics(group.ravel(), codes.size)
+            return out
+
         self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
         pooled = None
-        for length in sorted(blocks):
-            block = blocks[length]
-            codes, first, group = np.unique(encode_keys(block.keys, domain.n_factors), return_index=True,
-                                            return_inverse=True)
-            stats = block.statistics(group.ravel(), codes.size)
+        for length, (keys, stats) in reuse(transitions, domain, "st-groups", grouped).items():
             if length == 1:
-                pooled = self._fit_pooled(stats.combine(np.ones((1, codes.size))))
+                pooled = self._fit_pooled(stats.combine(np.ones((1, keys.shape[0]))))
             self.parameters_[length] = self._fit(stats)
-            self.keys_[length] = block.keys[first]
+            self.keys_[length] = keys
             self.n_rows_[length] = stats.count.astype(np.int64)
         self.parameters_[1] = GaussianParameters.concatenate([self.parameters_[1], pooled])
         self._codes = {length: encode_keys(keys, domain.n_factors) for length, keys in self.keys_.items()}
-
 
     def _model_index(self, keys, type_sample, length):
         codes = self._codes.get(length)

@@ -48,7 +48,7 @@ import numpy as np
 
 from .._validation import as_float_array, check_float, check_int, check_random_state
 from ._util import default_domain, progress_bar
-from .trees import Forests, build_sorted, locality_order
+from .trees import Forests, build_sorted, float_keys, locality_order
 
 _DEFAULT_LEAF_GRID = (1, 2, 5, 10, 20, 50)
 _DOMAIN_ATTRIBUTES = ("state_low", "state_high", "n_actions", "gamma", "agent_reward", "agent_terminal")
@@ -267,7 +267,7 @@ class FittedQ:
             if self.backend == "sklearn":
                 return _sklearn_forests(rows, targets, self.n_estimators, leaf_size, threads, rng)
             seeds = rng.integers(0, 2**64, size=(n_actions, self.n_estimators), dtype=np.uint64)
-            return build_sorted(rows.columns, targets[rows.order], rows.group_start, n_trees=self.n_estimators,
+            return build_sorted(rows.keys, targets[rows.order], rows.group_start, n_trees=self.n_estimators,
                                 min_samples_leaf=leaf_size, seeds=seeds, threads=threads)
 
         self.validation_mse_ = {}
@@ -446,7 +446,7 @@ class _ActionRows:
         self.x = x
         self.actions = actions
         self.order = np.argsort(actions, kind="stable")
-        self.columns = np.ascontiguousarray(x[self.order].T)
+        self.keys = np.ascontiguousarray(float_keys(x[self.order].T))
         counts = np.bincount(actions, minlength=n_actions)
         self.group_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
 

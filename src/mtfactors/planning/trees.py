@@ -9,9 +9,9 @@ input feature that is not constant in the node (K = all features, like
 scikit-learn's ``max_features=1.0``), one threshold is drawn uniformly
 between the node's minimum and maximum of that feature; of the candidate
 splits that leave at least ``min_samples_leaf`` rows on each side, the one
-with the largest variance reduction wins (the features are visited in a
-random order and ties go to the first visited: in a node of two rows every
-split ties). A node is a leaf, holding the
+with the largest variance reduction wins (ties, common in small nodes, go
+to a random one of the tied features, like scikit-learn's random order of
+visiting them). A node is a leaf, holding the
 mean of its rows' targets, when it has fewer than
 ``max(2, 2 * min_samples_leaf)`` rows, when its targets are constant (the
 variance at most machine epsilon), when its inputs are constant, or when no
@@ -77,6 +77,9 @@ _LANES = 16
 _CHECK_EVERY = 8
 # Inputs of at most this many rows are evaluated without a parallel region.
 _SERIAL_ROWS = 8192
+# Nodes of fewer rows are split by loops over the rows (all features at once);
+# larger ones by a loop per feature (vectorised).
+_SMALL_NODE = 32
 # Node indices are uint32.
 _MAX_NODES = 2**32 - 1
 # Smallest and largest block of rows of an evaluation.
@@ -239,19 +242,21 @@ def build_forests(x, targets, groups, n_groups, *, n_trees, min_samples_leaf, se
     if counts.min(initial=1) < 1 or counts.size != n_groups:
         raise ValueError(f"every group needs at least one row; group sizes {counts.tolist()}")
     order = np.argsort(groups, kind="stable")
-    columns = np.ascontiguousarray(x[order].T)
+    keys = np.ascontiguousarray(float_keys(x[order].T))
     sorted_targets = np.ascontiguousarray(targets[order])
     group_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    return build_sorted(columns, sorted_targets, group_start, n_trees=n_trees,
+    return build_sorted(keys, sorted_targets, group_start, n_trees=n_trees,
                         min_samples_leaf=min_samples_leaf, seeds=seeds, threads=threads)
 
 
-def build_sorted(columns, targets, group_start, *, n_trees, min_samples_leaf, seeds, threads=1):
-    """:func:`build_forests` on rows already sorted by group.
+def build_sorted(keys, targets, group_start, *, n_trees, min_samples_leaf, seeds, threads=1):
+    """:func:`build_forests` on rows already sorted by group, as keys.
 
-    ``columns`` is float32 of shape (n_features, n), C-contiguous (one row
-    per feature); group ``g`` holds rows ``group_start[g]:group_start[g+1]``.
-    Fitted-Q sorts its rows once and calls this at every iteration.
+    ``keys`` is :func:`float_keys` of the inputs, int32 of shape
+    (n_features, n), C-contiguous (one row per feature); group ``g`` holds
+    rows ``group_start[g]:group_start[g+1]``; ``targets`` (n,) float64 in
+    the same order. Fitted-Q sorts and converts its rows once and calls this
+    at every iteration.
     """
     n_groups = group_start.size - 1
     sizes = np.diff(group_start)
@@ -261,7 +266,6 @@ def build_sorted(columns, targets, group_start, *, n_trees, min_samples_leaf, se
     offsets = np.concatenate([[0], np.cumsum(capacity)]).astype(np.int64)
     if offsets[-1] >= _MAX_NODES:
         raise ValueError(f"the forests could need {offsets[-1]} nodes, more than the layout's {_MAX_NODES}")
-    keys = float_keys(columns)
     with numba_threads(threads):
         out = _build_trees(keys, targets, group_start, tree_group, seeds.ravel(), int(min_samples_leaf),
                            offsets)
@@ -295,27 +299,29 @@ def locality_order(x, bits=10):
     -------
     int64 array of shape (n,): a permutation of the rows.
     """
-    x = np.asarray(x, dtype=np.float64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
     n_features = x.shape[1]
     bits = max(1, min(bits, 63 // max(n_features, 1)))
     low = x.min(axis=0)
     span = x.max(axis=0) - low
     span[span == 0] = 1.0
-    quantised = np.minimum((x - low) / span * (1 << bits), (1 << bits) - 1).astype(np.uint64)
-    return np.argsort(_morton_codes(quantised, bits), kind="stable")
+    return np.argsort(_morton_codes(x, low, (1 << bits) / span, bits), kind="stable")
 
 
 # ---------------------------------------------------------------- kernels
 @numba.njit(cache=True)
-def _morton_codes(quantised, bits):
-    n, n_features = quantised.shape
+def _morton_codes(x, low, scale, bits):
+    """Interleave the ``bits``-bit quantised features of each row into one code."""
+    n, n_features = x.shape
     codes = np.zeros(n, dtype=np.uint64)
+    top = (1 << bits) - 1
     one = np.uint64(1)
     for i in range(n):
         code = np.uint64(0)
-        for b in range(bits):
-            for k in range(n_features):
-                code |= ((quantised[i, k] >> np.uint64(b)) & one) << np.uint64(b * n_features + k)
+        for k in range(n_features):
+            q = np.uint64(min(max(np.int64((x[i, k] - low[k]) * scale[k]), 0), top))
+            for b in range(bits):
+                code |= ((q >> np.uint64(b)) & one) << np.uint64(b * n_features + k)
         codes[i] = code
     return codes
 
@@ -336,8 +342,19 @@ def _float32_at_most(t):
     """The largest float32 that is ``<= t`` (float64)."""
     t32 = np.float32(t)
     if np.float64(t32) > t:
-        t32 = np.nextafter(t32, np.float32(-np.inf))
+        t32 = _float32_below(t32)
     return t32
+
+
+@numba.njit(inline="always")
+def _float32_below(value):
+    """The largest float32 below a finite float32 (``np.nextafter`` towards -inf, without the libm call)."""
+    bits = _bits_of_float32(value)
+    if value > 0:
+        return _float32_of_bits(bits - np.int32(1))
+    if value < 0:
+        return _float32_of_bits(bits + np.int32(1))
+    return _float32_of_bits(np.int32(-2147483647))  # -0x7FFFFFFF: the negative smallest subnormal
 
 
 @intrinsic
@@ -368,6 +385,14 @@ def _key_to_float(key):
 def _float_to_key(value):
     bits = _bits_of_float32(value + np.float32(0.0))
     return bits if bits >= 0 else bits ^ np.int32(0x7FFFFFFF)
+
+
+@numba.njit(fastmath=_REDUCTION_MATH, cache=True)
+def _mean(y):
+    total = 0.0
+    for i in range(y.size):
+        total += y[i]
+    return total / y.size
 
 
 @numba.njit(fastmath=_REDUCTION_MATH, cache=True)
@@ -404,55 +429,118 @@ def _left_count_and_sum(keys, y, cut):
 
 
 @numba.njit(inline="always")
-def _draw_split(keys, y, start, stop, total, min_leaf, state, cuts, order):
+def _draw_split(keys, y, start, stop, total, min_leaf, state, lows, highs, cuts, counts, sums):
     """Draw one threshold per feature not constant in rows start:stop; the best valid split.
 
-    The features are visited in a random order and a split must beat the
-    best so far strictly, so ties (common in small nodes: with two rows every
-    split separates them alike) go to a uniformly random feature, as in
-    scikit-learn. Returns ``(feature, threshold, n_left)``, feature -1 when
-    no drawn split leaves ``min_leaf`` rows on each side.
+    Ties (common in small nodes: with two rows every split separates them
+    alike) go to a uniformly random one of the tied features (reservoir
+    sampling), as scikit-learn's random visiting order does. Returns
+    ``(feature, threshold, n_left)``, feature -1 when no drawn split leaves
+    ``min_leaf`` rows on each side.
     """
     n_features = keys.shape[0]
     n = stop - start
-    for i in range(n_features):
-        order[i] = i
-    for i in range(n_features - 1, 0, -1):  # Fisher-Yates
-        j = min(i, np.int64(_next_uniform(state) * (i + 1)))
-        order[i], order[j] = order[j], order[i]
+    small = n < _SMALL_NODE
+    if small:
+        _small_ranges(keys, start, stop, lows, highs)
+    else:
+        for k in range(n_features):
+            lows[k], highs[k] = _key_range(keys[k, start:stop])
+    candidates = 0
+    for k in range(n_features):
+        if lows[k] == highs[k]:
+            cuts[k] = highs[k]  # constant in this node: no candidate (nothing lies above the cut)
+            continue
+        candidates += 1
+        low = np.float64(_key_to_float(lows[k]))
+        high = np.float64(_key_to_float(highs[k]))
+        cut = _float32_at_most(low + _next_uniform(state) * (high - low))
+        if cut >= high:
+            cut = _float32_below(np.float32(high))
+        cuts[k] = _float_to_key(cut)
+    if candidates == 0:
+        return -1, np.int32(0), 0
+    if small:
+        _small_left_counts_and_sums(keys, y, start, stop, cuts, counts, sums)
+    else:
+        for k in range(n_features):
+            if lows[k] != highs[k]:
+                counts[k], sums[k] = _left_count_and_sum(keys[k, start:stop], y[start:stop], cuts[k])
     best = -1
     best_proxy = -np.inf
     best_count = 0
-    for visit in range(n_features):
-        k = order[visit]
-        low_key, high_key = _key_range(keys[k, start:stop])
-        if low_key == high_key:
-            continue  # constant in this node: no candidate
-        low = np.float64(_key_to_float(low_key))
-        high = np.float64(_key_to_float(high_key))
-        cut = _float32_at_most(low + _next_uniform(state) * (high - low))
-        if cut >= high:
-            cut = np.nextafter(np.float32(high), np.float32(-np.inf))
-        cuts[k] = _float_to_key(cut)
-        count, left_sum = _left_count_and_sum(keys[k, start:stop], y[start:stop], cuts[k])
-        if count < min_leaf or n - count < min_leaf:
+    ties = 0
+    for k in range(n_features):
+        count = counts[k]
+        if lows[k] == highs[k] or count < min_leaf or n - count < min_leaf:
             continue
+        left_sum = sums[k]
         right_sum = total - left_sum
         # Variance reduction = (proxy - total^2 / n) / n: the largest proxy wins.
         proxy = left_sum * left_sum / count + right_sum * right_sum / (n - count)
         if proxy > best_proxy:
-            best_proxy = proxy
-            best = k
-            best_count = count
+            ties = 1
+        elif proxy == best_proxy:
+            ties += 1
+            if _next_uniform(state) * ties >= 1.0:
+                continue  # keep the earlier one, with probability 1 - 1/ties
+        else:
+            continue
+        best_proxy = proxy
+        best = k
+        best_count = count
     if best < 0:
         return -1, np.int32(0), 0
     return best, cuts[best], best_count
 
 
 @numba.njit(inline="always")
+def _small_ranges(keys, start, stop, lows, highs):
+    """Every feature's key range over a few rows, in one pass over the rows."""
+    n_features = keys.shape[0]
+    for k in range(n_features):
+        lows[k] = keys[k, start]
+        highs[k] = keys[k, start]
+    for i in range(start + 1, stop):
+        for k in range(n_features):
+            v = keys[k, i]
+            lows[k] = min(lows[k], v)
+            highs[k] = max(highs[k], v)
+
+
+@numba.njit(inline="always")
+def _small_left_counts_and_sums(keys, y, start, stop, cuts, counts, sums):
+    """Every feature's rows and target sum left of its cut, over a few rows in one pass."""
+    n_features = keys.shape[0]
+    for k in range(n_features):
+        counts[k] = 0
+        sums[k] = 0.0
+    for i in range(start, stop):
+        for k in range(n_features):
+            if keys[k, i] <= cuts[k]:
+                counts[k] += 1
+                sums[k] += y[i]
+
+
+@numba.njit(inline="always")
 def _partition(keys, ys, source, start, stop, feature, cut, n_left, destination):
     """Stable partition of rows start:stop by ``key[feature] <= cut``, from buffer ``source`` into the other."""
     n = stop - start
+    target = 1 - source
+    if n < _SMALL_NODE:
+        left = start
+        right = start + n_left
+        for i in range(start, stop):
+            goes_left = keys[source, feature, i] <= cut
+            j = left if goes_left else right
+            for k in range(keys.shape[1]):
+                keys[target, k, j] = keys[source, k, i]
+            ys[target, j] = ys[source, i]
+            if goes_left:
+                left += 1
+            else:
+                right += 1
+        return
     left = np.uint32(0)
     right = np.uint32(n_left)
     column = keys[source, feature, start:stop]
@@ -461,7 +549,6 @@ def _partition(keys, ys, source, start, stop, feature, cut, n_left, destination)
         destination[i] = right + goes_left * (left - right)
         left += goes_left
         right += np.uint32(1) - goes_left
-    target = 1 - source
     for k in range(keys.shape[1]):
         _scatter(keys[source, k, start:stop], keys[target, k, start:stop], destination)
     _scatter(ys[source, start:stop], ys[target, start:stop], destination)
@@ -504,8 +591,11 @@ def _build_trees(keys, targets, group_start, tree_group, seeds, min_leaf, offset
         for i in range(n):
             ys[0, i] = targets[lo + i]
         destination = np.empty(n, dtype=np.uint32)
+        lows = np.empty(n_features, dtype=np.int32)
+        highs = np.empty(n_features, dtype=np.int32)
         cuts = np.empty(n_features, dtype=np.int32)
-        order = np.empty(n_features, dtype=np.int64)
+        counts = np.empty(n_features, dtype=np.int64)
+        sums = np.empty(n_features, dtype=np.float64)
         state = np.empty(1, dtype=np.uint64)
         state[0] = seeds[t]
         # Pending nodes, depth first: at most one per leaf still to come.
@@ -527,14 +617,17 @@ def _build_trees(keys, targets, group_start, tree_group, seeds, min_leaf, offset
             source = stack[top, 4]
             deepest = max(deepest, level)
             node = base + local
-            mean, variance = _mean_and_variance(ys[source, start:stop])
-            value[node] = mean
             best = -1
             cut = np.int32(0)
             n_left = 0
-            if stop - start >= min_split and variance > EPSILON:
-                best, cut, n_left = _draw_split(cols[source], ys[source], start, stop, mean * (stop - start),
-                                                min_leaf, state, cuts, order)
+            if stop - start < min_split:
+                value[node] = _mean(ys[source, start:stop])
+            else:
+                mean, variance = _mean_and_variance(ys[source, start:stop])
+                value[node] = mean
+                if variance > EPSILON:
+                    best, cut, n_left = _draw_split(cols[source], ys[source], start, stop, mean * (stop - start),
+                                                    min_leaf, state, lows, highs, cuts, counts, sums)
             if best < 0:
                 feature[node] = 0
                 threshold[node] = np.inf
