@@ -145,14 +145,18 @@ def test_resolve_config_overrides_and_errors(tmp_path):
     raw["grid"]["methods"] = ["mt", "dqn"]
     with pytest.raises(ValueError, match=r"unknown \['dqn'\]"):
         resolve_config({k: v for k, v in raw.items() if k != "domain"})
+    raw["grid"]["methods"] = ["mt"]
+    raw["fitted_q"]["backend"] = "torch"
+    with pytest.raises(ValueError, match=r"fitted_q.backend must be one of \['numba', 'sklearn'\], got 'torch'"):
+        resolve_config({k: v for k, v in raw.items() if k != "domain"})
 
 
 def test_every_preset_is_valid_and_paper_is_the_papers_grid():
     paper = resolve_config("paper")
     assert paper["grid"]["sizes"] == [1000, 2000, 4000, 8000, 12000] and paper["grid"]["trials"] == 10
     assert paper["evaluation"] == {"episodes": 100, "max_steps": 200}
-    assert {k: paper["fitted_q"][k] for k in ("n_samples", "n_iterations", "n_estimators")} == {
-        "n_samples": 500000, "n_iterations": 40, "n_estimators": 15}
+    assert {k: paper["fitted_q"][k] for k in ("n_samples", "n_iterations", "n_estimators", "backend")} == {
+        "n_samples": 500000, "n_iterations": 40, "n_estimators": 15, "backend": "numba"}
     assert paper["types"] == {"size": 8000, "runs": 100} and paper["grid"]["true_model_size"] == 12000
     jobs = make_jobs(paper)
     assert sum(job["kind"] == "trial" for job in jobs) == 50 and sum(job["kind"] == "types" for job in jobs) == 100

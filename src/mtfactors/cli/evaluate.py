@@ -50,6 +50,8 @@ def add_parser(subparsers):
     parser.add_argument("--fqi-trees", type=int, default=15, help="trees per forest (default 15)")
     parser.add_argument("--fqi-leaf", type=int, nargs="+", default=None,
                         help="leaf size, or several to choose from by holdout (default 1 2 5 10 20 50)")
+    parser.add_argument("--fqi-backend", choices=("numba", "sklearn"), default="numba",
+                        help="who builds the Extra Trees: this package (numba, default) or scikit-learn")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     parser.set_defaults(run=run)
 
@@ -75,7 +77,8 @@ def run(args):
     else:
         model, agent_model = _models(args, domain, data_rng, st_rng, mt_rng, info)
         fqi_kwargs = dict(n_samples=args.fqi_samples, n_iterations=args.fqi_iterations,
-                          n_estimators=args.fqi_trees, n_frozen_iterations=args.fqi_frozen)
+                          n_estimators=args.fqi_trees, n_frozen_iterations=args.fqi_frozen,
+                          backend=args.fqi_backend)
         if args.fqi_leaf is not None:
             fqi_kwargs["min_samples_leaf"] = tuple(args.fqi_leaf)
         q_function = FittedQ(**fqi_kwargs).fit(agent_model, domain=domain, random_state=q_rng, progress=True)

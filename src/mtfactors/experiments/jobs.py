@@ -134,7 +134,7 @@ def _trial(job, config, threads):
     q_function = FittedQ(
         n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
         min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
-        n_jobs=threads,
+        backend=fq["backend"], n_jobs=threads,
     ).fit(agent_model, domain=domain, random_state=_rng(config, "q", size, trial))
     shared = time.perf_counter() - start
     rows = []

@@ -107,6 +107,12 @@ def _choices(value, where, allowed):
     return [v for v in allowed if v in value]  # canonical order, no repeats
 
 
+def _choice(value, where, allowed):
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{where} must be one of {list(allowed)}, got {value!r}")
+    return value
+
+
 # section -> key -> validator(value, where)
 _SCHEMA = {
     "grid": {
@@ -130,6 +136,7 @@ _SCHEMA = {
         "n_estimators": lambda v, w: _int(v, w, 1),
         "min_samples_leaf": lambda v, w: _int_list(v, w, 1),
         "n_frozen_iterations": lambda v, w: _int(v, w, 0),
+        "backend": lambda v, w: _choice(v, w, ("numba", "sklearn")),
     },
     "mt_factors": {
         "n_gibbs_samples": lambda v, w: _int(v, w, 1),
@@ -337,6 +344,19 @@ def _differences(old, new, prefix=""):
     return [] if old == new else [f"{prefix[:-1]}: {json.dumps(old)} there, {json.dumps(new)} now"]
 
 
+def _code_revision():
+    """``git describe`` of the package's checkout (commit, ``-dirty`` with local
+    changes), or None outside a git checkout."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"], capture_output=True,
+                             text=True, timeout=10, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
 def _config_record(config):
     import importlib.metadata as metadata
 
@@ -350,6 +370,7 @@ def _config_record(config):
         "config": config,
         "seed": config["seed"],
         "versions": versions,
+        "code": _code_revision(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
     }
