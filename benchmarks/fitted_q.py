@@ -22,6 +22,7 @@ agent model: ST-factors, ridge 0.1, fitted on 12,000 uniform samples, as in
 Usage::
 
     python benchmarks/fitted_q.py [--quick] [--no-write] [--out benchmarks/fitted_q.json]
+    python benchmarks/fitted_q.py --render        # the docs section again from --out
 
 Writes the JSON (atomically) and the ``fitted-q`` section of ``docs/benchmarks.md``.
 """
@@ -162,8 +163,9 @@ def render(results):
         f"One process, after a warm-up of each; 1-min load average {side['load_before']} before, "
         f"{side['load_after']} after.",
         "",
-        f"{side['repeats']} runs of each, interleaved; median (min) wall seconds. The sklearn backend uses this "
-        "package's evaluator too, so it is faster than the Fitted-Q of the issue's 481 s measurement.",
+        f"{side['repeats']} runs of each, interleaved; median (min) wall seconds. The sklearn backend predicts "
+        "with this package's evaluator too (which this change made 3 to 7 times faster than before), so the "
+        "backends differ by how they build the trees; the plain loop also predicts with scikit-learn.",
         "",
         "| Fitted-Q | seconds, median (min) | each run | ratio of numba to it, median (min) |",
         "|---|---:|---|---:|",
@@ -213,6 +215,16 @@ def render(results):
         + "; scikit-learn: "
         + ", ".join(f"{k}: {v:.4f}" for k, v in sklearn_full["validation_mse"].items()) + ".",
     ]
+    side_ratio = side["ratio_to_sklearn_backend_median"]
+    lines += [
+        "",
+        "Targets (issue 9): side by side at most 0.25 of the sklearn backend: "
+        + ("met" if side_ratio <= 0.25 else "**not met**") + f" ({side_ratio:.2f}; "
+        f"{side['ratio_to_plain_sklearn_median']:.2f} of the plain scikit-learn loop); the paper's settings in at "
+        "most 120 s: " + ("met" if numba_full["seconds"] <= 120 else "**not met**")
+        + f" ({numba_full['seconds']:.0f} s); peak memory at most 2 GB: "
+        + ("met" if numba_full["peak_mb"] <= 2048 else "**not met**") + f" ({numba_full['peak_mb']:.0f} MB).",
+    ]
     if results.get("quick"):
         lines += ["", "**--quick: a smoke run at small sizes, not the benchmark.**"]
     return "\n".join(lines)
@@ -224,10 +236,17 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true", help="do not touch docs/")
     parser.add_argument("--out", default=str(HERE / "fitted_q.json"))
+    parser.add_argument("--render", action="store_true", help="only render --out's results into docs/")
     parser.add_argument("--worker", choices=("numba", "sklearn"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(args.worker, args.quick, args.seed)))
+        return
+    if args.render:
+        text = render(json.loads(Path(args.out).read_text()))
+        print(text)
+        if not args.no_write:
+            write_section("fitted-q", text)
         return
     commit = subprocess.run(["git", "-C", str(HERE), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
