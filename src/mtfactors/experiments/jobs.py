@@ -35,7 +35,9 @@ def run_job(job, config, threads=1):
         ``{"rows": [dict, ...], "arrays": {name: ndarray}, "seconds": float,
         "cpu_seconds": float}`` (wall and CPU time of this process);
         a row per evaluated method (``method, size, trial, value, value_std,
-        success, mean_length, n_components, ridge, seconds, shared_seconds``).
+        success, mean_length, success_mean_length (None without a success),
+        n_components, ridge, seconds, shared_seconds, fqi_seconds, fqi_min_samples_leaf``; the last two are
+        the trial's Fitted-Q, None for jobs without one).
     """
     from threadpoolctl import threadpool_limits
 
@@ -101,8 +103,10 @@ def _evaluate(config, policy, domain, method, size, trial):
     )
 
 
-def _row(method, job, result, model, seconds, shared_seconds):
+def _row(method, job, result, model, seconds, shared_seconds, q_function=None):
     returns = np.asarray(result["returns"], dtype=float)
+    success = np.asarray(result["success"], dtype=bool)
+    lengths = np.asarray(result["lengths"], dtype=float)
     return {
         "method": method,
         "size": job["size"],
@@ -110,11 +114,14 @@ def _row(method, job, result, model, seconds, shared_seconds):
         "value": float(np.mean(returns)),
         "value_std": float(np.std(returns)),
         "success": float(np.mean(result["success"])),
-        "mean_length": float(np.mean(result["lengths"])),
+        "mean_length": float(np.mean(lengths)),
+        "success_mean_length": float(np.mean(lengths[success])) if success.any() else None,
         "n_components": getattr(model, "n_components", None) if method == "mt" else None,
         "ridge": float(model.ridge) if model is not None and hasattr(model, "ridge") else None,
         "seconds": float(seconds),
         "shared_seconds": float(shared_seconds),
+        "fqi_seconds": None if q_function is None else float(sum(h["seconds"] for h in q_function.history_)),
+        "fqi_min_samples_leaf": None if q_function is None else int(q_function.min_samples_leaf_),
     }
 
 
@@ -150,7 +157,7 @@ def _trial(job, config, threads):
             model = agent_model if method == "st" else _select(config, data, domain, method, size, trial)
             policy = LookaheadPolicy(model, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain)
         result = _evaluate(config, policy, domain, method, size, trial)
-        rows.append(_row(method, job, result, model, time.perf_counter() - start, shared))
+        rows.append(_row(method, job, result, model, time.perf_counter() - start, shared, q_function))
     return rows, {}
 
 

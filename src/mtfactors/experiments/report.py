@@ -23,8 +23,8 @@ LABELS = {
     "mt": "MT-factors", "st": "ST-factors", "plain-fqi": "Plain Fitted-Q",
     "true-model": "True-Model", "random": "Random",
 }
-RUN_COLUMNS = ("method", "size", "trial", "value", "value_std", "success", "mean_length",
-               "n_components", "ridge", "seconds", "shared_seconds")
+RUN_COLUMNS = ("method", "size", "trial", "value", "value_std", "success", "mean_length", "success_mean_length",
+               "n_components", "ridge", "seconds", "shared_seconds", "fqi_seconds", "fqi_min_samples_leaf")
 SUMMARY_COLUMNS = ("method", "size", "trials", "value_mean", "value_std", "success_mean", "success_std",
                    "p_mt_vs_st", "p_mt_vs_plain")
 # The paper's figures (Sec. 5.4).

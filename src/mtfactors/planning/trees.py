@@ -18,15 +18,23 @@ variance at most machine epsilon), when its inputs are constant, or when no
 drawn split leaves ``min_samples_leaf`` rows on both sides. These are
 scikit-learn's rules for ``ExtraTreesRegressor(max_features=1.0,
 bootstrap=False)`` (its ``min_samples_split=2`` default, raised to
-``2 * min_samples_leaf`` by the leaf constraint); the trees are the same in
-distribution, not bit for bit (other random numbers).
+``2 * min_samples_leaf`` by the leaf constraint), with one difference: a
+feature is constant here when its minimum equals its maximum, there when
+they differ by at most 1e-7. The trees are the same in distribution, not
+bit for bit (other random numbers); ``tests/test_trees.py`` holds them to
+scikit-learn's held-out error.
 
 Every tree is built from its own 64-bit seed by its own random stream
 (SplitMix64), and all the trees of all the forests are built in one
 parallel region over the trees, so the result does not depend on the number
-of threads. Each tree works on its own column-major copy of its rows,
-partitioned in place (stable) as the tree grows depth first: every pass
-over a node's rows reads memory in order.
+of threads. Each tree works on its own column-major copy of its rows, as
+int32 keys that order like the float32 inputs (:func:`float_keys`: integer
+minima and maxima vectorise, float ones do not), with the targets beside
+them; the tree grows depth first and a split moves its node's rows, stably,
+into a second buffer (the children's rows then lie in order there), so every
+pass over a node's rows reads memory in order. Nodes of fewer than
+``_SMALL_NODE`` rows are handled by loops over the rows, larger ones by a
+vectorised loop per feature.
 
 **Layout** (:class:`Forests`): the trees of ``n_groups`` forests of
 ``n_trees`` trees each, in flat arrays indexed by node:
