@@ -20,7 +20,7 @@ from mtfactors.experiments.reproduce import job_name
 
 CONFIG = resolve_config("tiny")
 N_JOBS = len(make_jobs(CONFIG))
-TIMING = ("seconds", "shared_seconds")
+TIMING = ("seconds", "shared_seconds", "fqi_seconds")
 
 
 def _runs(directory):

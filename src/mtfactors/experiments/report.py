@@ -339,7 +339,7 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
         *_caveat(config),
         f"Compute: {compute[1]:.0f} s wall and {compute[2]:.0f} s CPU summed over the {compute[0]} jobs "
         "(`runs.csv`: `seconds` per method, `shared_seconds` for the data, agent model and Q-function of its "
-        "trial).",
+        "trial, `fqi_seconds` for the Q-function alone).",
         "",
         "## The paper's claims and this run",
         "",
