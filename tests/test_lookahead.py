@@ -115,6 +115,50 @@ def test_one_type_sample_per_rollout():
     assert set(np.unique(samples[0])) == {0, 1, 2}
 
 
+class NoisyModel(TypedModel):
+    """Moves by move + noise; records the noise of every call."""
+
+    def transition_with_noise(self, states, actions, noise, *, type_sample=None):
+        self.calls.append((np.array(noise), None if type_sample is None else np.array(type_sample)))
+        out = np.array(states, dtype=float)
+        out[..., 0, 0] += MOVES[actions] + noise[..., 0, 0]
+        return out
+
+
+@pytest.mark.parametrize("common", [False, True])
+def test_common_random_numbers_give_every_action_the_same_draws(common):
+    model = NoisyModel()
+    policy = LookaheadPolicy(model, LinearQ(+1), depth=3, n_rollouts=4, domain=Line(),
+                             common_random_numbers=common)
+    policy.scores(np.concatenate([state(20.0), state(30.0)]), [np.random.default_rng(1), np.random.default_rng(2)])
+    for noise, types in model.calls:
+        assert noise.shape == (2, 3, 4, 2, 1) and types.shape == (2, 3, 4)
+        same = np.all(noise == noise[:, :1]) and np.all(types == types[:, :1])
+        assert same == common
+        assert np.all(noise[0] != noise[1])  # episodes keep their own streams
+
+
+def test_noise_scale_zero_rolls_out_the_mean():
+    model = NoisyModel()
+    policy = LookaheadPolicy(model, LinearQ(+1), depth=2, n_rollouts=3, domain=Line(), noise_scale=0.0)
+    scores = policy.scores(state(0.5), np.random.default_rng(0))
+    assert all(np.all(noise == 0) for noise, _ in model.calls)
+    half = LookaheadPolicy(NoisyModel(), LinearQ(+1), depth=2, n_rollouts=3, domain=Line(), noise_scale=0.5)
+    half.scores(state(0.5), np.random.default_rng(0))
+    full = LookaheadPolicy(NoisyModel(), LinearQ(+1), depth=2, n_rollouts=3, domain=Line())
+    full.scores(state(0.5), np.random.default_rng(0))
+    np.testing.assert_array_equal(half.model.calls[0][0], 0.5 * full.model.calls[0][0])
+    # Deterministic model: every rollout scores alike, so the mean equals LineModel's.
+    np.testing.assert_allclose(scores, LookaheadPolicy(LineModel(), LinearQ(+1), depth=2, n_rollouts=1,
+                                                       domain=Line()).scores(state(0.5), 0))
+    with pytest.raises(ValueError, match="noise_scale must be >= 0"):
+        LookaheadPolicy(NoisyModel(), LinearQ(+1), domain=Line(), noise_scale=-1.0)
+    with pytest.raises(ValueError, match="need a model with transition_with_noise"):
+        LookaheadPolicy(LineModel(), LinearQ(+1), domain=Line(), common_random_numbers=True)
+    with pytest.raises(TypeError, match="common_random_numbers must be a bool"):
+        LookaheadPolicy(NoisyModel(), LinearQ(+1), domain=Line(), common_random_numbers="yes")
+
+
 @pytest.fixture(scope="module")
 def lake_q():
     return FittedQ(n_samples=4000, n_iterations=2, n_estimators=2, min_samples_leaf=5).fit(LakeCrossing(), random_state=0)

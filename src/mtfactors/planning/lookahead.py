@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import check_int
+from .._validation import check_float, check_int
 from .policies import _check_batch, _default_domain, check_q_function, per_episode_rngs
 
 
@@ -67,9 +67,22 @@ class LookaheadPolicy:
         Rollouts per action (the paper: 4).
     domain : LakeCrossing, optional
         Known reward, terminal states, gamma; the paper's lake by default.
+    common_random_numbers : bool, default False
+        Beyond the paper: rollout ``r`` of every action sees the same noise
+        (and type sample), so the actions are compared on the same draws and
+        the noise of the comparison cancels (a variance reduction). False is
+        the paper: independent draws per action.
+    noise_scale : float, default 1.0
+        Beyond the paper: the model's noise is multiplied by this in the
+        rollouts; 0 simulates the model's mean (deterministic rollouts
+        but for the type samples). 1 is the paper.
+
+    Both options need a model driven by pre-drawn noise
+    (``transition_with_noise``, or the simulator).
     """
 
-    def __init__(self, model, q_function, depth=5, n_rollouts=4, domain=None):
+    def __init__(self, model, q_function, depth=5, n_rollouts=4, domain=None, *, common_random_numbers=False,
+                 noise_scale=1.0):
         if not callable(getattr(model, "sample_next", None)):
             raise TypeError(
                 f"model must provide sample_next(states, actions, rng, *, type_sample=None), got {type(model).__name__}"
@@ -79,9 +92,21 @@ class LookaheadPolicy:
         self.depth = check_int(depth, "depth", minimum=0)
         self.n_rollouts = check_int(n_rollouts, "n_rollouts", minimum=1)
         self.domain = _default_domain(domain)
+        if not isinstance(common_random_numbers, (bool, np.bool_)):
+            raise TypeError(f"common_random_numbers must be a bool, got {type(common_random_numbers).__name__}")
+        self.common_random_numbers = bool(common_random_numbers)
+        self.noise_scale = check_float(noise_scale, "noise_scale", minimum=0.0)
+        if (self.common_random_numbers or self.noise_scale != 1.0) and _noise_transition(model) is None:
+            raise ValueError(
+                "common_random_numbers and noise_scale need a model with transition_with_noise(states, actions, "
+                f"noise, type_sample=...) or the simulator; {type(model).__name__} has neither"
+            )
 
     def __repr__(self):
-        return f"LookaheadPolicy(model={type(self.model).__name__}, depth={self.depth}, n_rollouts={self.n_rollouts})"
+        extra = "".join([", common_random_numbers=True" if self.common_random_numbers else "",
+                         f", noise_scale={self.noise_scale:g}" if self.noise_scale != 1.0 else ""])
+        return (f"LookaheadPolicy(model={type(self.model).__name__}, depth={self.depth}, "
+                f"n_rollouts={self.n_rollouts}{extra})")
 
     def scores(self, states, rngs):
         """The average rollout return of every action.
@@ -115,7 +140,7 @@ class LookaheadPolicy:
         discount = 1.0
         for t in range(depth):
             if transition is not None:
-                following = transition(current, actions, noise[:, t], type_sample=type_sample)
+                following = transition(current, actions, np.ascontiguousarray(noise[:, t]), type_sample=type_sample)
             else:
                 following = self.model.sample_next(current, actions, batch_rng, type_sample=type_sample)
             following = np.asarray(following, dtype=float)
@@ -137,21 +162,34 @@ class LookaheadPolicy:
 
     def _draw(self, generators, batch, n_types, with_noise):
         """Type samples (B, A, R) or None, noise (B, depth, A, R, F, D) or None,
-        and the batch Generator for models without a noise interface."""
+        and the batch Generator for models without a noise interface.
+
+        With common random numbers each episode draws one set for all actions
+        (shape 1 on the action axis) and it is broadcast over the actions.
+        """
         domain = self.domain
-        per_rollout = (domain.n_actions, self.n_rollouts)
+        n_actions = domain.n_actions
+        drawn_actions = 1 if self.common_random_numbers else n_actions
+        per_rollout = (drawn_actions, self.n_rollouts)
         noise_shape = (self.depth,) + per_rollout + (domain.n_factors, domain.factor_dim)
         if isinstance(generators, np.random.Generator):
             type_sample = generators.integers(0, n_types, size=(batch,) + per_rollout) if n_types > 1 else None
             noise = generators.standard_normal((batch,) + noise_shape) if with_noise else None
-            return type_sample, noise, generators
-        type_sample = (np.stack([rng.integers(0, n_types, size=per_rollout) for rng in generators])
-                       if n_types > 1 else None)
-        if with_noise:
-            noise = np.stack([rng.standard_normal(noise_shape) for rng in generators])
-            return type_sample, noise, None
-        seed = [int(rng.integers(2**63 - 1)) for rng in generators]
-        return type_sample, None, np.random.default_rng(seed)
+            batch_rng = generators
+        else:
+            type_sample = (np.stack([rng.integers(0, n_types, size=per_rollout) for rng in generators])
+                           if n_types > 1 else None)
+            noise = np.stack([rng.standard_normal(noise_shape) for rng in generators]) if with_noise else None
+            batch_rng = None
+            if not with_noise:
+                batch_rng = np.random.default_rng([int(rng.integers(2**63 - 1)) for rng in generators])
+        if self.common_random_numbers:
+            if type_sample is not None:
+                type_sample = np.broadcast_to(type_sample, (batch, n_actions, self.n_rollouts))
+            noise = np.broadcast_to(noise, (batch, self.depth, n_actions) + noise.shape[3:])
+        if noise is not None and self.noise_scale != 1.0:
+            noise = noise * self.noise_scale
+        return type_sample, noise, batch_rng
 
 
 def _noise_transition(model):
