@@ -220,6 +220,14 @@ def type_blocks(matrix, object_types):
     return types, blocks
 
 
+def type_block_table(types, blocks):
+    """The markdown rows of :func:`type_blocks`' table (true type by true type)."""
+    lines = ["| | " + " | ".join(f"type {t}" for t in types) + " |", "|---|" + "---:|" * types.size]
+    for i, t in enumerate(types):
+        lines.append(f"| type {t} | " + " | ".join(f"{blocks[i, j]:.2f}" for j in range(types.size)) + " |")
+    return lines
+
+
 def _claims(config, summary, matrix, object_types):
     lines = ["| Paper (Sec. 5.4) | This run | Agrees |", "|---|---|---|"]
     significance, from_size = PAPER["significance"], PAPER["from_size"]
@@ -378,11 +386,8 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
             "",
             "Mean frequency that two objects share a type, by true type (diagonal: distinct objects of one type):",
             "",
-            "| | " + " | ".join(f"type {t}" for t in types) + " |",
-            "|---|" + "---:|" * types.size,
+            *type_block_table(types, blocks),
         ]
-        for i, t in enumerate(types):
-            out.append(f"| type {t} | " + " | ".join(f"{blocks[i, j]:.2f}" for j in range(types.size)) + " |")
         components = {}
         for r in type_rows:
             components[r["n_components"]] = components.get(r["n_components"], 0) + 1

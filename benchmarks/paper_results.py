@@ -1,0 +1,179 @@
+"""The generated sections of ``docs/results.md``, from the committed full grid in ``results/paper``.
+
+Usage::
+
+    python benchmarks/paper_results.py [--results results/paper] [--no-write]
+
+Reads the run directory (refused unless it holds every job of the paper
+preset with the code's current configuration), and replaces the sections
+between ``<!-- results-...:begin/end -->`` markers of ``docs/results.md``:
+the summary table (with the mean length of the successful episodes and the
+models chosen), the paper's claims checked by rule, Figure 5 by true type,
+and the compute. The prose around them is written by hand.
+``tests/test_paper_results.py`` checks that the committed sections and the
+committed CSV files are what this code renders from the committed jobs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+from _report import write_section  # noqa: E402
+
+from mtfactors.envs.lake import LakeCrossing  # noqa: E402
+from mtfactors.experiments import make_jobs, resolve_config  # noqa: E402
+from mtfactors.experiments import report  # noqa: E402
+from mtfactors.experiments.reproduce import RunDirectory, job_name  # noqa: E402
+
+RESULTS = ROOT / "results" / "paper"
+RESULTS_MD = ROOT / "docs" / "results.md"
+
+
+def load_results(directory=RESULTS, preset="paper"):
+    """``(config, [(job, result)])`` of the complete grid of ``preset`` in ``directory``."""
+    config = resolve_config(preset)
+    run = RunDirectory(directory, config)
+    results, missing = [], []
+    for job in make_jobs(config):
+        stored = run.load(job)
+        if stored is None:
+            missing.append(job_name(job))
+        else:
+            results.append((job, stored))
+    if missing:
+        raise ValueError(f"{directory}: {len(missing)} of {len(results) + len(missing)} jobs missing "
+                         f"(e.g. {missing[:3]}); finish the run first")
+    return config, results
+
+
+def _pooled_success_length(rows, episodes):
+    """Mean length over all successful episodes of the rows (each row: success rate and their mean length)."""
+    weights = np.array([r["success"] * episodes for r in rows if r.get("success_mean_length") is not None])
+    lengths = np.array([r["success_mean_length"] for r in rows if r.get("success_mean_length") is not None])
+    return float(np.sum(weights * lengths) / np.sum(weights)) if weights.size and weights.sum() > 0 else None
+
+
+def _choices(rows):
+    counts = {}
+    for r in rows:
+        key = (r["n_components"], r["ridge"]) if r["method"] == "mt" else (None, r["ridge"])
+        counts[key] = counts.get(key, 0) + 1
+    parts = []
+    for (c, ridge), n in sorted(counts.items(), key=lambda kv: (-kv[1], str(kv[0]))):
+        parts.append((f"C={c}, λ={ridge:g}" if c is not None else f"λ={ridge:g}") + f": {n}")
+    return "; ".join(parts)
+
+
+def summary_section(config, results):
+    runs = report.collect_runs(results)
+    summary = report.summarize(runs)
+    episodes = config["evaluation"]["episodes"]
+    lines = [
+        "| Method | Size | Trials | Value (mean ± std) | Success (mean ± std) | p MT vs ST | p MT vs Plain | "
+        "Mean length of successful episodes | Chosen (trials) |",
+        "|---|---:|---:|---|---|---:|---:|---:|---|",
+    ]
+    for row in summary:
+        rows = [r for r in runs if r["method"] == row["method"] and r["size"] == row["size"]]
+        length = _pooled_success_length(rows, episodes)
+        chosen = _choices(rows) if row["method"] in ("mt", "st") else ""
+        size = row["size"] if row["method"] != "random" else "-"
+        lines.append(
+            f"| {report.LABELS[row['method']]} | {size} | {row['trials']} | {row['value_mean']:.3f} ± "
+            f"{row['value_std']:.3f} | {100 * row['success_mean']:.1f}% ± {100 * row['success_std']:.1f} | "
+            f"{report._fmt(row['p_mt_vs_st'], '.2g')} | {report._fmt(row['p_mt_vs_plain'], '.2g')} | "
+            f"{report._fmt(length, '.1f')} | {chosen} |"
+        )
+    return "\n".join(lines)
+
+
+def claims_section(config, results):
+    runs = report.collect_runs(results)
+    summary = report.summarize(runs)
+    domain = LakeCrossing.from_config(config["domain"])
+    matrix, _ = report.coassignment(results, domain.n_factors)
+    return "\n".join(report._claims(config, summary, matrix, domain.object_types[1:]))
+
+
+def figure5_section(config, results):
+    domain = LakeCrossing.from_config(config["domain"])
+    matrix, n_runs = report.coassignment(results, domain.n_factors)
+    types, blocks = report.type_blocks(matrix, domain.object_types[1:])
+    rows = [row for _, result in results for row in result["rows"] if row["method"] == "types"]
+    lines = [
+        f"Mean frequency, over {n_runs} runs at {config['types']['size']} samples, that two objects share a fitted "
+        "type, by true type (diagonal: two distinct objects of the same type):",
+        "",
+        *report.type_block_table(types, blocks),
+    ]
+    lines += ["", "Chosen by the selection (runs): " + _choices([{**r, "method": "mt"} for r in rows]) + "."]
+    return "\n".join(lines)
+
+
+def compute_section(config, results):
+    wall = sum(result["seconds"] for _, result in results)
+    cpu = sum(result.get("cpu_seconds") or 0.0 for _, result in results)
+    by_kind = {}
+    for job, result in results:
+        part = by_kind.setdefault(job["kind"], [0, 0.0, 0.0])
+        part[0] += 1
+        part[1] += result["seconds"]
+        part[2] += result.get("cpu_seconds") or 0.0
+    trial_rows = {}
+    for job, result in results:
+        if job["kind"] == "trial":
+            trial_rows[(job["size"], job["trial"])] = result["rows"][0]
+    fqi = np.array([row["fqi_seconds"] for row in trial_rows.values()])
+    leaves = {}
+    for row in trial_rows.values():
+        leaves[row["fqi_min_samples_leaf"]] = leaves.get(row["fqi_min_samples_leaf"], 0) + 1
+    lines = [
+        "| Jobs | Count | Wall hours (summed over jobs) | CPU hours |",
+        "|---|---:|---:|---:|",
+    ]
+    for kind, (count, seconds, cpu_seconds) in sorted(by_kind.items()):
+        lines.append(f"| {kind} | {count} | {seconds / 3600:.2f} | {cpu_seconds / 3600:.2f} |")
+    lines.append(f"| all | {len(results)} | {wall / 3600:.2f} | {cpu / 3600:.2f} |")
+    lines += [
+        "",
+        f"Fitted-Q per trial (in its job): {fqi.mean():.0f} s mean, {fqi.min():.0f}-{fqi.max():.0f} s; "
+        "leaf size chosen by its holdout (trials): "
+        + ", ".join(f"{leaf}: {n}" for leaf, n in sorted(leaves.items())) + ".",
+    ]
+    return "\n".join(lines)
+
+
+SECTIONS = {
+    "results-summary": summary_section,
+    "results-claims": claims_section,
+    "results-figure5": figure5_section,
+    "results-compute": compute_section,
+}
+
+
+def render(directory=RESULTS, preset="paper"):
+    """{section name: markdown} of the complete run of ``preset`` in ``directory``."""
+    config, results = load_results(directory, preset)
+    return {name: make(config, results) for name, make in SECTIONS.items()}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--results", default=str(RESULTS))
+    parser.add_argument("--no-write", action="store_true", help="print, do not touch docs/results.md")
+    args = parser.parse_args(argv)
+    for name, text in render(Path(args.results)).items():
+        print(f"<!-- {name} -->\n{text}\n")
+        if not args.no_write:
+            write_section(name, text, path=RESULTS_MD)
+
+
+if __name__ == "__main__":
+    main()
