@@ -76,8 +76,8 @@ def summary_section(config, results):
     summary = report.summarize(runs)
     episodes = config["evaluation"]["episodes"]
     lines = [
-        "| Method | Size | Trials | Value (mean ± std) | Success (mean ± std) | p MT vs ST | p MT vs Plain | "
-        "Mean length of successful episodes | Chosen (trials) |",
+        "| Method | Size | Trials | Value (mean ± std) | Success (mean ± std) | p MT vs ST: paired (Welch) | "
+        "p MT vs Plain: paired (Welch) | Mean length of successful episodes | Chosen (trials) |",
         "|---|---:|---:|---|---|---:|---:|---:|---|",
     ]
     for row in summary:
@@ -85,13 +85,27 @@ def summary_section(config, results):
         length = _pooled_success_length(rows, episodes)
         chosen = _choices(rows) if row["method"] in ("mt", "st") else ""
         size = row["size"] if row["method"] != "random" else "-"
+        tests = ["", ""]
+        if row["method"] == "mt":
+            for i, (other, column) in enumerate((("st", "p_mt_vs_st"), ("plain-fqi", "p_mt_vs_plain"))):
+                others = [r["value"] for r in runs if r["method"] == other and r["size"] == row["size"]]
+                welch = _welch([r["value"] for r in rows], others)
+                tests[i] = f"{report._fmt(row[column], '.2g')} ({report._fmt(welch, '.2g')})"
         lines.append(
             f"| {report.LABELS[row['method']]} | {size} | {row['trials']} | {row['value_mean']:.3f} ± "
             f"{row['value_std']:.3f} | {100 * row['success_mean']:.1f}% ± {100 * row['success_std']:.1f} | "
-            f"{report._fmt(row['p_mt_vs_st'], '.2g')} | {report._fmt(row['p_mt_vs_plain'], '.2g')} | "
-            f"{report._fmt(length, '.1f')} | {chosen} |"
+            f"{tests[0]} | {tests[1]} | {report._fmt(length, '.1f')} | {chosen} |"
         )
     return "\n".join(lines)
+
+
+def _welch(a, b):
+    """Two-sided Welch t-test p-value (unpaired, unequal variances); NaN with fewer than two each."""
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")
+    from scipy.stats import ttest_ind
+
+    return float(ttest_ind(a, b, equal_var=False).pvalue)
 
 
 def claims_section(config, results):
