@@ -74,6 +74,15 @@ def test_fit_st_with_selection(data_path, tmp_path, capsys):
     assert isinstance(load_model(out_path), STFactors)
 
 
+def test_fit_with_extra_features(data_path, tmp_path, capsys):
+    out_path = tmp_path / "st-extra.npz"
+    code, out, err = run(capsys, "fit", data_path, "--method", "st", "--extra-features", "--out", out_path)
+    assert code == 0, err
+    assert json.loads(out)["extra_features"] is True
+    model = load_model(out_path)
+    assert model.extra_features is True and model.parameters_[1].weights.shape[1] == 36 + 6
+
+
 def test_fit_mt_with_selection(data_path, tmp_path, capsys):
     code, out, err = run(capsys, "fit", data_path, "--method", "mt", "--select", "--gibbs-samples", 2,
                          "--max-iter", 3, "--out", tmp_path / "sel.npz")

@@ -189,12 +189,20 @@ def test_sample_assigned_moments_match_the_model():
         assert np.all(np.abs(err) < 5 * np.outer(scale, scale) * np.sqrt(2.0 / part.shape[0]))
 
 
-def _sample_factors_case(model_counts, seed=13):
+def _nonlinear_extra(x, actions):
+    """3 per-factor features of a factor of dimension 2 and an action of {0, 1}."""
+    a = np.asarray(actions, dtype=float)
+    return np.stack(np.broadcast_arrays(np.sin(x[..., 0]), x[..., 1] ** 3 * a, np.exp(-x[..., 0] ** 2) + a), axis=-1)
+
+
+def _sample_factors_case(model_counts, seed=13, extra=False):
     """6 samples x 4 factors of dimension 2, tuples of the lengths in
-    ``model_counts`` (some rows use a prefix of their dependency), 2 actions."""
+    ``model_counts`` (some rows use a prefix of their dependency), 2 actions;
+    with ``extra``, 3 extra features per factor."""
     rng = np.random.default_rng(seed)
     n, n_factors, d = 6, 4, 2
-    features = FeatureMap(np.array([[0.0], [2.0]]), d, state_scale=np.array([2.0, 4.0]))
+    features = FeatureMap(np.array([[0.0], [2.0]]), d, state_scale=np.array([2.0, 4.0]),
+                          extra=_nonlinear_extra if extra else None, n_extra=3 if extra else 0)
     params = {length: random_parameters(m, features.n_features(length), d, seed=length)
               for length, m in model_counts.items()}
     states = rng.normal(size=(n, n_factors, d))
@@ -211,12 +219,16 @@ def _sample_factors_case(model_counts, seed=13):
     return features, params, (states, actions, dependency, lengths, model, noise)
 
 
+@pytest.mark.parametrize("extra", [False, True])
 @pytest.mark.parametrize("model_counts", [{1: 3, 2: 3, 3: 3}, {1: 2, 3: 5}, {1: 4}])
-def test_sample_factors_is_the_naive_per_row_formula(model_counts):
-    # every length present, a missing length (2), only length 1; different model counts per length
-    features, params, (states, actions, dependency, lengths, model, noise) = _sample_factors_case(model_counts)
+def test_sample_factors_is_the_naive_per_row_formula(model_counts, extra):
+    # every length present, a missing length (2), only length 1; different model counts per length;
+    # with and without extra per-factor features
+    features, params, (states, actions, dependency, lengths, model, noise) = _sample_factors_case(model_counts,
+                                                                                                   extra=extra)
+    extras = features.extras(states, actions[:, None]) if extra else None
     out = sample_factors(states, actions, dependency, lengths, model, noise, features.state_scale,
-                         features.scaled_actions, params)
+                         features.scaled_actions, params, extras)
     for s in range(states.shape[0]):
         for f in range(states.shape[1]):
             length, m = lengths[s, f], model[s, f]
@@ -227,8 +239,20 @@ def test_sample_factors_is_the_naive_per_row_formula(model_counts):
     single = {k: dataclasses.replace(v, weights=v.weights.astype(np.float32), cholesky=v.cholesky.astype(np.float32))
               for k, v in params.items()}
     np.testing.assert_allclose(sample_factors(states, actions, dependency, lengths, model, noise,
-                                              features.state_scale, features.scaled_actions, single),
+                                              features.state_scale, features.scaled_actions, single, extras),
                                out, rtol=1e-5, atol=1e-5)
+
+
+def test_sample_factors_refuses_parameters_of_other_features():
+    features, params, args = _sample_factors_case({1: 2, 2: 2, 3: 2}, extra=True)
+    states, actions = args[0], args[1]
+    with pytest.raises(ValueError, match="features, expected"):  # extra-feature parameters without the extras
+        sample_factors(*args, features.state_scale, features.scaled_actions, params)
+    with pytest.raises(ValueError, match="extras must have shape"):
+        sample_factors(*args, features.state_scale, features.scaled_actions, params, np.zeros((2, 2, 3)))
+    extras = features.extras(states, actions[:, None])
+    out = sample_factors(*args, features.state_scale, features.scaled_actions, params, extras)
+    assert out.shape == states.shape
 
 
 def test_sample_factors_does_not_depend_on_the_number_of_threads():

@@ -151,6 +151,58 @@ def test_resolve_config_overrides_and_errors(tmp_path):
         resolve_config({k: v for k, v in raw.items() if k != "domain"})
 
 
+def test_beyond_options_are_recorded_only_when_on():
+    from mtfactors.experiments.reproduce import BEYOND, beyond_options, config_digest, load_preset
+
+    raw = load_preset("tiny")
+    plain = resolve_config(raw)
+    assert "beyond" not in plain and beyond_options(plain) == {k: d for k, (_, d) in BEYOND.items()}
+    # a table of defaults is the paper: same configuration, same digest (the committed grid stays valid)
+    same = resolve_config({**raw, "beyond": {"extra_features": False, "noise_scale": 1}})
+    assert same == plain and config_digest(same) == config_digest(plain)
+    on = resolve_config({**raw, "beyond": {"common_random_numbers": True}})
+    assert on["beyond"] == {"extra_features": False, "common_random_numbers": True, "noise_scale": 1.0}
+    assert config_digest(on) != config_digest(plain)
+    with pytest.raises(ValueError, match=r"preset \[beyond\]: unknown keys \['rollouts'\]"):
+        resolve_config({**raw, "beyond": {"rollouts": 8}})
+    with pytest.raises(TypeError, match="beyond.extra_features must be true or false"):
+        resolve_config({**raw, "beyond": {"extra_features": 1}})
+    with pytest.raises(ValueError, match="beyond.noise_scale must be a number >= 0"):
+        resolve_config({**raw, "beyond": {"noise_scale": -1.0}})
+    with pytest.raises(ValueError, match=r"\[beyond\] must be a table"):
+        resolve_config({**raw, "beyond": [1]})
+    # the paper preset documents the table with every option off
+    assert "beyond" in load_preset("paper") and "beyond" not in resolve_config("paper")
+
+
+def test_jobs_pass_the_beyond_options_to_the_models_and_the_lookahead(monkeypatch):
+    from mtfactors.envs.lake import LakeCrossing
+    from mtfactors.experiments import jobs
+    from mtfactors.planning import LookaheadPolicy
+
+    config = resolve_config({**load_tiny(), "beyond": {"extra_features": True, "common_random_numbers": True,
+                                                      "noise_scale": 0.5}})
+    seen = {}
+    original = LookaheadPolicy.__init__
+
+    def spy(self, model, *args, **kwargs):
+        seen.setdefault("models", []).append("simulator" if isinstance(model, LakeCrossing) else model.extra_features)
+        seen.setdefault("lookahead", []).append((kwargs["common_random_numbers"], kwargs["noise_scale"]))
+        original(self, model, *args, **kwargs)
+
+    monkeypatch.setattr(LookaheadPolicy, "__init__", spy)
+    job = [j for j in make_jobs(config) if j["kind"] == "trial" and "true-model" in j["methods"]][0]
+    jobs.run_job(job, config, 1)
+    assert set(seen["lookahead"]) == {(True, 0.5)}
+    assert set(seen["models"]) == {True, "simulator"} and seen["models"].count(True) == 2  # MT and ST
+
+
+def load_tiny():
+    from mtfactors.experiments.reproduce import load_preset
+
+    return load_preset("tiny")
+
+
 def test_every_preset_is_valid_and_paper_is_the_papers_grid():
     paper = resolve_config("paper")
     assert paper["grid"]["sizes"] == [1000, 2000, 4000, 8000, 12000] and paper["grid"]["trials"] == 10

@@ -16,6 +16,15 @@ Because ``z`` of a tuple's prefix ``h[:l]`` is a sub-vector of ``z`` of ``h``,
 the features of the prefix are a subset of the columns of ``phi``
 (:meth:`FeatureMap.prefix_columns`): a model of a shorter tuple can be scored
 on statistics computed for the longer one.
+
+Beyond the paper (off by default): ``extra`` appends, after the quadratic
+columns, ``E`` features of each factor of the tuple and the action, given by
+the domain (``domain.extra_features(x, actions)``, shape ``(..., E)``), in
+the tuple's order: ``phi = (upper triangle of z z^T, e(x_h1, a), ...,
+e(x_hL, a))``. They are per factor, so the prefix property still holds. The
+lake's (:meth:`mtfactors.envs.LakeCrossing.extra_features`) make the boat's
+action term, which divides by its speed, and the rotation of every velocity
+linear in the features.
 """
 
 from __future__ import annotations
@@ -40,9 +49,16 @@ class FeatureMap:
         Divisor of each factor entry (default ones).
     action_scale : array of shape (action_dim,), optional
         Divisor of each action entry (default ones).
+    extra : callable, optional
+        ``extra(x, actions)``: raw factors of shape ``(..., factor_dim)`` and
+        action indices broadcastable to ``(...)`` -> features of shape
+        ``(..., n_extra)``, appended per factor of the tuple (beyond the paper;
+        none by default).
+    n_extra : int, default 0
+        ``E``, the number of ``extra`` features per factor (required with ``extra``).
     """
 
-    def __init__(self, action_table, factor_dim, state_scale=None, action_scale=None):
+    def __init__(self, action_table, factor_dim, state_scale=None, action_scale=None, extra=None, n_extra=0):
         action_table = as_float_array(action_table, "action_table")
         if action_table.ndim != 2 or action_table.shape[0] < 1:
             raise ValueError(f"action_table must have shape (n_actions, action_dim), got {action_table.shape}")
@@ -52,23 +68,61 @@ class FeatureMap:
         self.state_scale = _scale(state_scale, self.factor_dim, "state_scale")
         self.action_scale = _scale(action_scale, self.action_dim, "action_scale")
         self._scaled_actions = action_table / self.action_scale
+        if extra is not None and not callable(extra):
+            raise TypeError(f"extra must be a callable extra(x, actions) or None, got {type(extra).__name__}")
+        if isinstance(n_extra, bool) or not isinstance(n_extra, (int, np.integer)) or n_extra < 0:
+            raise ValueError(f"n_extra must be a non-negative int, got {n_extra!r}")
+        if (extra is None) != (int(n_extra) == 0):
+            raise ValueError(f"extra and n_extra > 0 go together; got extra={extra!r}, n_extra={n_extra}")
+        self.extra = extra
+        self.n_extra = int(n_extra)
 
     @classmethod
-    def for_domain(cls, domain):
-        """The feature map of a domain (its action table and scales)."""
+    def for_domain(cls, domain, extra_features=False):
+        """The feature map of a domain (its action table and scales).
+
+        With ``extra_features`` (beyond the paper) the domain's
+        ``extra_features(x, actions)`` and ``n_extra_features`` are appended
+        per factor; a domain without them is refused.
+        """
+        extra, n_extra = None, 0
+        if extra_features:
+            extra = getattr(domain, "extra_features", None)
+            n_extra = getattr(domain, "n_extra_features", 0)
+            if not callable(extra) or not isinstance(n_extra, (int, np.integer)) or n_extra < 1:
+                raise ValueError(
+                    f"extra_features=True needs a domain with extra_features(x, actions) and n_extra_features >= 1; "
+                    f"{type(domain).__name__} has none"
+                )
         return cls(
             domain.action_table, domain.factor_dim,
-            getattr(domain, "state_scale", None), getattr(domain, "action_scale", None),
+            getattr(domain, "state_scale", None), getattr(domain, "action_scale", None), extra, int(n_extra),
         )
 
     def z_dim(self, length):
         """``len(z)`` for a dependency tuple of ``length`` factors."""
         return 1 + length * self.factor_dim + self.action_dim
 
-    def n_features(self, length):
-        """``B``: the number of features for a tuple of ``length`` factors."""
+    def n_quadratic(self, length):
+        """The number of quadratic features (the paper's ``B``) for ``length`` factors."""
         z = self.z_dim(length)
         return z * (z + 1) // 2
+
+    def n_features(self, length):
+        """``B``: the number of features for a tuple of ``length`` factors
+        (the quadratic ones, then ``length * n_extra``)."""
+        return self.n_quadratic(length) + length * self.n_extra
+
+    def extras(self, x, actions):
+        """The ``extra`` features of every factor: x (..., factor_dim), actions
+        broadcastable to (...) -> array of shape (..., n_extra) (empty without ``extra``)."""
+        x = np.asarray(x, dtype=float)
+        if self.extra is None:
+            return np.zeros(x.shape[:-1] + (0,))
+        out = np.asarray(self.extra(x, actions), dtype=float)
+        if out.shape != x.shape[:-1] + (self.n_extra,):
+            raise ValueError(f"extra(x, actions) must have shape {x.shape[:-1] + (self.n_extra,)}, got {out.shape}")
+        return out
 
     def transform(self, x_h, actions, order="F"):
         """Features of a batch of rows.
@@ -87,16 +141,19 @@ class FeatureMap:
         ndarray of shape (n_rows, n_features(length))
         """
         z = self.z(x_h, actions, order="F")
-        n_rows = z.shape[0]
+        n_rows, length = z.shape[0], x_h.shape[1]
         # Column-major throughout: every product is a contiguous column, and
         # the Gram matrices Phi^T Phi that follow are fast on tall arrays.
         width = z.shape[1]
-        phi = np.empty((n_rows, width * (width + 1) // 2), order="F")
+        phi = np.empty((n_rows, self.n_features(length)), order="F")
         column = 0
         for i in range(width):  # row-major upper triangle: z_i z_j for j >= i
             for j in range(i, width):
                 np.multiply(z[:, i], z[:, j], out=phi[:, column])
                 column += 1
+        if self.n_extra:
+            actions = np.asarray(actions)
+            phi[:, column:] = self.extras(x_h, actions[:, None]).reshape(n_rows, length * self.n_extra)
         return phi if order == "F" else np.ascontiguousarray(phi)
 
     @property
@@ -130,7 +187,9 @@ class FeatureMap:
         i, j = np.triu_indices(self.z_dim(length))
         position = {(a, b): column for column, (a, b) in enumerate(zip(i, j))}
         ki, kj = np.triu_indices(keep.size)
-        return np.array([position[(keep[a], keep[b])] for a, b in zip(ki, kj)], dtype=np.int64)
+        quadratic = [position[(keep[a], keep[b])] for a, b in zip(ki, kj)]
+        extra = self.n_quadratic(length) + np.arange(prefix_length * self.n_extra)
+        return np.concatenate([np.array(quadratic, dtype=np.int64), extra.astype(np.int64)])
 
 
 def _scale(scale, size, name):

@@ -292,7 +292,8 @@ def sample_assigned(phi, params, model, noise):
     return mean + np.einsum("nde,ne->nd", params.cholesky[model], noise)
 
 
-def sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions, params):
+def sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions, params,
+                   extras=None):
     """Draw every factor's next state of a batch in one pass (the planner's
     hot path): for row ``(n, f)`` the features of
     ``z = (1, x_{g_1} / state_scale, ..., x_{g_L} / state_scale, a / action_scale)``
@@ -317,6 +318,10 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     scaled_actions : array of shape (n_actions, action_dim)
         The action table divided by its scale.
     params : dict {length: GaussianParameters}
+    extras : array of shape (n, n_factors, E), optional
+        The per-factor extra features of :class:`~mtfactors.features.FeatureMap`
+        (beyond the paper): the row's features are the quadratic ones, then
+        ``extras[n, g_1], ..., extras[n, g_L]``. None: ``E = 0``.
 
     Returns
     -------
@@ -324,6 +329,11 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     """
     states = np.asarray(states)
     d = states.shape[-1]
+    if extras is None:
+        extras = np.zeros(states.shape[:2] + (0,))
+    extras = np.asarray(extras, dtype=np.float64)
+    if extras.ndim != 3 or extras.shape[:2] != states.shape[:2]:
+        raise ValueError(f"extras must have shape {states.shape[:2]} + (E,), got {extras.shape}")
     dependency = np.asarray(dependency)
     if dependency.ndim != 3 or dependency.shape[:2] != states.shape[:2]:
         raise ValueError(f"dependency must have shape {states.shape[:2]} + (L_max,), got {dependency.shape}")
@@ -361,6 +371,13 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
         if bad.any():
             raise ValueError(f"the first lengths[n, f] entries of dependency[n, f] must be factors in "
                              f"[0, {states.shape[1] - 1}] (padding only after them)")
+    action_dim, n_extra = np.shape(scaled_actions)[-1], extras.shape[2]
+    for length, parameters in params.items():
+        width = 1 + int(length) * d + action_dim
+        expected = width * (width + 1) // 2 + int(length) * n_extra
+        if parameters.weights.shape[-2] != expected:
+            raise ValueError(f"params[{length}] has {parameters.weights.shape[-2]} features, expected {expected} "
+                             f"(quadratic, plus {n_extra} extra per factor)")
     top = max(int(dependency.shape[-1]), max(params))
     empty_w, empty_c = np.zeros((1, 1, d)), np.zeros((1, d, d))
     weights = tuple(np.ascontiguousarray(params[k].weights, dtype=np.float64) if k in params else empty_w
@@ -372,15 +389,16 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
         np.ascontiguousarray(dependency, dtype=np.int64), np.ascontiguousarray(lengths, dtype=np.int64),
         np.ascontiguousarray(model, dtype=np.int64), np.ascontiguousarray(noise, dtype=np.float64),
         np.ascontiguousarray(state_scale, dtype=np.float64), np.ascontiguousarray(scaled_actions, dtype=np.float64),
-        weights, cholesky,
+        weights, cholesky, np.ascontiguousarray(extras),
     )
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
 def _sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions,
-                    weights, cholesky):
+                    weights, cholesky, extras):
     n, n_factors, d = states.shape
     action_dim = scaled_actions.shape[1]
+    n_extra = extras.shape[2]
     out = np.empty_like(states)
     for s in numba.prange(n):
         z = np.empty(1 + dependency.shape[2] * d + action_dim)
@@ -396,7 +414,17 @@ def _sample_factors(states, actions, dependency, lengths, model, noise, state_sc
             for k in range(action_dim):
                 z[base + k] = scaled_actions[actions[s], k]
             m = model[s, f]
-            _quadratic_step(z, base + action_dim, weights[length - 1][m], cholesky[length - 1][m], noise[s, f], step)
+            width = base + action_dim
+            w = weights[length - 1][m]
+            _quadratic_step(z, width, w, cholesky[length - 1][m], noise[s, f], step)
+            column = width * (width + 1) // 2
+            for position in range(length):
+                g = dependency[s, f, position]
+                for c in range(n_extra):
+                    e = extras[s, g, c]
+                    for k in range(d):
+                        step[k] += e * w[column, k]
+                    column += 1
             for k in range(d):
                 out[s, f, k] = states[s, f, k] + step[k]
     return out

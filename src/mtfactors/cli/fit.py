@@ -35,6 +35,8 @@ def add_parser(subparsers):
                         help="choose C and lambda by holdout over the paper's grid (C in 2,4,6; lambda in 1,0.1,0.01)")
     parser.add_argument("--gibbs-samples", type=int, default=10, help="Gibbs samples K per E-step (mt; default 10)")
     parser.add_argument("--max-iter", type=int, default=30, help="Gibbs EM iterations at most (mt; default 30)")
+    parser.add_argument("--extra-features", action="store_true",
+                        help="beyond the paper: add the domain's per-factor extra features to the quadratic ones")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", required=True, help="output model file (.npz)")
     parser.set_defaults(run=run)
@@ -58,9 +60,9 @@ def run(args):
     rng = check_random_state(args.seed, "--seed")
     data = Transitions.load(args.data)
     domain = _domain_of(data, args.data)
-    fixed = {}
+    fixed = {"extra_features": True} if args.extra_features else {}
     if args.method == "mt":
-        fixed = {"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter}
+        fixed.update({"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter})
     cls = MTFactors if args.method == "mt" else STFactors
     # Validate every hyperparameter before any (possibly long) fit.
     chosen = {} if args.select else {"ridge": 0.1 if args.ridge is None else args.ridge}
@@ -68,7 +70,8 @@ def run(args):
         chosen["n_components"] = 4 if args.components is None else args.components
     cls(domain, **fixed, **chosen)._check_hyperparameters()
 
-    summary = {"method": args.method, "data": args.data, "n_samples": data.n_samples, "seed": args.seed}
+    summary = {"method": args.method, "data": args.data, "n_samples": data.n_samples, "seed": args.seed,
+               "extra_features": bool(args.extra_features)}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         if args.select:

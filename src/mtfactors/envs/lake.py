@@ -310,6 +310,59 @@ class LakeCrossing:
         return out.reshape(batch + (n, 1 + self.params.max_neighbours))
 
     # -------------------------------------------------------------- dynamics
+    #: ``E`` of :meth:`extra_features`.
+    n_extra_features = 6
+
+    def extra_features(self, x, actions):
+        """Per-factor features that make the lake's mean step linear (beyond the paper).
+
+        With ``v = (db, dd) / v_max``, ``u = v / |v|`` (0 at rest),
+        ``R(nu)`` the rotation by the factor's rotation speed and ``(a1, a2)``
+        the action vector divided by ``action_scale``, the features are
+        ``(R(nu) v, a1 u, a2 |v|, (nu / nu_max) |v|)``: 6 numbers. With them
+        appended to the quadratic features (``extra_features=True`` of
+        ST-/MT-factors) the noise-free step of Sec. 5.1 is linear in the
+        features for every factor, the boat's action term
+        ``(a1 - |v|) I_0 v / |v|`` and ``(a2 - nu) |v| / v_max`` included: a
+        model of one dependency tuple can represent it exactly (before the
+        clipping of the noisy step); the quadratic features alone only
+        approximate the division by the speed and the rotation.
+
+        Parameters
+        ----------
+        x : array of shape (..., 5)
+            Factors (any of them, the boat or objects).
+        actions : int array broadcastable to ``x.shape[:-1]``
+
+        Returns
+        -------
+        ndarray of shape (..., 6)
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim < 1 or x.shape[-1] != self.factor_dim:
+            raise ValueError(f"x must have shape (..., {self.factor_dim}), got {x.shape}")
+        actions = np.asarray(actions)
+        if not np.issubdtype(actions.dtype, np.integer):
+            raise TypeError(f"actions must be integers, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() >= self.n_actions):
+            raise ValueError(f"actions must be in [0, {self.n_actions - 1}], got {actions.min()}..{actions.max()}")
+        p = self.params
+        a = self.action_table[actions] / self.action_scale
+        raw_speed = np.hypot(x[..., 2], x[..., 3])
+        moving = raw_speed > 1e-12
+        safe = np.where(moving, raw_speed, 1.0)
+        vx, vy, nu = x[..., 2] / p.max_speed, x[..., 3] / p.max_speed, x[..., 4]
+        speed = raw_speed / p.max_speed
+        cos, sin = np.cos(nu), np.sin(nu)
+        out = np.empty(np.broadcast_shapes(x.shape[:-1], actions.shape) + (self.n_extra_features,))
+        out[..., 0] = vx * cos - vy * sin
+        out[..., 1] = vx * sin + vy * cos
+        out[..., 2] = a[..., 0] * np.where(moving, x[..., 2] / safe, 0.0)
+        out[..., 3] = a[..., 0] * np.where(moving, x[..., 3] / safe, 0.0)
+        out[..., 4] = a[..., 1] * speed
+        out[..., 5] = nu / p.max_rotation * speed
+        return out
+
     def expected_next(self, states, actions):
         """The noise-free next state of the paper's equations (Sec. 5.1).
 

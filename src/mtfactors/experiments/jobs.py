@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .reproduce import job_seed
+from .reproduce import beyond_options, job_seed
 
 
 def run_job(job, config, threads=1):
@@ -86,7 +86,9 @@ def _grid(config, method):
 def _select(config, data, domain, method, size, trial, stream=None):
     from ..models import select_model
 
-    fixed = config["mt_factors"] if method == "mt" else {}
+    fixed = dict(config["mt_factors"]) if method == "mt" else {}
+    if beyond_options(config)["extra_features"]:
+        fixed["extra_features"] = True
     return select_model(
         data, method, random_state=_rng(config, stream or f"{method}-fit", size, trial),
         grid=_grid(config, method), domain=domain, **fixed,
@@ -127,11 +129,11 @@ def _row(method, job, result, model, seconds, shared_seconds, q_function=None):
 
 def _trial(job, config, threads):
     """Data of one (size, trial), its Q-function, then every method on them."""
-    from ..planning import FittedQ, GreedyQPolicy, LookaheadPolicy
+    from ..planning import FittedQ, GreedyQPolicy
 
     size, trial = job["size"], job["trial"]
     domain = _domain(config)
-    fq, look = config["fitted_q"], config["lookahead"]
+    fq = config["fitted_q"]
     start = time.perf_counter()
     data = _data(config, domain, "data", size, trial)
     # The Q-function of the trial, shared by every method: Fitted-Q on the
@@ -152,13 +154,22 @@ def _trial(job, config, threads):
             policy = GreedyQPolicy(q_function, domain=domain)
         elif method == "true-model":
             model = None
-            policy = LookaheadPolicy(domain, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain)
+            policy = _lookahead(config, domain, q_function, domain)
         else:
             model = agent_model if method == "st" else _select(config, data, domain, method, size, trial)
-            policy = LookaheadPolicy(model, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain)
+            policy = _lookahead(config, model, q_function, domain)
         result = _evaluate(config, policy, domain, method, size, trial)
         rows.append(_row(method, job, result, model, time.perf_counter() - start, shared, q_function))
     return rows, {}
+
+
+def _lookahead(config, model, q_function, domain):
+    from ..planning import LookaheadPolicy
+
+    look, options = config["lookahead"], beyond_options(config)
+    return LookaheadPolicy(model, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain,
+                           common_random_numbers=options["common_random_numbers"],
+                           noise_scale=options["noise_scale"])
 
 
 def _random(job, config):

@@ -154,6 +154,39 @@ _SCHEMA = {
 }
 
 
+def _bool(value, where):
+    if not isinstance(value, bool):
+        raise TypeError(f"{where} must be true or false, got {type(value).__name__} ({value!r})")
+    return value
+
+
+def _nonnegative_float(value, where):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < 0:
+        raise ValueError(f"{where} must be a number >= 0, got {value!r}")
+    return float(value)
+
+
+# Options beyond the paper: key -> (validator, default = the paper). A preset
+# may hold a [beyond] table with any of them; the resolved configuration has
+# the section only when one differs from its default, so the paper's
+# configuration, and the digest of its committed run, are the same with or
+# without the table.
+BEYOND = {
+    # ST- and MT-factors (and the agent model of Fitted-Q): the domain's
+    # per-factor extra features after the quadratic ones (FeatureMap).
+    "extra_features": (_bool, False),
+    # Every lookahead: the same noise for every action compared (variance reduction).
+    "common_random_numbers": (_bool, False),
+    # Every lookahead: the rollouts' noise times this (0: the model's mean).
+    "noise_scale": (_nonnegative_float, 1.0),
+}
+
+
+def beyond_options(config):
+    """The options beyond the paper of a resolved configuration, defaults filled in."""
+    return {key: config.get("beyond", {}).get(key, default) for key, (_, default) in BEYOND.items()}
+
+
 def _nonempty(value, where):
     if not isinstance(value, list) or not value:
         raise ValueError(f"{where} must be a non-empty list, got {value!r}")
@@ -190,9 +223,10 @@ def resolve_config(preset, *, sizes=None, trials=None, episodes=None, seed=None,
             raw.setdefault(section, {})[key] = list(value) if key == "sizes" else value
     if seed is not None:
         raw["seed"] = seed
-    unknown = sorted(set(raw) - set(_SCHEMA) - {"name", "seed"})
+    unknown = sorted(set(raw) - set(_SCHEMA) - {"name", "seed", "beyond"})
     if unknown:
-        raise ValueError(f"preset: unknown keys {unknown}; expected name, seed and sections {sorted(_SCHEMA)}")
+        raise ValueError(f"preset: unknown keys {unknown}; expected name, seed and sections "
+                         f"{sorted(_SCHEMA)} (and optionally [beyond])")
     name = raw.get("name", "custom")
     if not isinstance(name, str):
         raise TypeError(f"preset: name must be a string, got {name!r}")
@@ -206,6 +240,16 @@ def resolve_config(preset, *, sizes=None, trials=None, episodes=None, seed=None,
         if missing or extra:
             raise ValueError(f"preset [{section}]: missing keys {missing}, unknown keys {extra}; expected {sorted(keys)}")
         config[section] = {key: check(table[key], f"{section}.{key}") for key, check in keys.items()}
+    beyond = raw.get("beyond", {})
+    if not isinstance(beyond, dict):
+        raise ValueError(f"preset: [beyond] must be a table of options {sorted(BEYOND)}, got {beyond!r}")
+    extra = sorted(set(beyond) - set(BEYOND))
+    if extra:
+        raise ValueError(f"preset [beyond]: unknown keys {extra}; expected some of {sorted(BEYOND)}")
+    options = {key: check(beyond[key], f"beyond.{key}") if key in beyond else default
+               for key, (check, default) in BEYOND.items()}
+    if any(options[key] != default for key, (_, default) in BEYOND.items()):
+        config["beyond"] = options
     if not config["grid"]["methods"] and not config["grid"]["baselines"]:
         raise ValueError("preset: grid.methods and grid.baselines are both empty: nothing to run")
     if domain is None:

@@ -180,11 +180,13 @@ class FactoredGaussianModel:
 
     _kind = None  # "st" or "mt", set by subclasses
 
-    def __init__(self, domain=None, *, ridge=0.1, covariance_prior=None, covariance_floor=DEFAULT_COVARIANCE_FLOOR):
+    def __init__(self, domain=None, *, ridge=0.1, covariance_prior=None, covariance_floor=DEFAULT_COVARIANCE_FLOOR,
+                 extra_features=False):
         self.domain = domain
         self.ridge = ridge
         self.covariance_prior = covariance_prior
         self.covariance_floor = covariance_floor
+        self.extra_features = extra_features
 
     # ------------------------------------------------------ hyperparameters
     @classmethod
@@ -227,6 +229,8 @@ class FactoredGaussianModel:
         check_float(self.covariance_floor, "covariance_floor", minimum=0.0, strict_minimum=True)
         if self.covariance_prior is not None:
             check_float(self.covariance_prior, "covariance_prior", minimum=0.0)
+        if not isinstance(self.extra_features, (bool, np.bool_)):
+            raise TypeError(f"extra_features must be True or False, got {self.extra_features!r}")
 
     @property
     def _prior_count(self):
@@ -266,7 +270,7 @@ class FactoredGaussianModel:
 
     def _prepare(self):
         domain = self._domain()
-        self.features_ = FeatureMap.for_domain(domain)
+        self.features_ = FeatureMap.for_domain(domain, extra_features=bool(self.extra_features))
         self.max_length_ = int(getattr(domain, "max_dependencies", 3))
 
     def fit(self, transitions):
@@ -293,7 +297,11 @@ class FactoredGaussianModel:
             return dependency, build_blocks(self.features_, transitions.states, transitions.actions, dependency,
                                             transitions.next_states)
 
-        return reuse(transitions, domain, "rows", compute)
+        return reuse(transitions, domain, self._tag("rows"), compute)
+
+    def _tag(self, name):
+        """The :func:`reuse` tag of preprocessing that depends on the features."""
+        return f"{name}-extra" if self.extra_features else name
 
     @property
     def n_type_samples(self):
@@ -408,8 +416,10 @@ class FactoredGaussianModel:
         flat = states.reshape((-1,) + states.shape[-2:])
         dependency = domain.dependency(flat)
         lengths, model = self._resolve(dependency, np.asarray(type_sample).reshape(-1))
-        out = sample_factors(flat, actions.reshape(-1), dependency, lengths, model, noise.reshape(flat.shape),
-                             self.features_.state_scale, self.features_.scaled_actions, self.parameters_)
+        flat_actions = actions.reshape(-1)
+        extras = self.features_.extras(flat, flat_actions[:, None]) if self.features_.n_extra else None
+        out = sample_factors(flat, flat_actions, dependency, lengths, model, noise.reshape(flat.shape),
+                             self.features_.state_scale, self.features_.scaled_actions, self.parameters_, extras)
         return out.reshape(states.shape)
 
     def sample_agent_alone(self, agent_states, actions, rng):

@@ -172,6 +172,10 @@ class MTFactors(FactoredGaussianModel):
         Pseudo-rows of the prior on every covariance (see STFactors);
         None means ``D + 2``, 0 the paper's estimator.
     covariance_floor : float, default 1e-6
+    extra_features : bool, default False
+        Beyond the paper: append the domain's per-factor features
+        (``domain.extra_features``; see :class:`~mtfactors.features.FeatureMap`)
+        to the quadratic ones. False is the paper.
     random_state : None, int or numpy.random.Generator
 
     Attributes
@@ -203,8 +207,9 @@ class MTFactors(FactoredGaussianModel):
 
     def __init__(self, domain=None, *, n_components=4, ridge=0.1, n_gibbs_samples=10, max_iter=30,
                  analytic_max_iter=100, tol=1e-4, n_init=3, covariance_prior=None, covariance_floor=1e-6,
-                 random_state=None):
-        super().__init__(domain, ridge=ridge, covariance_prior=covariance_prior, covariance_floor=covariance_floor)
+                 extra_features=False, random_state=None):
+        super().__init__(domain, ridge=ridge, covariance_prior=covariance_prior, covariance_floor=covariance_floor,
+                         extra_features=extra_features)
         self.n_components = n_components
         self.n_gibbs_samples = n_gibbs_samples
         self.max_iter = max_iter
@@ -248,7 +253,7 @@ class MTFactors(FactoredGaussianModel):
             _, row_blocks = self._rows(transitions)
             return {length: _GroupBlock(block, n_factors, self.features_) for length, block in row_blocks.items()}
 
-        blocks = reuse(transitions, domain, "mt-groups", group_blocks)
+        blocks = reuse(transitions, domain, self._tag("mt-groups"), group_blocks)
         self._strides = {length: self._base ** np.arange(length - 1, -1, -1) for length in blocks}
         # The pooled fallback: every row of a factor alone.
         alone = blocks[1]
@@ -586,6 +591,7 @@ class MTFactors(FactoredGaussianModel):
             "n_gibbs_samples": int(self.n_gibbs_samples), "max_iter": int(self.max_iter),
             "analytic_max_iter": int(self.analytic_max_iter), "tol": float(self.tol), "n_init": int(self.n_init),
             "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior), "covariance_floor": float(self.covariance_floor),
+            "extra_features": bool(self.extra_features),
         }
 
     def _state_arrays(self):

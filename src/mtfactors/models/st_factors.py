@@ -35,6 +35,10 @@ class STFactors(FactoredGaussianModel):
         features and then dominates every likelihood (see docs/models.md).
     covariance_floor : float, default 1e-6
         Added to the diagonal of every covariance.
+    extra_features : bool, default False
+        Beyond the paper: append the domain's per-factor features
+        (``domain.extra_features``; see :class:`~mtfactors.features.FeatureMap`)
+        to the quadratic ones. False is the paper.
 
     Attributes
     ----------
@@ -67,7 +71,7 @@ class STFactors(FactoredGaussianModel):
 
         self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
         pooled = None
-        for length, (keys, stats) in reuse(transitions, domain, "st-groups", grouped).items():
+        for length, (keys, stats) in reuse(transitions, domain, self._tag("st-groups"), grouped).items():
             if length == 1:
                 pooled = self._fit_pooled(stats.combine(np.ones((1, keys.shape[0]))))
             self.parameters_[length] = self._fit(stats)
@@ -87,7 +91,7 @@ class STFactors(FactoredGaussianModel):
     # ------------------------------------------------------------------ I/O
     def _hyperparameters(self):
         return {"ridge": float(self.ridge), "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
-                "covariance_floor": float(self.covariance_floor)}
+                "covariance_floor": float(self.covariance_floor), "extra_features": bool(self.extra_features)}
 
     def _state_arrays(self):
         arrays = super()._state_arrays()
