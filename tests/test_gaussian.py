@@ -70,6 +70,23 @@ def test_ridge_weights_and_covariance_match_the_closed_form():
     np.testing.assert_allclose(params.log_norm[0], 4 * np.log(2 * np.pi) + logdet, rtol=1e-12)
 
 
+def test_ridge_centred_on_prior_weights_minimises_the_shifted_penalty():
+    # W = argmin ||dX - Phi W||^2 + lambda ||W - W_0||^2, also with fewer rows than features
+    for n in (150, 5):
+        phi, dx = make_rows(n=n, b=8, d=3, seed=n)
+        prior = np.random.default_rng(9).normal(size=(8, 3))
+        params = fit_ridge(_batched(phi, dx), 0.7, prior_weights=prior)
+        expected = np.linalg.solve(phi.T @ phi + 0.7 * np.eye(8), phi.T @ dx + 0.7 * prior)
+        np.testing.assert_allclose(params.weights[0], expected, rtol=1e-10)
+        resid = dx - phi @ expected
+        np.testing.assert_allclose(params.covariance[0], resid.T @ resid / n + 1e-6 * np.eye(3), rtol=1e-8, atol=1e-12)
+    # no rows' worth of evidence: the prior itself; W_0 = 0 is the paper's fit
+    empty = Statistics(np.zeros((1, 8, 8)), np.zeros((1, 8, 3)), np.zeros((1, 3, 3)), np.full(1, 1e-9))
+    np.testing.assert_allclose(fit_ridge(empty, 0.7, prior_weights=prior).weights[0], prior, rtol=1e-12)
+    np.testing.assert_array_equal(fit_ridge(_batched(phi, dx), 0.7, prior_weights=np.zeros((8, 3))).weights,
+                                  fit_ridge(_batched(phi, dx), 0.7).weights)
+
+
 def test_covariance_prior_adds_pseudo_rows():
     phi, dx = make_rows(n=40, b=6, d=2, seed=4)
     sigma0 = np.array([[2.0, 0.3], [0.3, 1.0]])

@@ -161,7 +161,8 @@ def test_beyond_options_are_recorded_only_when_on():
     same = resolve_config({**raw, "beyond": {"extra_features": False, "noise_scale": 1}})
     assert same == plain and config_digest(same) == config_digest(plain)
     on = resolve_config({**raw, "beyond": {"common_random_numbers": True}})
-    assert on["beyond"] == {"extra_features": False, "common_random_numbers": True, "noise_scale": 1.0}
+    assert on["beyond"] == {"extra_features": False, "shrink_to_pooled": False, "common_random_numbers": True,
+                            "noise_scale": 1.0}
     assert config_digest(on) != config_digest(plain)
     with pytest.raises(ValueError, match=r"preset \[beyond\]: unknown keys \['rollouts'\]"):
         resolve_config({**raw, "beyond": {"rollouts": 8}})
@@ -181,12 +182,13 @@ def test_jobs_pass_the_beyond_options_to_the_models_and_the_lookahead(monkeypatc
     from mtfactors.planning import LookaheadPolicy
 
     config = resolve_config({**load_tiny(), "beyond": {"extra_features": True, "common_random_numbers": True,
-                                                      "noise_scale": 0.5}})
+                                                      "noise_scale": 0.5, "shrink_to_pooled": True}})
     seen = {}
     original = LookaheadPolicy.__init__
 
     def spy(self, model, *args, **kwargs):
-        seen.setdefault("models", []).append("simulator" if isinstance(model, LakeCrossing) else model.extra_features)
+        seen.setdefault("models", []).append("simulator" if isinstance(model, LakeCrossing) else
+                                             (model._kind, model.extra_features, model.shrink_to_pooled))
         seen.setdefault("lookahead", []).append((kwargs["common_random_numbers"], kwargs["noise_scale"]))
         original(self, model, *args, **kwargs)
 
@@ -194,7 +196,8 @@ def test_jobs_pass_the_beyond_options_to_the_models_and_the_lookahead(monkeypatc
     job = [j for j in make_jobs(config) if j["kind"] == "trial" and "true-model" in j["methods"]][0]
     jobs.run_job(job, config, 1)
     assert set(seen["lookahead"]) == {(True, 0.5)}
-    assert set(seen["models"]) == {True, "simulator"} and seen["models"].count(True) == 2  # MT and ST
+    # both models with the extra features; only MT-factors with the pooled prior
+    assert sorted(map(str, seen["models"])) == ["('mt', True, True)", "('st', True, False)", "simulator"]
 
 
 def load_tiny():

@@ -88,3 +88,33 @@ def test_bad_data():
     few = collect_uniform(6, random_state=0, domain=BEADS)
     with pytest.raises(ValueError, match=r"n_components must be <= the number of objects \(12\)"):
         select_model(few, "mt", domain=BEADS, grid={"n_components": [13]})
+
+
+@pytest.fixture(scope="module")
+def split_lake_data():
+    from mtfactors import collect_uniform
+
+    data = collect_uniform(1500, random_state=11)
+    return data.split(2 / 3, np.random.default_rng(11))
+
+
+@pytest.mark.parametrize("cls, kwargs", [(STFactors, {"ridge": 0.01}),
+                                         (MTFactors, {"ridge": 0.1, "n_components": 4, "random_state": 0,
+                                                      "n_init": 1, "max_iter": 5})])
+def test_the_pooled_prior_rescues_the_rare_tuples(cls, kwargs, split_lake_data, tmp_path):
+    # The paper's ridge pulls the weights of a tuple with few rows toward 0; the pooled-centred one toward the
+    # average tuple of its length, which predicts held-out rows of rare tuples far better.
+    from mtfactors.models import load_model
+
+    train, validation = split_lake_data
+    paper = cls(**kwargs).fit(train)
+    pooled = cls(**kwargs, shrink_to_pooled=True).fit(train)
+    assert pooled.log_likelihood(validation).sum() > paper.log_likelihood(validation).sum() + 1000
+    path = tmp_path / "pooled.npz"
+    pooled.save(path)
+    loaded = load_model(path)
+    assert loaded.shrink_to_pooled is True
+    np.testing.assert_allclose(loaded.log_likelihood(validation), pooled.log_likelihood(validation))
+    # refitting with the option off is the paper's fit again (no prior left from the previous fit)
+    np.testing.assert_allclose(pooled.set_params(shrink_to_pooled=False).fit(train).log_likelihood(validation),
+                               paper.log_likelihood(validation))

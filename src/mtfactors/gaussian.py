@@ -184,7 +184,8 @@ class GaussianParameters:
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)))
 
 
-def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_count=0.0, prior_covariance=None):
+def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_count=0.0, prior_covariance=None,
+              prior_weights=None):
     """The ridge MAP of App. B for statistics batched over models.
 
     Parameters
@@ -199,6 +200,11 @@ def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_cou
         ``Sigma = (RSS + nu Sigma_0) / (L + nu)``. 0 is the paper's estimator.
     prior_covariance : array of shape (D, D), optional
         ``Sigma_0`` (required when ``prior_count > 0``).
+    prior_weights : array of shape (B, D), optional
+        ``W_0``, the centre of the ridge prior (beyond the paper):
+        ``log P(W) = -lambda ||W - W_0||^2``, so
+        ``W = (Phi^T Phi + lambda I)^-1 (Phi^T dX + lambda W_0)``. None is
+        the paper's ``W_0 = 0``.
 
     Returns
     -------
@@ -210,7 +216,8 @@ def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_cou
     if ridge == 0:
         # A tiny jitter keeps ridge = 0 solvable when Phi^T Phi is singular.
         lhs = lhs + 1e-10 * np.maximum(np.trace(stats.xtx, axis1=-2, axis2=-1), 1.0)[..., None, None] * _eye(b)
-    weights = np.linalg.solve(lhs, stats.xty)
+    rhs = stats.xty if prior_weights is None else stats.xty + ridge * prior_weights
+    weights = np.linalg.solve(lhs, rhs)
     cross = np.swapaxes(stats.xty, -1, -2) @ weights
     rss = stats.yty - cross - np.swapaxes(cross, -1, -2) + np.swapaxes(weights, -1, -2) @ stats.xtx @ weights
     rss = 0.5 * (rss + np.swapaxes(rss, -1, -2))

@@ -87,8 +87,11 @@ def _select(config, data, domain, method, size, trial, stream=None):
     from ..models import select_model
 
     fixed = dict(config["mt_factors"]) if method == "mt" else {}
-    if beyond_options(config)["extra_features"]:
+    options = beyond_options(config)
+    if options["extra_features"]:
         fixed["extra_features"] = True
+    if options["shrink_to_pooled"] and method == "mt":
+        fixed["shrink_to_pooled"] = True
     return select_model(
         data, method, random_state=_rng(config, stream or f"{method}-fit", size, trial),
         grid=_grid(config, method), domain=domain, **fixed,

@@ -175,6 +175,10 @@ BEYOND = {
     # ST- and MT-factors (and the agent model of Fitted-Q): the domain's
     # per-factor extra features after the quadratic ones (FeatureMap).
     "extra_features": (_bool, False),
+    # MT-factors only: the ridge prior of every type tuple centred on the
+    # pooled model of its tuple length instead of 0 (ST-factors, a baseline
+    # without sharing, keeps the paper's prior).
+    "shrink_to_pooled": (_bool, False),
     # Every lookahead: the same noise for every action compared (variance reduction).
     "common_random_numbers": (_bool, False),
     # Every lookahead: the rollouts' noise times this (0: the model's mean).

@@ -181,12 +181,13 @@ class FactoredGaussianModel:
     _kind = None  # "st" or "mt", set by subclasses
 
     def __init__(self, domain=None, *, ridge=0.1, covariance_prior=None, covariance_floor=DEFAULT_COVARIANCE_FLOOR,
-                 extra_features=False):
+                 extra_features=False, shrink_to_pooled=False):
         self.domain = domain
         self.ridge = ridge
         self.covariance_prior = covariance_prior
         self.covariance_floor = covariance_floor
         self.extra_features = extra_features
+        self.shrink_to_pooled = shrink_to_pooled
 
     # ------------------------------------------------------ hyperparameters
     @classmethod
@@ -229,8 +230,9 @@ class FactoredGaussianModel:
         check_float(self.covariance_floor, "covariance_floor", minimum=0.0, strict_minimum=True)
         if self.covariance_prior is not None:
             check_float(self.covariance_prior, "covariance_prior", minimum=0.0)
-        if not isinstance(self.extra_features, (bool, np.bool_)):
-            raise TypeError(f"extra_features must be True or False, got {self.extra_features!r}")
+        for name in ("extra_features", "shrink_to_pooled"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
     @property
     def _prior_count(self):
@@ -247,9 +249,22 @@ class FactoredGaussianModel:
         self._prior_covariance = pooled.covariance[0]
         return pooled
 
+    def _set_prior_weights(self, pooled_by_length):
+        """With ``shrink_to_pooled``: the centre ``W_0`` of every model's ridge
+        prior is the ridge fit (toward 0) of all rows of its tuple length,
+        ``pooled_by_length`` {length: Statistics of one model}; else 0 (the paper)."""
+        self._prior_weights = {}
+        if self.shrink_to_pooled:
+            for stats in pooled_by_length.values():
+                if stats.count[0] > 0:
+                    self._prior_weights[stats.xtx.shape[-1]] = fit_ridge(stats, self.ridge).weights[0]
+
     def _fit(self, stats):
-        """Ridge MAP (App. B) of every model in ``stats``, with the covariance prior."""
-        return fit_ridge(stats, self.ridge, self.covariance_floor, self._prior_count, self._prior_covariance)
+        """Ridge MAP (App. B) of every model in ``stats``, with the covariance
+        prior (and, with ``shrink_to_pooled``, the ridge centred on the pooled
+        model of the statistics' tuple length)."""
+        prior = getattr(self, "_prior_weights", {}).get(stats.xtx.shape[-1])
+        return fit_ridge(stats, self.ridge, self.covariance_floor, self._prior_count, self._prior_covariance, prior)
 
     def _check_transitions(self, transitions, name="transitions"):
         if not isinstance(transitions, Transitions):

@@ -176,6 +176,12 @@ class MTFactors(FactoredGaussianModel):
         Beyond the paper: append the domain's per-factor features
         (``domain.extra_features``; see :class:`~mtfactors.features.FeatureMap`)
         to the quadratic ones. False is the paper.
+    shrink_to_pooled : bool, default False
+        Beyond the paper: the ridge prior of every model (type tuple) is
+        centred on the pooled model of its tuple length instead of on 0 (see
+        STFactors); rare type tuples then borrow from the common ones, which
+        keeps the holdout from punishing the models with more types.
+        False is the paper.
     random_state : None, int or numpy.random.Generator
 
     Attributes
@@ -207,9 +213,9 @@ class MTFactors(FactoredGaussianModel):
 
     def __init__(self, domain=None, *, n_components=4, ridge=0.1, n_gibbs_samples=10, max_iter=30,
                  analytic_max_iter=100, tol=1e-4, n_init=3, covariance_prior=None, covariance_floor=1e-6,
-                 extra_features=False, random_state=None):
+                 extra_features=False, shrink_to_pooled=False, random_state=None):
         super().__init__(domain, ridge=ridge, covariance_prior=covariance_prior, covariance_floor=covariance_floor,
-                         extra_features=extra_features)
+                         extra_features=extra_features, shrink_to_pooled=shrink_to_pooled)
         self.n_components = n_components
         self.n_gibbs_samples = n_gibbs_samples
         self.max_iter = max_iter
@@ -260,6 +266,8 @@ class MTFactors(FactoredGaussianModel):
         pooled_stats = alone.model_statistics(np.arange(alone.n_groups), np.zeros(alone.n_groups, dtype=np.int64),
                                               np.ones(alone.n_groups), 1)
         self._pooled = self._fit_pooled(pooled_stats)
+        self._set_prior_weights({length: block.group_statistics().combine(np.ones((1, block.n_groups)))
+                                 for length, block in blocks.items()} if self.shrink_to_pooled else {})
         self._occurrences = reuse(transitions, domain, "mt-occurrences",
                                   lambda: self._find_occurrences(blocks, n_factors))
 
@@ -591,7 +599,7 @@ class MTFactors(FactoredGaussianModel):
             "n_gibbs_samples": int(self.n_gibbs_samples), "max_iter": int(self.max_iter),
             "analytic_max_iter": int(self.analytic_max_iter), "tol": float(self.tol), "n_init": int(self.n_init),
             "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior), "covariance_floor": float(self.covariance_floor),
-            "extra_features": bool(self.extra_features),
+            "extra_features": bool(self.extra_features), "shrink_to_pooled": bool(self.shrink_to_pooled),
         }
 
     def _state_arrays(self):

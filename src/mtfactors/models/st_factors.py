@@ -39,6 +39,11 @@ class STFactors(FactoredGaussianModel):
         Beyond the paper: append the domain's per-factor features
         (``domain.extra_features``; see :class:`~mtfactors.features.FeatureMap`)
         to the quadratic ones. False is the paper.
+    shrink_to_pooled : bool, default False
+        Beyond the paper: the ridge prior of every model is centred on the
+        pooled model of its tuple length (all rows of that length),
+        ``-lambda ||W - W_0||^2``, instead of on 0; a tuple with few rows then
+        predicts like the average tuple of its length. False is the paper.
 
     Attributes
     ----------
@@ -71,7 +76,10 @@ class STFactors(FactoredGaussianModel):
 
         self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
         pooled = None
-        for length, (keys, stats) in reuse(transitions, domain, self._tag("st-groups"), grouped).items():
+        groups = reuse(transitions, domain, self._tag("st-groups"), grouped)
+        self._set_prior_weights({length: stats.combine(np.ones((1, keys.shape[0])))
+                                 for length, (keys, stats) in groups.items()} if self.shrink_to_pooled else {})
+        for length, (keys, stats) in groups.items():
             if length == 1:
                 pooled = self._fit_pooled(stats.combine(np.ones((1, keys.shape[0]))))
             self.parameters_[length] = self._fit(stats)
@@ -91,7 +99,8 @@ class STFactors(FactoredGaussianModel):
     # ------------------------------------------------------------------ I/O
     def _hyperparameters(self):
         return {"ridge": float(self.ridge), "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
-                "covariance_floor": float(self.covariance_floor), "extra_features": bool(self.extra_features)}
+                "covariance_floor": float(self.covariance_floor), "extra_features": bool(self.extra_features),
+                "shrink_to_pooled": bool(self.shrink_to_pooled)}
 
     def _state_arrays(self):
         arrays = super()._state_arrays()
