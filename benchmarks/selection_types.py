@@ -115,7 +115,6 @@ def render(out=OUT):
 def diagnose(size, dataset):
     """Validation log-likelihood of C = 2, lambda = 1 minus that of C = 4, lambda = 0.1, by kind of row."""
     from mtfactors.envs.lake import LakeCrossing
-    from mtfactors.gaussian import log_density_assigned
     from mtfactors.models import MTFactors
 
     lake = LakeCrossing()
@@ -123,19 +122,11 @@ def diagnose(size, dataset):
     train, validation = data.split(2 / 3, np.random.default_rng(dataset))
 
     def per_row(model):
-        dependency, blocks = model._rows(validation)
-        lengths, index = model._resolve(dependency, np.zeros(validation.n_samples, dtype=np.int64))
-        out = np.zeros(lengths.shape)
-        for full_length, block in blocks.items():
-            used = lengths[block.sample, block.factor]
-            for length in np.unique(used):
-                rows = used == length
-                phi = block.phi[rows]
-                if length < full_length:
-                    phi = phi[:, model.features_.prefix_columns(full_length, int(length))]
-                where = (block.sample[rows], block.factor[rows])
-                out[where] = log_density_assigned(phi, block.dx[rows], model.parameters_[int(length)], index[where])
-        return out, (dependency >= 0).sum(-1)
+        """Log-density of every (transition, factor) of the validation third, and its tuple length."""
+        out = np.zeros((validation.n_samples, lake.n_factors))
+        for sample, factor, density in model._row_log_densities(validation, 0):
+            out[sample, factor] = density
+        return out, (lake.dependency(validation.states) >= 0).sum(-1)
 
     lines = [f"size {size}, data set {dataset}: validation log-likelihood, C = 2, lambda = 1 minus C = 4, lambda = 0.1"]
     for shrink in (False, True):

@@ -474,25 +474,32 @@ class FactoredGaussianModel:
         n = transitions.n_samples
         # Features once per row at its full tuple length; a row that falls
         # back to a prefix uses a subset of their columns.
-        dependency, blocks = self._rows(transitions)
         distinct, counts = self._distinct_type_samples()
         per_sample = np.empty((distinct.size, n))
         for row, k in enumerate(distinct):
-            lengths, model = self._resolve(dependency, np.full(n, k))
             total = np.zeros(n)
-            for full_length, block in blocks.items():
-                used = lengths[block.sample, block.factor]
-                for length in np.unique(used):
-                    rows = used == length
-                    phi = block.phi[rows]
-                    if length < full_length:
-                        phi = phi[:, self.features_.prefix_columns(full_length, int(length))]
-                    index = (block.sample[rows], block.factor[rows])
-                    density = log_density_assigned(phi, block.dx[rows], self.parameters_[int(length)], model[index])
-                    total += np.bincount(block.sample[rows], weights=density, minlength=n)
+            for sample, _, density in self._row_log_densities(transitions, k):
+                total += np.bincount(sample, weights=density, minlength=n)
             per_sample[row] = total
         # log (1/K) sum_k exp(ll_k), each distinct sample counted as often as drawn
         return logsumexp(per_sample, axis=0, b=(counts / counts.sum())[:, None])
+
+    def _row_log_densities(self, transitions, type_sample):
+        """Yield ``(sample, factor, log-density)`` arrays over the rows of
+        ``transitions`` (each row once, block by block) under the stored type
+        sample ``type_sample``, with the fallback of :meth:`_resolve`."""
+        n = transitions.n_samples
+        dependency, blocks = self._rows(transitions)
+        lengths, model = self._resolve(dependency, np.full(n, type_sample))
+        for full_length, block in blocks.items():
+            used = lengths[block.sample, block.factor]
+            for length in np.unique(used):
+                rows = used == length
+                phi = block.phi[rows]
+                if length < full_length:
+                    phi = phi[:, self.features_.prefix_columns(full_length, int(length))]
+                index = (block.sample[rows], block.factor[rows])
+                yield (*index, log_density_assigned(phi, block.dx[rows], self.parameters_[int(length)], model[index]))
 
     def score(self, transitions):
         """Mean log-likelihood per transition (scikit-learn's convention)."""
