@@ -172,8 +172,12 @@ def test_beyond_options_are_recorded_only_when_on():
         resolve_config({**raw, "beyond": {"noise_scale": -1.0}})
     with pytest.raises(ValueError, match=r"\[beyond\] must be a table"):
         resolve_config({**raw, "beyond": [1]})
-    # the paper preset documents the table with every option off
+    # the paper preset documents the table with every option off; the beyond preset is the paper's with options on
     assert "beyond" in load_preset("paper") and "beyond" not in resolve_config("paper")
+    paper, beyond = resolve_config("paper"), resolve_config("beyond")
+    assert {k: v for k, v in beyond.items() if k not in ("name", "beyond")} == {k: v for k, v in paper.items()
+                                                                             if k != "name"}
+    assert beyond["beyond"]["extra_features"] and beyond["beyond"]["common_random_numbers"]
 
 
 def test_jobs_pass_the_beyond_options_to_the_models_and_the_lookahead(monkeypatch):

@@ -45,7 +45,7 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-PRESETS = ("quick", "paper", "tiny")
+PRESETS = ("quick", "paper", "beyond", "tiny")
 METHODS = ("mt", "st", "plain-fqi")
 BASELINES = ("random", "true-model")
 JOB_FORMAT = "mtfactors.reproduce-job"
