@@ -18,6 +18,8 @@ from mtfactors.experiments import make_jobs, reproduce, resolve_config
 from mtfactors.experiments.report import FILES, RUN_COLUMNS
 from mtfactors.experiments.reproduce import job_name
 
+pytestmark = pytest.mark.slow  # about a minute in all: runs of the tiny preset, serial, killed, on Dask
+
 CONFIG = resolve_config("tiny")
 N_JOBS = len(make_jobs(CONFIG))
 TIMING = ("seconds", "shared_seconds", "fqi_seconds")

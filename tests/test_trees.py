@@ -120,6 +120,7 @@ def test_same_seed_same_forest_for_one_and_two_threads():
     assert c.n_nodes != a.n_nodes or not np.array_equal(c.threshold, a.threshold)
 
 
+@pytest.mark.slow
 def test_same_mean_squared_error_as_scikit_learn_on_fitted_q_first_regression():
     """Held-out MSE of the reward regression (Fitted-Q's iteration 1) on 50,000
     boat-alone transitions, our forests against scikit-learn's, 5 seeds.

@@ -94,21 +94,6 @@ class _GroupBlock:
         group = np.repeat(np.arange(index.size), self.sizes[index])
         return grouped_statistics(self.phi[rows], self.dx[rows], group, index.size)
 
-    def subset(self, mask):
-        """The block restricted to the groups in ``mask``."""
-        out = object.__new__(_GroupBlock)
-        out.length, out.features, out.rows_mode = self.length, self.features, self.rows_mode
-        out.keys, out.sizes = self.keys[mask], self.sizes[mask]
-        if self.rows_mode:
-            rows = _expand_groups(self.starts[mask], self.sizes[mask])
-            out.phi, out.dx = self.phi[rows], self.dx[rows]
-            out.starts = np.r_[0, np.cumsum(out.sizes)[:-1]]
-            out.stats = None
-        else:
-            out.stats = self.stats[mask]
-            out.phi = out.dx = out.starts = None
-        return out
-
     def log_likelihood(self, params, prefix_length=None):
         """Summed log-density of each group under each model: (G, M).
 
