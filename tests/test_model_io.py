@@ -38,7 +38,7 @@ def test_save_load_gives_identical_predictions(kind, lake_models, tmp_path):
     for name, value in model.get_params().items():
         if name not in ("domain", "random_state"):
             assert getattr(loaded, name) == value
-    assert loaded.domain.to_config() == model.domain.to_config()
+    assert loaded.domain.to_config() == model._domain().to_config()  # model.domain is None: the default lake
     test = collect_uniform(40, random_state=9)
     np.testing.assert_array_equal(loaded.log_likelihood(test), model.log_likelihood(test))
     states = test.states[:6].reshape(2, 3, 41, 5)
@@ -194,3 +194,13 @@ def test_corrupt_foreign_and_inconsistent_files(lake_models, lake_data, tmp_path
         load_model(broken_meta)
     with pytest.raises(ValueError, match="corrupt metadata"):
         load_model(tmp_path / "meta2.npz")
+
+
+def test_fit_does_not_change_the_domain_parameter():
+    # scikit-learn's rule: fit never changes a constructor parameter (the default lake is kept privately)
+    from mtfactors import collect_uniform
+    from mtfactors.models import STFactors
+
+    model = STFactors(ridge=1.0).fit(collect_uniform(200, random_state=0))
+    assert model.domain is None and model.get_params()["domain"] is None
+    assert model.sample_next(collect_uniform(3, random_state=1).states, [0, 1, 2], 0).shape == (3, 41, 5)

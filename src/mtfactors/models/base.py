@@ -214,16 +214,21 @@ class FactoredGaussianModel:
 
     # --------------------------------------------------------------- helpers
     def _domain(self):
-        if self.domain is None:
-            from ..envs.lake import LakeCrossing
+        """The domain: ``domain``, or the paper's lake when it is None (kept
+        privately: fitting never changes a constructor parameter)."""
+        domain = self.domain
+        if domain is None:
+            domain = getattr(self, "_default_lake", None)
+            if domain is None:
+                from ..envs.lake import LakeCrossing
 
-            self.domain = LakeCrossing()
+                domain = self._default_lake = LakeCrossing()
         for attribute in ("dependency", "action_table", "n_factors", "factor_dim", "n_actions"):
-            if not hasattr(self.domain, attribute):
+            if not hasattr(domain, attribute):
                 raise TypeError(
-                    f"domain must provide {attribute!r} (see mtfactors.envs.LakeCrossing), got {type(self.domain).__name__}"
+                    f"domain must provide {attribute!r} (see mtfactors.envs.LakeCrossing), got {type(domain).__name__}"
                 )
-        return self.domain
+        return domain
 
     def _check_hyperparameters(self):
         check_float(self.ridge, "ridge", minimum=0.0)
