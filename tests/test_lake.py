@@ -449,3 +449,15 @@ def test_bad_input_gives_a_clear_error(call, error, match):
     actions = np.array([0, 1, 4])
     with pytest.raises(error, match=match):
         call(states, actions)
+
+
+def test_transition_with_noise_is_step_with_the_same_draws():
+    lake = LakeCrossing()
+    rng = np.random.default_rng(3)
+    states = lake.sample_uniform(rng, (4, 2))
+    actions = rng.integers(0, lake.n_actions, (4, 2))
+    noise = np.random.default_rng(7).standard_normal(states.shape)
+    np.testing.assert_array_equal(lake.transition_with_noise(states, actions, noise),
+                                  lake.step(states, actions, np.random.default_rng(7)))
+    with pytest.raises(ValueError, match="noise must have the shape of states"):
+        lake.transition_with_noise(states, actions, noise[:2])

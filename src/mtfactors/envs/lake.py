@@ -443,6 +443,29 @@ class LakeCrossing:
         noise = rng.standard_normal(states.shape)
         return self._transition(states, actions, noise)
 
+    def transition_with_noise(self, states, actions, noise, *, type_sample=None):
+        """:meth:`step` driven by pre-drawn standard-normal ``noise``.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 5)
+        actions : int array of shape (...)
+        noise : array of shape (..., n_factors, 5)
+            Standard normal; scaled by each entry's noise standard deviation.
+        type_sample : ignored
+            For the interface of the learned models (the simulator has one
+            set of types).
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 5), as :meth:`step`.
+        """
+        states, actions = self._check(states, actions)
+        noise = check_states(noise, self.n_factors, self.factor_dim, "noise")
+        if noise.shape != states.shape:
+            raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
+        return self._transition(states, actions, noise)
+
     def sample_next(self, states, actions, rng, *, type_sample=None):
         """TransitionModel interface: the simulator itself (True-Model)."""
         return self.step(states, actions, rng)

@@ -33,8 +33,8 @@ episode draws, from its own Generator, its rollouts' type samples (when the
 model has more than one) and then the standard-normal noise of all its
 rollout steps, shape ``(depth, n_actions, n_rollouts, n_factors, D)``. The
 noise drives the model through ``model.transition_with_noise(states, actions,
-noise, type_sample=...)`` when the model has it, or through the simulator's
-``_transition(states, actions, noise)``; then an episode's decisions depend
+noise, type_sample=...)`` when the model has it (the simulator and the
+learned models do); then an episode's decisions depend
 on its own stream only, and a batch of episodes decides exactly as the
 episodes one by one. A model with only ``sample_next(states, actions, rng)``
 gets one Generator seeded from one draw of every episode's Generator:
@@ -193,16 +193,7 @@ class LookaheadPolicy:
 
 
 def _noise_transition(model):
-    """``f(states, actions, noise, type_sample=...)`` driving the model with
-    pre-drawn standard-normal noise of the states' shape, or None."""
+    """``model.transition_with_noise(states, actions, noise, type_sample=...)``
+    (pre-drawn standard-normal noise of the states' shape), or None."""
     method = getattr(model, "transition_with_noise", None)
-    if callable(method):
-        return method
-    from ..envs.lake import LakeCrossing
-
-    if isinstance(model, LakeCrossing):
-        def simulator(states, actions, noise, type_sample=None):
-            return model._transition(np.ascontiguousarray(states), np.ascontiguousarray(actions), noise)
-
-        return simulator
-    return None
+    return method if callable(method) else None
