@@ -168,6 +168,12 @@ def test_cli_plain_fqi_and_true_model(capsys):
     assert main(argv + ["--policy", "true-model", "--depth", "1", "--rollouts", "1"] + TINY) == 0
     true = json.loads(capsys.readouterr().out)
     assert true["policy"] == "true-model" and 0.0 <= true["success_rate"] <= 1.0
+    assert main(argv + ["--policy", "true-model", "--depth", "1", "--rollouts", "2", "--crn", "--noise-scale", "0.5"]
+                + TINY) == 0
+    crn = json.loads(capsys.readouterr().out)
+    assert crn["lookahead"] == {"depth": 1, "n_rollouts": 2, "common_random_numbers": True, "noise_scale": 0.5}
+    assert main(argv + ["--policy", "true-model", "--noise-scale", "-1"] + TINY) == 2
+    assert "noise_scale" in capsys.readouterr().err
 
 
 def test_cli_errors(capsys, tmp_path):

@@ -42,6 +42,10 @@ def add_parser(subparsers):
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--depth", type=int, default=5, help="lookahead depth (default 5)")
     parser.add_argument("--rollouts", type=int, default=4, help="rollouts per action (default 4)")
+    parser.add_argument("--crn", action="store_true",
+                        help="beyond the paper: common random numbers, the same noise for every action compared")
+    parser.add_argument("--noise-scale", type=float, default=1.0,
+                        help="beyond the paper: the rollouts' noise times this (default 1, the paper; 0: the mean)")
     parser.add_argument("--fqi-samples", type=int, default=500_000,
                         help="Fitted-Q transitions of the agent alone (default 500000, footnote 5)")
     parser.add_argument("--fqi-iterations", type=int, default=40, help="Fitted-Q iterations (default 40)")
@@ -89,8 +93,9 @@ def run(args):
         else:
             lookahead_model = domain if args.policy == "true-model" else model
             policy = LookaheadPolicy(lookahead_model, q_function, depth=args.depth, n_rollouts=args.rollouts,
-                                     domain=domain)
-            info["lookahead"] = {"depth": args.depth, "n_rollouts": args.rollouts}
+                                     domain=domain, common_random_numbers=args.crn, noise_scale=args.noise_scale)
+            info["lookahead"] = {"depth": args.depth, "n_rollouts": args.rollouts,
+                                 "common_random_numbers": args.crn, "noise_scale": args.noise_scale}
     result = evaluate(policy, n_episodes=args.episodes, max_steps=args.max_steps, random_state=eval_rng,
                       domain=domain, progress=True)
     out = {**info, **summary(result), "seconds": time.perf_counter() - start,
