@@ -46,3 +46,12 @@ def test_the_generated_sections_of_docs_results_are_current(committed):
     for name, make in paper_results.SECTIONS.items():
         block = f"<!-- {name}:begin -->\n{make(config, results).rstrip()}\n<!-- {name}:end -->"
         assert block in text, f"docs/results.md: section {name} is stale; run python benchmarks/paper_results.py"
+
+
+def test_the_beyond_section_of_docs_results_is_current():
+    # the runs with options beyond the paper (results/beyond), against the same trials of the paper grid
+    import beyond_results
+
+    text = (ROOT / "docs" / "results.md").read_text()
+    block = f"<!-- results-beyond:begin -->\n{beyond_results.render().rstrip()}\n<!-- results-beyond:end -->"
+    assert block in text, "docs/results.md: section results-beyond is stale; run python benchmarks/beyond_results.py"
