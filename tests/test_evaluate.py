@@ -172,8 +172,9 @@ def test_cli_plain_fqi_and_true_model(capsys):
                 + TINY) == 0
     crn = json.loads(capsys.readouterr().out)
     assert crn["lookahead"] == {"depth": 1, "n_rollouts": 2, "common_random_numbers": True, "noise_scale": 0.5}
-    assert main(argv + ["--policy", "true-model", "--noise-scale", "-1"] + TINY) == 2
-    assert "noise_scale" in capsys.readouterr().err
+    for option, value in (("--noise-scale", "-1"), ("--depth", "-1"), ("--rollouts", "0"), ("--seed", "-1")):
+        assert main(argv + ["--policy", "true-model", option, value] + TINY) == 2
+        assert option in capsys.readouterr().err
 
 
 def test_cli_errors(capsys, tmp_path):

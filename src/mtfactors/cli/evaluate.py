@@ -72,6 +72,13 @@ def run(args):
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
     if args.episodes < 1:
         raise ValueError(f"n_episodes must be >= 1, got {args.episodes}")
+    # The lookahead's options before the (possibly minutes-long) fits.
+    for option, value, minimum in (("--seed", args.seed, 0), ("--depth", args.depth, 0),
+                                   ("--rollouts", args.rollouts, 1), ("--max-steps", args.max_steps, 1)):
+        if value < minimum:
+            raise ValueError(f"{option} must be >= {minimum}, got {value}")
+    if not args.noise_scale >= 0:  # also refuses nan
+        raise ValueError(f"--noise-scale must be a number >= 0, got {args.noise_scale}")
     start = time.perf_counter()
     data_rng, st_rng, mt_rng, q_rng, eval_rng = np.random.default_rng(args.seed).spawn(5)
     domain = LakeCrossing()
