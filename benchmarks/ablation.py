@@ -101,13 +101,13 @@ def run_unit(size, trial, threads, preset="paper"):
     """Every variant and reference of one (size, trial): a JSON-ready dict."""
     from mtfactors._threads import numba_threads
     from mtfactors.experiments import resolve_config
-    from mtfactors.experiments.jobs import _data, _domain, _evaluate, _rng, _select
-    from mtfactors.planning import FittedQ, LookaheadPolicy
+    from mtfactors.experiments.jobs import _data, _domain, _evaluate, _fit_q, _select
+    from mtfactors.planning import LookaheadPolicy
 
     from threadpoolctl import threadpool_limits
 
     config = resolve_config(preset)
-    fq, look = config["fitted_q"], config["lookahead"]
+    look = config["lookahead"]
     out = {"preset": preset, "size": size, "trial": trial, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "rows": []}
     start = time.perf_counter()
@@ -116,15 +116,8 @@ def run_unit(size, trial, threads, preset="paper"):
         data = _data(config, domain, "data", size, trial)
         agent_model = _select(config, data, domain, "st", size, trial, stream="st-fit")
 
-        def q_of(model, stream):
-            return FittedQ(
-                n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
-                min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
-                backend=fq["backend"], n_jobs=threads,
-            ).fit(model, domain=domain, random_state=_rng(config, stream, size, trial))
-
-        q_function = q_of(agent_model, "q")
-        q_true = q_of(domain, "q-true")
+        q_function = _fit_q(config, agent_model, domain, size, trial, threads)
+        q_true = _fit_q(config, domain, domain, size, trial, threads, stream="q-true")
         models = {"st": agent_model, "mt": _select(config, data, domain, "mt", size, trial)}
         out["mt_chosen"] = {"n_components": int(models["mt"].n_components), "ridge": float(models["mt"].ridge)}
         out["st_chosen"] = {"ridge": float(agent_model.ridge)}

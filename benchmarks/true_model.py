@@ -48,21 +48,16 @@ VARIANTS = {
 
 def run_unit(trial, preset="paper"):
     from mtfactors.experiments import resolve_config
-    from mtfactors.experiments.jobs import _data, _domain, _evaluate, _rng, _select
-    from mtfactors.planning import FittedQ, LookaheadPolicy
+    from mtfactors.experiments.jobs import _data, _domain, _evaluate, _fit_q, _select
+    from mtfactors.planning import LookaheadPolicy
 
     config = resolve_config(preset)
-    fq = config["fitted_q"]
     domain = _domain(config)
     out = {"trial": trial, "size": SIZE, "machine": machine(), "rows": []}
     start = time.perf_counter()
     data = _data(config, domain, "data", SIZE, trial)
     agent_model = _select(config, data, domain, "st", SIZE, trial, stream="st-fit")
-    q_function = FittedQ(
-        n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
-        min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
-        backend=fq["backend"], n_jobs=1,
-    ).fit(agent_model, domain=domain, random_state=_rng(config, "q", SIZE, trial))
+    q_function = _fit_q(config, agent_model, domain, SIZE, trial, 1)
     out["q_seconds"] = time.perf_counter() - start
     for name, (depth, rollouts, crn, noise) in VARIANTS.items():
         t = time.perf_counter()

@@ -132,22 +132,17 @@ def _row(method, job, result, model, seconds, shared_seconds, q_function=None):
 
 def _trial(job, config, threads):
     """Data of one (size, trial), its Q-function, then every method on them."""
-    from ..planning import FittedQ, GreedyQPolicy
+    from ..planning import GreedyQPolicy
 
     size, trial = job["size"], job["trial"]
     domain = _domain(config)
-    fq = config["fitted_q"]
     start = time.perf_counter()
     data = _data(config, domain, "data", size, trial)
     # The Q-function of the trial, shared by every method: Fitted-Q on the
     # agent alone, from the learned no-interaction model of the agent
     # (footnote 5), which ST-factors and MT-factors estimate alike.
     agent_model = _select(config, data, domain, "st", size, trial, stream="st-fit")
-    q_function = FittedQ(
-        n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
-        min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
-        backend=fq["backend"], n_jobs=threads,
-    ).fit(agent_model, domain=domain, random_state=_rng(config, "q", size, trial))
+    q_function = _fit_q(config, agent_model, domain, size, trial, threads)
     shared = time.perf_counter() - start
     rows = []
     for method in job["methods"]:
@@ -164,6 +159,19 @@ def _trial(job, config, threads):
         result = _evaluate(config, policy, domain, method, size, trial)
         rows.append(_row(method, job, result, model, time.perf_counter() - start, shared, q_function))
     return rows, {}
+
+
+def _fit_q(config, model, domain, size, trial, threads, stream="q"):
+    """Fitted-Q with the configuration's settings on ``model``'s agent alone,
+    seeded by ``(stream, size, trial)``."""
+    from ..planning import FittedQ
+
+    fq = config["fitted_q"]
+    return FittedQ(
+        n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
+        min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
+        backend=fq["backend"], n_jobs=threads,
+    ).fit(model, domain=domain, random_state=_rng(config, stream, size, trial))
 
 
 def _lookahead(config, model, q_function, domain):
