@@ -2,7 +2,7 @@
 
 For every (size, trial) the data, the agent model (ST-factors), the
 Q-function and the MT-factors model are those of the paper grid's trial job
-(the same seeds, ``mtfactors.experiments.reproduce.job_seed``), so the
+(the same seeds, ``mtfactors.experiments.grid.job_seed``), so the
 "learned" rows reproduce the grid's numbers. Then the lookahead (depth 5,
 4 rollouts, 100 episodes with the grid's evaluation seeds) runs with:
 
@@ -99,17 +99,17 @@ class Hybrid:
 
 def run_unit(size, trial, threads, preset="paper"):
     """Every variant and reference of one (size, trial): a JSON-ready dict."""
+    from threadpoolctl import threadpool_limits
+
     from mtfactors._threads import numba_threads
     from mtfactors.experiments import resolve_config
     from mtfactors.experiments.jobs import _data, _domain, _evaluate, _fit_q, _select
     from mtfactors.planning import LookaheadPolicy
 
-    from threadpoolctl import threadpool_limits
-
     config = resolve_config(preset)
     look = config["lookahead"]
-    out = {"preset": preset, "size": size, "trial": trial, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "rows": []}
+    out = {"preset": preset, "size": size, "trial": trial,
+           "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "rows": []}
     start = time.perf_counter()
     with threadpool_limits(limits=1), numba_threads(threads):
         domain = _domain(config)

@@ -29,8 +29,9 @@ sys.path.insert(0, str(HERE))
 from _report import write_section  # noqa: E402
 
 from mtfactors.experiments import make_jobs, report  # noqa: E402
-from mtfactors.experiments.reproduce import BEYOND as BEYOND_OPTIONS  # noqa: E402
-from mtfactors.experiments.reproduce import RunDirectory, beyond_options  # noqa: E402
+from mtfactors.experiments.config import BEYOND as BEYOND_OPTIONS  # noqa: E402
+from mtfactors.experiments.config import beyond_options  # noqa: E402
+from mtfactors.experiments.store import RunDirectory  # noqa: E402
 
 BEYOND = ROOT / "results" / "beyond"
 PAPER = ROOT / "results" / "paper"
@@ -57,7 +58,8 @@ def _figure5(config, results):
     chosen = [row["n_components"] for _, r in results for row in r["rows"] if row["method"] == "types"]
     pairs = ", ".join(f"{i + 1}&{j + 1} {blocks[i, j]:.2f}" for i in range(types.size) for j in range(i, types.size))
     counts = ", ".join(f"C={c}: {chosen.count(c)}" for c in sorted(set(chosen)))
-    return f"Figure 5 over {n_runs} runs at {config['types']['size']} samples (frequency that two objects of these true types share a fitted type): {pairs}; chosen {counts}."
+    return (f"Figure 5 over {n_runs} runs at {config['types']['size']} samples (frequency that two objects of these "
+            f"true types share a fitted type): {pairs}; chosen {counts}.")
 
 
 def _paper_runs():

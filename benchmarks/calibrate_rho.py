@@ -68,7 +68,8 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--out", default="benchmarks/calibration.json")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run of the script, not the calibration")
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny sizes: a smoke run of the script, not the calibration")
     args = parser.parse_args(argv)
     sizes = dict(n_samples=20_000, n_iterations=3, n_estimators=3, min_samples_leaf=5) if args.quick else {}
 
@@ -83,8 +84,8 @@ def main(argv=None):
     data = collect_uniform(12_000, random_state=data_rng, domain=base)
     agent_model = STFactors(base, ridge=1.0).fit(data)
     start = time.perf_counter()
-    q = FittedQ(n_frozen_iterations=args.frozen, **sizes).fit(
-        agent_model, domain=base, random_state=q_rng, progress=True, monitor=np.asarray(base.params.boat_start)[None]
+    q = FittedQ(n_frozen_iterations=args.frozen, **sizes, random_state=q_rng).fit(
+        agent_model, domain=base, progress=True, monitor=np.asarray(base.params.boat_start)[None]
     )
     results = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -114,7 +115,8 @@ def main(argv=None):
             bar.write(f"rho {rho:g} seed {seed}: value {run['value']:.3f}, success {100 * run['success']:.0f}%, "
                       f"mean length {run['length']:.1f}")
     bar.close()
-    print(f"Fitted-Q: {q.n_iterations} + {args.frozen} iterations, leaf {results['leaf']}, {results['fqi_seconds']:.0f} s; "
+    print(f"Fitted-Q: {q.n_iterations} + {args.frozen} iterations, leaf {results['leaf']}, "
+          f"{results['fqi_seconds']:.0f} s; "
           f"Q(start, .) = {np.round(results['q_start'], 3).tolist()}")
     print(table(results))
 

@@ -90,8 +90,8 @@ def side_by_side(quick, seed, repeats=3):
     settings = dict(n_iterations=3, n_estimators=15, min_samples_leaf=2, n_jobs=THREADS)
     warm = agent_alone_transitions(model, domain, 5000, np.random.default_rng([seed, 2]))
     for backend in ("numba", "sklearn"):
-        FittedQ(n_iterations=1, n_estimators=2, min_samples_leaf=2, backend=backend, n_jobs=THREADS).fit_transitions(
-            *warm, n_actions=domain.n_actions, gamma=domain.gamma, random_state=0)
+        FittedQ(n_iterations=1, n_estimators=2, min_samples_leaf=2, backend=backend, n_jobs=THREADS,
+                random_state=0).fit_transitions(*warm, n_actions=domain.n_actions, gamma=domain.gamma)
     plain_sklearn_fqi(warm, domain.n_actions, domain.gamma, 1, 2, 2, 0)
     out = {"n_transitions": n, **settings, "repeats": repeats, "load_before": load()}
     runs = {"numba": [], "sklearn": [], "plain_sklearn": []}
@@ -99,8 +99,8 @@ def side_by_side(quick, seed, repeats=3):
     for repeat in range(repeats):  # interleaved, so that every variant sees the same machine
         for backend in ("numba", "sklearn"):
             start = time.perf_counter()
-            q = FittedQ(backend=backend, **settings).fit_transitions(
-                *transitions, n_actions=domain.n_actions, gamma=domain.gamma, random_state=seed + repeat)
+            q = FittedQ(backend=backend, **settings, random_state=seed + repeat).fit_transitions(
+                *transitions, n_actions=domain.n_actions, gamma=domain.gamma)
             runs[backend].append(time.perf_counter() - start)
             nodes[backend] = q.n_nodes_
         start = time.perf_counter()
@@ -125,8 +125,8 @@ def worker(backend, quick, seed):
     sizes = dict(n_samples=20_000, n_iterations=5) if quick else {}
     result = {"backend": backend, "load_before": load()}
     start = time.perf_counter()
-    q = FittedQ(backend=backend, n_jobs=THREADS, **sizes).fit(model, domain=domain,
-                                                              random_state=np.random.default_rng([seed, 3]))
+    q = FittedQ(backend=backend, n_jobs=THREADS, **sizes, random_state=np.random.default_rng([seed, 3])).fit(
+        model, domain=domain)
     result.update(seconds=time.perf_counter() - start, peak_mb=peak_mb(), min_samples_leaf=q.min_samples_leaf_,
                   validation_mse={str(k): v for k, v in q.validation_mse_.items()}, n_nodes=q.n_nodes_,
                   iteration_seconds=[h["seconds"] for h in q.history_], load_after_fit=load())

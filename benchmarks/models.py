@@ -29,7 +29,7 @@ What is measured (issue 3):
     i.e. the noise floor.
 
 * **Type recovery** at N = 8000: adjusted Rand index of the most frequent
-  type sample (``mtfactors.cli.types.most_frequent_assignment``) of the
+  type sample (``mtfactors.models.most_frequent_assignment``) of the
   selected MT model against the true types, per seed, and the co-assignment
   matrix averaged over seeds (as a type x type table of mean frequencies and
   as a figure, like the paper's Figure 5).
@@ -77,11 +77,11 @@ from _report import machine, write_section  # noqa: E402
 
 from mtfactors import collect_uniform  # noqa: E402
 from mtfactors.data import atomic_write_text  # noqa: E402
-from mtfactors.cli.types import draw_coassignment, most_frequent_assignment  # noqa: E402
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
-from mtfactors.gaussian import grouped_matmul  # noqa: E402
-from mtfactors.models import MTFactors, STFactors, select_model  # noqa: E402
+from mtfactors.experiments.figures import plot_coassignment  # noqa: E402
 from mtfactors.experiments.report import type_blocks  # noqa: E402
+from mtfactors.gaussian import grouped_matmul  # noqa: E402
+from mtfactors.models import MTFactors, STFactors, most_frequent_assignment, select_model  # noqa: E402
 from mtfactors.models.base import build_blocks  # noqa: E402
 
 SIZES = (1000, 2000, 4000, 8000, 12000)
@@ -312,12 +312,12 @@ def report(results, args, started):
         rows = [r for r in results["accuracy"] if r["n"] == n]
         if not rows:
             continue
-        get = lambda method, key: [r[method][key] for r in rows]  # noqa: E731
+        get = lambda method, key, rows=rows: [r[method][key] for r in rows]  # noqa: E731
         chosen_mt = ", ".join(f"({r['mt']['selected']['n_components']}, {r['mt']['selected']['ridge']:g})"
                               for r in rows)
         chosen_st = ", ".join(f"{r['st']['selected']['ridge']:g}" for r in rows)
         iters = ", ".join(f"{r['mt']['analytic_n_iter']}+{r['mt']['n_iter']}" for r in rows)
-        diff = [a - b for a, b in zip(get("mt", "ll"), get("st", "ll"))]
+        diff = [a - b for a, b in zip(get("mt", "ll"), get("st", "ll"), strict=True)]
         lines.append(
             f"| {n} | {mean_std(get('mt', 'll'))} | {mean_std(get('st', 'll'))} | {mean_std(diff)} | "
             f"{mean_std(get('mt', 'll_unclipped'))} | {mean_std(get('st', 'll_unclipped'))} | "
@@ -349,7 +349,7 @@ def report(results, args, started):
         lines += [f"| {k} | " + " | ".join(f"{v:.2f}" for v in table[a]) + " |" for a, k in enumerate(kinds)]
         if not args.no_write:
             FIGURE.parent.mkdir(parents=True, exist_ok=True)
-            draw_coassignment(average, str(FIGURE), true_types=types,
+            plot_coassignment(average, str(FIGURE), true_types=types,
                               title=f"MT-factors, N = {args.recovery_n}, mean over {len(recovery)} seeds")
         lines += ["", f"Figure: `docs/figures/{FIGURE.name}` (dot area = frequency).", ""]
 
@@ -389,7 +389,8 @@ def report(results, args, started):
         for m in speed:
             its = f"{m['analytic_n_iter']}+{m['n_iter']}" if "n_iter" in m else ""
             traced = f"{m['tracemalloc_peak_mb']:.0f}" if "tracemalloc_peak_mb" in m else ""
-            lines.append(f"| {m['kind']} | {m['n']} | {m['seconds']:.2f} | {m['peak_rss_mb']:.0f} | {traced} | {its} | {m.get('load', float('nan')):.1f} |")
+            lines.append(f"| {m['kind']} | {m['n']} | {m['seconds']:.2f} | {m['peak_rss_mb']:.0f} | {traced} | {its} "
+                         f"| {m.get('load', float('nan')):.1f} |")
         fits = sorted((m["n"], m["seconds"]) for m in speed if m["kind"] == "mt_fit")
         if len(fits) > 1:
             ns, ts = np.array(fits).T

@@ -28,9 +28,9 @@ sys.path.insert(0, str(HERE))
 from _report import write_section  # noqa: E402
 
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
-from mtfactors.experiments import make_jobs, resolve_config  # noqa: E402
-from mtfactors.experiments import report  # noqa: E402
-from mtfactors.experiments.reproduce import RunDirectory, job_name  # noqa: E402
+from mtfactors.experiments import make_jobs, report, resolve_config  # noqa: E402
+from mtfactors.experiments.grid import job_name  # noqa: E402
+from mtfactors.experiments.store import RunDirectory  # noqa: E402
 
 RESULTS = ROOT / "results" / "paper"
 RESULTS_MD = ROOT / "docs" / "results.md"

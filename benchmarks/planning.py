@@ -72,8 +72,8 @@ def main(argv=None):
     agent_model = st_model if args.agent_model == "st" else domain
 
     start = time.perf_counter()
-    q = FittedQ(n_frozen_iterations=args.frozen, **sizes).fit(
-        agent_model, domain=domain, random_state=q_rng, progress=True,
+    q = FittedQ(n_frozen_iterations=args.frozen, **sizes, random_state=q_rng).fit(
+        agent_model, domain=domain, progress=True,
         monitor=np.asarray(domain.params.boat_start)[None],
     )
     results["fqi"] = {

@@ -64,7 +64,8 @@ def summarise(episodes):
         "shore": float(np.mean(shore)),
         "truncated": float(np.mean(outcome == "truncated")),
         "mean_length": float(lengths.mean()),
-        "shore_length_quartiles": [float(q) for q in np.percentile(lengths[shore], [25, 50, 75])] if shore.any() else None,
+        "shore_length_quartiles": ([float(q) for q in np.percentile(lengths[shore], [25, 50, 75])]
+                                   if shore.any() else None),
     }
 
 
@@ -90,7 +91,7 @@ def main(argv=None):
     lengths = np.concatenate([t["length"] for t in trials])
     histogram, edges = np.histogram(lengths, bins=[1, 11, 26, 51, 101, 200, 201])
     print("\n| episode length | share |\n|---|---|")
-    for count, lo, hi in zip(histogram, edges[:-1], edges[1:]):
+    for count, lo, hi in zip(histogram, edges[:-1], edges[1:], strict=True):
         print(f"| {lo}-{hi - 1} | {count / lengths.size:.1%} |")
 
 

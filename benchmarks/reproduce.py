@@ -40,7 +40,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _report import machine, write_section  # noqa: E402
 
-from mtfactors.experiments.reproduce import _execute, job_name, make_jobs, resolve_config  # noqa: E402
+from mtfactors.experiments.backends import execute  # noqa: E402
+from mtfactors.experiments.config import resolve_config  # noqa: E402
+from mtfactors.experiments.grid import job_name, make_jobs  # noqa: E402
 
 
 def quick(args):
@@ -101,7 +103,7 @@ def paper(args):
     results = {}
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
-    for job, result in _execute(measured, config, 2, None):
+    for job, result in execute(measured, config, 2, None):
         results[job_name(job)] = result
         print(f"{job_name(job)}: {result['seconds']:.1f} s  {json.dumps(result['rows'])[:300]}", flush=True)
     wall = time.perf_counter() - start
@@ -141,7 +143,7 @@ def paper(args):
     durations = [estimate(job) for job in all_jobs]
     makespan = _lpt_makespan(durations, 2)
     parts = {}
-    for job, seconds in zip(all_jobs, durations):
+    for job, seconds in zip(all_jobs, durations, strict=True):
         key = f"trial {job['size']}" if job["kind"] == "trial" else job["kind"]
         parts[key] = parts.get(key, 0.0) + seconds
     rows = []

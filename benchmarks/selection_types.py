@@ -1,4 +1,5 @@
-"""Does the holdout selection find the lake's four types? The paper's prior against the pooled-centred one (issue 11, part 3).
+"""Does the holdout selection find the lake's four types? The paper's prior against the pooled-centred one
+(issue 11, part 3).
 
 For every (size, data set) the paper's holdout (2/3 train, 1/3 validation,
 C in {2, 4, 6} x lambda in {1, 0.1, 0.01}, then a refit on all data) runs
@@ -87,14 +88,16 @@ def render(out=OUT):
         "## Model selection and the types: the paper's ridge prior and the pooled-centred one "
         "(`benchmarks/selection_types.py`)",
         "",
-        f"Machine: {units[0]['machine'].rsplit(',', 1)[0]}; runs of {min(u['machine'].rsplit(', ', 1)[1] for u in units)}"
+        f"Machine: {units[0]['machine'].rsplit(',', 1)[0]}; "
+        f"runs of {min(u['machine'].rsplit(', ', 1)[1] for u in units)}"
         f" to {max(u['machine'].rsplit(', ', 1)[1] for u in units)}. The paper's holdout (2/3 train, 1/3 validation, "
         "C in {2, 4, 6} x lambda in {1, 0.1, 0.01}, refit on all data) on data sets of uniform transitions, with the "
         "ridge prior centred on 0 (the paper) and on the pooled model of each tuple length (`shrink_to_pooled=True`), "
         "same data and split. ARI: adjusted Rand index of the refitted model's first type sample against the true "
         "types (1 = the four types exactly).",
         "",
-        "| Size | Data sets | Prior | Chosen C (data sets) | Chosen lambda (data sets) | ARI mean | ARI = 1 | seconds per selection |",
+        "| Size | Data sets | Prior | Chosen C (data sets) | Chosen lambda (data sets) | ARI mean | ARI = 1 "
+        "| seconds per selection |",
         "|---:|---:|---|---|---|---:|---:|---:|",
     ]
     for size in sizes:
@@ -102,7 +105,8 @@ def render(out=OUT):
         for name in ("paper", "pooled-prior"):
             rows = [u[name] for u in part]
             cs = {c: sum(r["C"] == c for r in rows) for c in sorted({r["C"] for r in rows})}
-            lams = {lam: sum(r["ridge"] == lam for r in rows) for lam in sorted({r["ridge"] for r in rows}, reverse=True)}
+            lams = {lam: sum(r["ridge"] == lam for r in rows)
+                    for lam in sorted({r["ridge"] for r in rows}, reverse=True)}
             ari = np.array([r["ari"] for r in rows])
             lines.append(
                 f"| {size} | {len(rows)} | {name} | " + ", ".join(f"{c}: {n}" for c, n in cs.items()) + " | "
@@ -141,7 +145,8 @@ def diagnose(size, dataset):
             for who, mask in (("boat", boat), ("objects", ~boat)):
                 rows = (full == length) & mask
                 if rows.any():
-                    lines.append(f"    tuple length {length}, {who}: {rows.sum()} rows, difference {diff[rows].sum():.0f}"
+                    lines.append(f"    tuple length {length}, {who}: {rows.sum()} rows, "
+                                 f"difference {diff[rows].sum():.0f}"
                                  f" (mean {diff[rows].mean():.2f}, largest {diff[rows].max():.0f})")
     return "\n".join(lines)
 
@@ -166,7 +171,8 @@ def main(argv=None):
         write_section("selection-types", text)
         return
     Path(args.out).mkdir(parents=True, exist_ok=True)
-    units = [(s, k) for s in sorted(args.sizes) for k in range(args.datasets) if not _unit_path(args.out, s, k).exists()]
+    units = [(s, k) for s in sorted(args.sizes) for k in range(args.datasets)
+             if not _unit_path(args.out, s, k).exists()]
     print(f"{len(units)} units to run on {args.workers} worker(s)", flush=True)
     if args.workers == 1:
         for size, k in units:

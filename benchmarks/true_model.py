@@ -66,7 +66,8 @@ def run_unit(trial, preset="paper"):
         result = _evaluate(config, policy, domain, "true-model", SIZE, trial)
         success = np.asarray(result["success"], dtype=bool)
         lengths = np.asarray(result["lengths"], dtype=float)
-        out["rows"].append({"variant": name, "value": float(np.mean(result["returns"])), "success": float(success.mean()),
+        out["rows"].append({"variant": name, "value": float(np.mean(result["returns"])),
+                            "success": float(success.mean()),
                             "success_mean_length": float(lengths[success].mean()) if success.any() else None,
                             "seconds": time.perf_counter() - t})
         print(f"t{trial} {name}: value {out['rows'][-1]['value']:.3f} success {success.mean():.2f} "

@@ -5,15 +5,12 @@ import json
 import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
+from synthetic_domain import BeadsOnAWire
 
 from mtfactors import LakeParams, Transitions, collect_uniform
 from mtfactors.cli import main
-from mtfactors.cli.types import most_frequent_assignment
 from mtfactors.envs.lake import LakeCrossing
-from mtfactors.models import MTFactors, STFactors, load_model
-
-from synthetic_domain import BeadsOnAWire
-
+from mtfactors.models import MTFactors, STFactors, load_model, most_frequent_assignment
 
 # A small lake (8 objects of 3 types) keeps the command-line fits fast; the command rebuilds it
 # from the data file's config.
@@ -51,7 +48,8 @@ def test_fit_mt_with_given_hyperparameters(data_path, tmp_path, capsys):
     data = Transitions.load(data_path)
     train, validation = data.split(2 / 3, np.random.default_rng(4).spawn(2)[0])
     seeds = np.random.default_rng(4).spawn(2)[1].integers(2**31, size=2)
-    held_out = MTFactors(SMALL_LAKE, n_components=2, ridge=0.5, n_gibbs_samples=3, random_state=int(seeds[0])).fit(train)
+    held_out = MTFactors(SMALL_LAKE, n_components=2, ridge=0.5, n_gibbs_samples=3,
+                         random_state=int(seeds[0])).fit(train)
     assert summary["held_out_log_likelihood"] == pytest.approx(held_out.log_likelihood(validation).sum(), rel=1e-9)
     # same seed, same model
     again = tmp_path / "again.npz"
@@ -135,12 +133,15 @@ def files(data_path, tmp_path_factory):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["fit", "{data}", "--method", "mt", "--select", "--components", "2", "--out", "{tmp}/m.npz"], "--select chooses"),
-        (["fit", "{data}", "--method", "st", "--components", "2", "--out", "{tmp}/m.npz"], "--components is for --method mt"),
+        (["fit", "{data}", "--method", "mt", "--select", "--components", "2", "--out", "{tmp}/m.npz"],
+         "--select chooses"),
+        (["fit", "{data}", "--method", "st", "--components", "2", "--out", "{tmp}/m.npz"],
+         "--components is for --method mt"),
         (["fit", "{data}", "--method", "st", "--ridge", "-1", "--out", "{tmp}/m.npz"], "ridge must be >= 0"),
         (["fit", "{data}", "--method", "mt", "--components", "0", "--out", "{tmp}/m.npz"], "n_components must be >= 1"),
         (["fit", "{data}", "--method", "mt", "--components", "9", "--out", "{tmp}/m.npz"], "n_components must be <="),
-        (["fit", "{data}", "--method", "mt", "--gibbs-samples", "0", "--out", "{tmp}/m.npz"], "n_gibbs_samples must be"),
+        (["fit", "{data}", "--method", "mt", "--gibbs-samples", "0", "--out", "{tmp}/m.npz"],
+         "n_gibbs_samples must be"),
         (["fit", "{data}", "--method", "st", "--out", "{tmp}/m.pkl"], "--out must end with .npz"),
         (["fit", "{tmp}/missing.npz", "--method", "st", "--out", "{tmp}/m.npz"], "no such file"),
         (["fit", "{data}", "--method", "st", "--seed", "-1", "--out", "{tmp}/m.npz"], "--seed must be a non-negative"),

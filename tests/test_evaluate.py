@@ -88,8 +88,8 @@ def one_by_one(policy, n_episodes, max_steps, seed, domain):
 
 @pytest.fixture(scope="module")
 def q_function():
-    return FittedQ(n_samples=4000, n_iterations=3, n_estimators=2, min_samples_leaf=5).fit(
-        LakeCrossing(), random_state=0
+    return FittedQ(n_samples=4000, n_iterations=3, n_estimators=2, min_samples_leaf=5, random_state=0).fit(
+        LakeCrossing()
     )
 
 

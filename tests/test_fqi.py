@@ -40,7 +40,7 @@ def analytic_q(iterations=None):
 def fit_chain(**kwargs):
     params = dict(n_iterations=8, n_estimators=3, min_samples_leaf=1)
     params.update(kwargs)
-    return FittedQ(**params).fit_transitions(*chain(), n_actions=2, gamma=GAMMA, random_state=0)
+    return FittedQ(**params, random_state=0).fit_transitions(*chain(), n_actions=2, gamma=GAMMA)
 
 
 def test_chain_reaches_the_analytic_q_values():
@@ -56,8 +56,8 @@ def test_k_iterations_carry_the_reward_k_steps_back(iterations):
 
 
 def test_monitor_records_q_after_every_iteration():
-    q = FittedQ(n_iterations=6, n_estimators=2, min_samples_leaf=1).fit_transitions(
-        *chain(), n_actions=2, gamma=GAMMA, random_state=0, monitor=[[0.0], [4.0]]
+    q = FittedQ(n_iterations=6, n_estimators=2, min_samples_leaf=1, random_state=0).fit_transitions(
+        *chain(), n_actions=2, gamma=GAMMA, monitor=[[0.0], [4.0]]
     )
     for k, record in enumerate(q.history_, start=1):
         np.testing.assert_allclose(record["monitor"], analytic_q(k)[[0, 4]], atol=1e-12)
@@ -85,7 +85,7 @@ def test_leaf_size_by_holdout_picks_from_the_grid():
 def small_lake_q(**kwargs):
     params = dict(n_samples=6000, n_iterations=3, n_estimators=3, min_samples_leaf=2)
     params.update(kwargs)
-    return FittedQ(**params).fit(LakeCrossing(), random_state=3)
+    return FittedQ(**params, random_state=3).fit(LakeCrossing())
 
 
 def test_lake_q_values_shape_and_goal():

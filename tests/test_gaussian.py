@@ -8,6 +8,7 @@ import scipy.sparse
 from scipy.stats import multivariate_normal
 from sklearn.linear_model import Ridge
 
+from mtfactors.features import FeatureMap
 from mtfactors.gaussian import (
     GaussianParameters,
     Statistics,
@@ -21,7 +22,6 @@ from mtfactors.gaussian import (
     sample_assigned,
     sample_factors,
 )
-from mtfactors.features import FeatureMap
 
 
 def make_rows(n=200, b=10, d=3, seed=0, noise=0.3):

@@ -145,7 +145,7 @@ def test_bad_use():
 
 # ------------------------------------------------------------- vector env
 def assert_same_step(a, b):
-    for x, y in zip(a[:4], b[:4]):
+    for x, y in zip(a[:4], b[:4], strict=True):
         np.testing.assert_array_equal(x, y)
     assert a[4].keys() == b[4].keys()
     for key in a[4]:

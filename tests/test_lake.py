@@ -155,12 +155,13 @@ def test_weights_are_rho_times_inertia_and_sum_to_one():
     out = lake.expected_next(state, 0)
     weights = np.array([1.0 * 0.01, 0.5 * 0.04, 0.25 * 0.6])
     weights /= weights.sum()
-    expected = sum(w * rotate(velocities[k][:2], velocities[k][2]) for w, k in zip(weights, (f, g, h)))
+    expected = sum(w * rotate(velocities[k][:2], velocities[k][2]) for w, k in zip(weights, (f, g, h), strict=True))
     np.testing.assert_allclose(out[f, 2:4], expected, rtol=0, atol=1e-12)
     assert lake.dependency(state)[f].tolist() == [f, g, h]  # g is nearer (2 < 3)
     # the heavy object only feels the light ones through rho[4, .] = 1
     w4 = np.array([0.6, 0.01])  # h itself, then f at distance 3 (g is 5 away: not within the radius)
-    expected_h = (w4[0] * rotate(velocities[h][:2], velocities[h][2]) + w4[1] * rotate(velocities[f][:2], velocities[f][2])) / w4.sum()
+    expected_h = (w4[0] * rotate(velocities[h][:2], velocities[h][2])
+                  + w4[1] * rotate(velocities[f][:2], velocities[f][2])) / w4.sum()
     np.testing.assert_allclose(out[h, 2:4], expected_h, rtol=0, atol=1e-12)
 
 
@@ -178,7 +179,7 @@ def test_only_the_two_nearest_neighbours_act():
     members = [f, 20, 30]
     w = np.asarray(PAPER.params.rho)[t[f], t[members]] * inertia[t[members]]
     w /= w.sum()
-    expected = sum(wi * rotate(state[k, 2:4], state[k, 4]) for wi, k in zip(w, members))
+    expected = sum(wi * rotate(state[k, 2:4], state[k, 4]) for wi, k in zip(w, members, strict=True))
     np.testing.assert_allclose(out[f, 2:4], expected, rtol=0, atol=1e-12)
 
 
@@ -239,7 +240,8 @@ def test_positions_advance_by_velocity_and_rotation_is_kept(seed):
     # a convex mixture of rotations: no object speeds up beyond its fastest neighbour
     speed = np.hypot(states[..., 2], states[..., 3])
     dep = PAPER.dependency(states)
-    fastest = np.where(dep >= 0, np.take_along_axis(speed, np.where(dep >= 0, dep, 0).reshape(4, -1), 1).reshape(dep.shape), 0).max(-1)
+    neighbour_speed = np.take_along_axis(speed, np.where(dep >= 0, dep, 0).reshape(4, -1), 1).reshape(dep.shape)
+    fastest = np.where(dep >= 0, neighbour_speed, 0).max(-1)
     assert np.all(np.hypot(out[..., 1:, 2], out[..., 1:, 3]) <= fastest[..., 1:] + 1e-9)
 
 

@@ -161,7 +161,8 @@ def test_noise_scale_zero_rolls_out_the_mean():
 
 @pytest.fixture(scope="module")
 def lake_q():
-    return FittedQ(n_samples=4000, n_iterations=2, n_estimators=2, min_samples_leaf=5).fit(LakeCrossing(), random_state=0)
+    q_function = FittedQ(n_samples=4000, n_iterations=2, n_estimators=2, min_samples_leaf=5, random_state=0)
+    return q_function.fit(LakeCrossing())
 
 
 def test_batch_equals_one_by_one_on_the_simulator(lake_q):

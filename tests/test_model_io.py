@@ -5,14 +5,13 @@ import zipfile
 
 import numpy as np
 import pytest
+from synthetic_domain import BeadsOnAWire
 
 from mtfactors import collect_uniform
 from mtfactors.data import atomic_savez
 from mtfactors.envs.lake import LakeCrossing, LakeParams
 from mtfactors.models import MTFactors, STFactors, load_model
 from mtfactors.models.base import MODEL_FORMAT, MODEL_VERSION
-
-from synthetic_domain import BeadsOnAWire
 
 BEADS = BeadsOnAWire()
 
@@ -68,14 +67,26 @@ def test_a_non_default_lake_comes_back(tmp_path):
     np.testing.assert_array_equal(loaded.log_likelihood(data), model.log_likelihood(data))
 
 
-def test_other_domains_need_the_domain_passed(tmp_path):
+def test_known_domains_reload_by_name_and_others_need_the_domain_passed(tmp_path):
     data = collect_uniform(200, random_state=0, domain=BEADS)
     model = STFactors(BEADS).fit(data)
     model.save(tmp_path / "beads.npz")
-    with pytest.raises(ValueError, match="the model's domain is not the lake; pass domain="):
-        load_model(tmp_path / "beads.npz")
-    loaded = load_model(tmp_path / "beads.npz", domain=BEADS)
+    loaded = load_model(tmp_path / "beads.npz")  # the beads are rebuilt from the file's config
+    assert loaded.domain.to_config() == BEADS.to_config()
     np.testing.assert_array_equal(loaded.log_likelihood(data), model.log_likelihood(data))
+
+    class Custom(type(BEADS)):
+        def to_config(self):
+            return {"domain": "custom"}
+
+    custom = Custom()
+    STFactors(custom).fit(data).save(tmp_path / "custom.npz")
+    with pytest.raises(ValueError, match="custom.npz: a domain config of .*got domain 'custom'.*pass the domain"):
+        load_model(tmp_path / "custom.npz")
+    loaded = load_model(tmp_path / "custom.npz", domain=custom)
+    np.testing.assert_array_equal(loaded.log_likelihood(data), model.log_likelihood(data))
+    with pytest.raises(ValueError, match="beads.npz: the model was fitted on another domain.*radius"):
+        load_model(tmp_path / "beads.npz", domain=type(BEADS)(radius=4.0))
 
 
 def test_save_errors(lake_data, tmp_path):
@@ -144,7 +155,7 @@ def test_corrupt_foreign_and_inconsistent_files(lake_models, lake_data, tmp_path
     def bad_domain(meta):
         meta["domain"]["params"]["inertia"] = [0.1]
 
-    with pytest.raises(ValueError, match="invalid domain config"):
+    with pytest.raises(ValueError, match="invalid lake config"):
         load_model(_rewrite(good, tmp_path / "domain.npz", edit_meta=bad_domain))
 
     def drop_weights(arrays):

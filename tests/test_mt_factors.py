@@ -8,14 +8,13 @@ import pytest
 from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 from sklearn.exceptions import ConvergenceWarning
+from synthetic_domain import BeadsOnAWire
 
 from mtfactors import LakeParams, Transitions, collect_uniform
 from mtfactors.data import atomic_savez
 from mtfactors.envs.lake import LakeCrossing
 from mtfactors.models import MTFactors, load_model
 from mtfactors.models.base import build_blocks
-
-from synthetic_domain import BeadsOnAWire
 
 LAKE = LakeCrossing()
 BEADS = BeadsOnAWire()

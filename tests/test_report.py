@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy.stats import ttest_rel
 
-from mtfactors.experiments import make_jobs, resolve_config
-from mtfactors.experiments import report
-from mtfactors.experiments.reproduce import RunDirectory, job_name, job_seed
+from mtfactors.experiments import make_jobs, report, resolve_config
+from mtfactors.experiments.grid import job_name, job_seed
+from mtfactors.experiments.store import RunDirectory
 
 
 def _row(method, size, trial, value, success, **extra):
@@ -28,7 +28,7 @@ def _row(method, size, trial, value, success, **extra):
 def _results(mt_values, st_values, plain_values, sizes=(1000, 2000)):
     results = []
     for size in sizes:
-        for trial, (a, b, c) in enumerate(zip(mt_values, st_values, plain_values)):
+        for trial, (a, b, c) in enumerate(zip(mt_values, st_values, plain_values, strict=True)):
             rows = [_row("mt", size, trial, a + size / 1000, 0.5, n_components=4, ridge=0.1),
                     _row("st", size, trial, b, 0.2, ridge=0.1),
                     _row("plain-fqi", size, trial, c, 0.1)]
@@ -97,7 +97,8 @@ def test_type_blocks_and_claims_of_figure_5():
     st_claim = [line for line in lines if "better than ST-factors at 2000" in line][0]
     assert st_claim.endswith("| no |")
     assert [line for line in lines if "Types 1 and 4" in line][0].endswith("| no |")
-    assert [line for line in lines if "Which types merged" in line][0].endswith("{1, 4}, {2}, {3} (frequency >= 0.5) | no |")
+    merged = [line for line in lines if "Which types merged" in line][0]
+    assert merged.endswith("{1, 4}, {2}, {3} (frequency >= 0.5) | no |")
 
 
 def test_write_report_files_and_csv_round_trip(tmp_path):
@@ -152,7 +153,7 @@ def test_resolve_config_overrides_and_errors(tmp_path):
 
 
 def test_beyond_options_are_recorded_only_when_on():
-    from mtfactors.experiments.reproduce import BEYOND, beyond_options, config_digest, load_preset
+    from mtfactors.experiments.config import BEYOND, beyond_options, config_digest, load_preset
 
     raw = load_preset("tiny")
     plain = resolve_config(raw)
@@ -205,7 +206,7 @@ def test_jobs_pass_the_beyond_options_to_the_models_and_the_lookahead(monkeypatc
 
 
 def load_tiny():
-    from mtfactors.experiments.reproduce import load_preset
+    from mtfactors.experiments.config import load_preset
 
     return load_preset("tiny")
 
@@ -255,7 +256,7 @@ def test_job_store_round_trip_and_foreign_file(tmp_path):
 
 
 def test_job_seed_does_not_depend_on_the_process():
-    code = ("from mtfactors.experiments.reproduce import job_seed; "
+    code = ("from mtfactors.experiments.grid import job_seed; "
             "print(list(job_seed(3, 'mt', 2000, 4).generate_state(4)))")
     outputs = {
         subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
@@ -268,7 +269,7 @@ def test_job_seed_does_not_depend_on_the_process():
 
 
 def test_a_failing_job_is_named():
-    from mtfactors.experiments.reproduce import JobError, _execute
+    from mtfactors.experiments.backends import JobError, execute
 
     with pytest.raises(JobError, match="job nope-s00001-t000 failed: ValueError: job kind must be"):
-        list(_execute([{"kind": "nope", "size": 1, "trial": 0}], resolve_config("tiny"), 1, None))
+        list(execute([{"kind": "nope", "size": 1, "trial": 0}], resolve_config("tiny"), 1, None))

@@ -15,8 +15,8 @@ import pytest
 
 from mtfactors.cli import main
 from mtfactors.experiments import make_jobs, reproduce, resolve_config
+from mtfactors.experiments.grid import job_name
 from mtfactors.experiments.report import FILES, RUN_COLUMNS
-from mtfactors.experiments.reproduce import job_name
 
 pytestmark = pytest.mark.slow  # about a minute in all: runs of the tiny preset, serial, killed, on Dask
 
@@ -98,7 +98,8 @@ def test_another_configuration_is_refused(serial, capsys):
 
 def test_killed_run_resumes_without_redoing_finished_jobs(serial, tmp_path):
     directory = tmp_path / "killed"
-    command = [sys.executable, "-m", "mtfactors.cli", "reproduce", "--preset", "tiny", "--out", str(directory), "--quiet"]
+    command = [sys.executable, "-m", "mtfactors.cli", "reproduce", "--preset", "tiny", "--out", str(directory),
+               "--quiet"]
     process = subprocess.Popen(command + ["--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     try:
@@ -130,5 +131,6 @@ def test_local_dask_cluster_gives_the_serial_results(serial, tmp_path):
         workers = {worker for worker in client.run(os.getpid).values()}
     assert summary["ran"] == N_JOBS and len(workers) == 2
     assert _runs(tmp_path / "dask") == _runs(serial[0])
-    assert (tmp_path / "dask" / "fig5_coassignment.csv").read_bytes() == (serial[0] / "fig5_coassignment.csv").read_bytes()
+    figure5 = "fig5_coassignment.csv"
+    assert (tmp_path / "dask" / figure5).read_bytes() == (serial[0] / figure5).read_bytes()
     assert sorted(_job_files(tmp_path / "dask")) == sorted(f"{job_name(j)}.npz" for j in make_jobs(CONFIG))

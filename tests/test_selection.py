@@ -5,11 +5,10 @@ import warnings
 import numpy as np
 import pytest
 from sklearn.exceptions import ConvergenceWarning
+from synthetic_domain import BeadsOnAWire
 
 from mtfactors import collect_uniform
 from mtfactors.models import PAPER_GRID, MTFactors, STFactors, select_model
-
-from synthetic_domain import BeadsOnAWire
 
 BEADS = BeadsOnAWire()
 
@@ -58,7 +57,8 @@ def test_same_seed_same_selection(data):
         warnings.simplefilter("ignore", ConvergenceWarning)
         a = select_model(data, "mt", random_state=5, domain=BEADS, grid={"ridge": [0.1, 1.0]}, n_components=2)
         b = select_model(data, "mt", random_state=5, domain=BEADS, grid={"ridge": [0.1, 1.0]}, n_components=2)
-    assert [r["validation_log_likelihood"] for r in a.selection_] == [r["validation_log_likelihood"] for r in b.selection_]
+    scores = [[r["validation_log_likelihood"] for r in model.selection_] for model in (a, b)]
+    assert scores[0] == scores[1]
     np.testing.assert_array_equal(a.assignments_, b.assignments_)
 
 

@@ -3,13 +3,12 @@
 import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
+from synthetic_domain import BeadsOnAWire
 
 from mtfactors import Transitions, collect_uniform
 from mtfactors.envs.lake import LakeCrossing
 from mtfactors.features import FeatureMap
 from mtfactors.models import STFactors
-
-from synthetic_domain import BeadsOnAWire
 
 LAKE = LakeCrossing()
 
@@ -261,7 +260,7 @@ def test_bad_data_and_use_before_fit(lake_data, st):
         st.sample_next(lake_data.states[:2], np.zeros(2, int), "seed")
     with pytest.raises(ValueError, match="the domain expects"):
         st.log_likelihood(beads)
-    with pytest.raises(TypeError, match="domain must provide 'dependency'"):
+    with pytest.raises(TypeError, match="domain must provide .*'dependency'.*FactoredDomain"):
         STFactors(domain=object()).fit(lake_data)
 
 

@@ -7,8 +7,7 @@ from hypothesis import strategies as st
 from sklearn.ensemble import ExtraTreesRegressor
 
 from mtfactors import LakeCrossing
-from mtfactors.planning import agent_alone_transitions
-from mtfactors.planning import trees
+from mtfactors.planning import _kernels, agent_alone_transitions, trees
 from mtfactors.planning.trees import Forests, build_forests, float_keys, locality_order
 
 
@@ -45,7 +44,7 @@ def rows_per_node(forest, x, groups):
     for g in range(forest.n_groups):
         rows = np.flatnonzero(groups == g)
         for root in forest.roots[g]:
-            for i, path in zip(rows, naive_paths(forest, root, x[rows])):
+            for i, path in zip(rows, naive_paths(forest, root, x[rows]), strict=True):
                 for node in path:
                     reach.setdefault(node, []).append(i)
     return {node: np.asarray(index) for node, index in reach.items()}
@@ -165,8 +164,8 @@ def test_evaluator_paths_match_each_other_and_scikit_learn(sklearn_forests):
     arrays = (forest.roots, forest.depth, forest.feature, forest.threshold, forest.child, forest.value)
     # The parallel kernel with 5 blocks and the serial kernel, called directly
     # (whatever the number of cores of the machine running the test).
-    parallel = trees._predict_parallel(x, *arrays, 4096)
-    serial = trees._predict_serial(x, *arrays, 4096)
+    parallel = _kernels.predict_parallel(x, *arrays, 4096)
+    serial = _kernels.predict_serial(x, *arrays, 4096)
     np.testing.assert_array_equal(parallel, serial)
     np.testing.assert_allclose(parallel, expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(forest.predict(x, 2), serial)
@@ -181,10 +180,10 @@ def test_apply_matches_scikit_learn_apply(sklearn_forests):
     x = np.random.default_rng(3).random((20_000, 4)).astype(np.float32)
     for g, reference in enumerate(fitted):
         theirs = reference.apply(x)
-        parallel = trees._apply_parallel(x, forest.roots[g], forest.depth[g], forest.feature, forest.threshold,
-                                         forest.child, 4096)
-        serial = trees._apply_serial(x, forest.roots[g], forest.depth[g], forest.feature, forest.threshold,
-                                     forest.child, 4096)
+        parallel = _kernels.apply_parallel(x, forest.roots[g], forest.depth[g], forest.feature, forest.threshold,
+                                           forest.child, 4096)
+        serial = _kernels.apply_serial(x, forest.roots[g], forest.depth[g], forest.feature, forest.threshold,
+                                       forest.child, 4096)
         np.testing.assert_array_equal(parallel, serial)
         np.testing.assert_array_equal(forest.apply(x, g, 2), serial)
         assert forest.is_leaf()[serial].all()
@@ -207,6 +206,31 @@ def test_refresh_sets_leaf_values_to_the_mean_target():
             np.testing.assert_allclose(forest.value[leaf], new_targets[leaves[:, t] == leaf].mean(), rtol=1e-12)
 
 
+def test_refresh_from_the_parallel_paths_leaves_keeps_counts_and_unreached_leaves():
+    x, y, groups = small_data(n=3000, n_groups=2)
+    forest = build_forests(x, y, groups, 2, n_trees=4, min_samples_leaf=3, seeds=seeds_for(2, 4))
+    before = forest.value.copy()
+    rows = np.random.default_rng(5).random((20_000, x.shape[1])).astype(np.float32) * 0.5  # half the space
+    leaves = forest.apply(rows, 1, threads=2)  # the parallel path (more than the serial limit)
+    np.testing.assert_array_equal(leaves, _kernels.apply_reference(rows, forest.roots[1], forest.feature,
+                                                                   forest.threshold, forest.child))
+    targets = np.cos(3 * rows[:, 0].astype(np.float64))
+    forest.refresh(1, leaves, targets)
+    expected = before.copy()
+    for t in range(forest.n_trees):
+        for leaf in np.unique(leaves[:, t]):
+            expected[leaf] = targets[leaves[:, t] == leaf].mean()
+    np.testing.assert_allclose(forest.value, expected, rtol=1e-12, atol=1e-12)
+    reached = np.zeros(forest.n_nodes, dtype=bool)
+    reached[leaves.ravel()] = True
+    np.testing.assert_array_equal(forest.value[~reached], before[~reached])  # other forest, unreached leaves
+    # A second call with the same rows reuses the counts of the first.
+    forest.refresh(1, leaves, 2.0 * targets)
+    np.testing.assert_allclose(forest.value[reached], 2.0 * expected[reached], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(forest.predict(rows, threads=2), _kernels.predict_reference(
+        rows, forest.roots, forest.feature, forest.threshold, forest.child, forest.value))
+
+
 finite_floats = st.floats(allow_nan=False, allow_infinity=False, width=32)
 
 
@@ -217,16 +241,7 @@ def test_float_keys_order_like_the_floats(values):
     keys = float_keys(x)
     # Equal floats (0.0 and -0.0 included) have equal keys, and the order is the same.
     np.testing.assert_array_equal(keys[:, None] <= keys[None, :], x[:, None] <= x[None, :])
-    for key, value in zip(keys, x):
-        assert trees._key_to_float(np.int32(key)) == value
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.floats(allow_nan=False, allow_infinity=False, min_value=-3e38, max_value=3e38))
-def test_float32_rounded_down_sends_every_float32_the_same_way(t):
-    t32 = trees._float32_at_most(t)
-    assert np.float64(t32) <= t
-    assert np.float64(np.nextafter(t32, np.float32(np.inf))) > t
+    np.testing.assert_array_equal(_kernels.keys_to_floats(keys), x)  # the inverse (the kernels': test_kernels_trees)
 
 
 def test_locality_order_is_a_permutation_that_groups_neighbours():

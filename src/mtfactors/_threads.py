@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 
 
@@ -11,13 +13,13 @@ class numba_threads:
     number on exit. Results of this package's kernels do not depend on it.
     """
 
-    def __init__(self, threads):
-        self.threads = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))
+    def __init__(self, threads: int) -> None:
+        self.threads = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]  # numba.config sets it at import
 
-    def __enter__(self):
+    def __enter__(self) -> numba_threads:
         self.saved = numba.get_num_threads()
         numba.set_num_threads(self.threads)
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: Any) -> None:
         numba.set_num_threads(self.saved)

@@ -8,11 +8,19 @@ surfaces as a traceback from deep inside numpy.
 from __future__ import annotations
 
 import numbers
+import os
+from typing import TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+#: What every ``random_state`` (and ``rng``) argument accepts.
+RandomState: TypeAlias = "np.random.Generator | int | None"
+#: A file path.
+StrPath: TypeAlias = "str | os.PathLike[str]"
 
 
-def check_random_state(random_state, name="random_state"):
+def check_random_state(random_state: RandomState, name: str = "random_state") -> np.random.Generator:
     """Turn ``None``, an int or a ``numpy.random.Generator`` into a Generator.
 
     A Generator is returned as it is (not copied), so that a top-level call can
@@ -32,7 +40,7 @@ def check_random_state(random_state, name="random_state"):
     )
 
 
-def check_int(value, name, *, minimum=None, maximum=None):
+def check_int(value: object, name: str, *, minimum: int | None = None, maximum: int | None = None) -> int:
     """Check that ``value`` is an integer within ``[minimum, maximum]``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an int, got {type(value).__name__} ({value!r})")
@@ -44,7 +52,8 @@ def check_int(value, name, *, minimum=None, maximum=None):
     return value
 
 
-def check_float(value, name, *, minimum=None, maximum=None, strict_minimum=False):
+def check_float(value: object, name: str, *, minimum: float | None = None, maximum: float | None = None,
+                strict_minimum: bool = False) -> float:
     """Check that ``value`` is a finite real number within the given bounds."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__} ({value!r})")
@@ -61,7 +70,7 @@ def check_float(value, name, *, minimum=None, maximum=None, strict_minimum=False
     return value
 
 
-def as_float_array(value, name):
+def as_float_array(value: ArrayLike, name: str) -> np.ndarray:
     """Convert to a float64 array, with a clear error for non-numeric input."""
     try:
         array = np.asarray(value, dtype=np.float64)
@@ -70,7 +79,7 @@ def as_float_array(value, name):
     return array
 
 
-def check_states(states, n_factors, factor_dim, name="states"):
+def check_states(states: ArrayLike, n_factors: int, factor_dim: int, name: str = "states") -> np.ndarray:
     """Check a batch of factored states of shape ``(..., n_factors, factor_dim)``.
 
     Returns the states as a float64 array.
@@ -85,7 +94,8 @@ def check_states(states, n_factors, factor_dim, name="states"):
     return array
 
 
-def check_actions(actions, n_actions, batch_shape, name="actions"):
+def check_actions(actions: ArrayLike, n_actions: int, batch_shape: tuple[int, ...],
+                  name: str = "actions") -> np.ndarray:
     """Check action indices: integers in ``[0, n_actions)`` of shape ``batch_shape``.
 
     Returns the actions as an int64 array of shape ``batch_shape``.

@@ -14,10 +14,17 @@ import json
 import os
 import tempfile
 import zipfile
+from collections.abc import Callable, Iterable, Mapping
+from typing import IO, TYPE_CHECKING, Any, SupportsInt
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from ._validation import check_int, check_random_state
+from ._validation import RandomState, StrPath, check_int, check_random_state
+from .domain import CollectingDomain, resolve_domain
+
+if TYPE_CHECKING:
+    import gymnasium
 
 FORMAT = "mtfactors.transitions"
 FORMAT_VERSION = 1
@@ -45,7 +52,9 @@ class Transitions:
         Naming the field that is wrong.
     """
 
-    def __init__(self, states, actions, next_states, object_types=None, *, n_actions=None, domain=None):
+    def __init__(self, states: ArrayLike, actions: ArrayLike, next_states: ArrayLike,
+                 object_types: ArrayLike | None = None, *, n_actions: int | None = None,
+                 domain: dict[str, Any] | None = None) -> None:
         states = _float3d(states, "states")
         next_states = _float3d(next_states, "next_states")
         if next_states.shape != states.shape:
@@ -80,28 +89,28 @@ class Transitions:
 
     # ----------------------------------------------------------------- shape
     @property
-    def n_samples(self):
+    def n_samples(self) -> int:
         return self.states.shape[0]
 
     @property
-    def n_factors(self):
+    def n_factors(self) -> int:
         return self.states.shape[1]
 
     @property
-    def factor_dim(self):
+    def factor_dim(self) -> int:
         return self.states.shape[2]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return self.n_samples
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (
             f"Transitions(n_samples={self.n_samples}, n_factors={self.n_factors}, "
             f"factor_dim={self.factor_dim})"
         )
 
     # ------------------------------------------------------------- slicing
-    def subset(self, index):
+    def subset(self, index: ArrayLike) -> Transitions:
         """The transitions at ``index`` (an int array or a boolean mask)."""
         index = np.asarray(index)
         if index.dtype == bool:
@@ -116,7 +125,7 @@ class Transitions:
             n_actions=self.n_actions, domain=self.domain,
         )
 
-    def split(self, fraction, random_state=None):
+    def split(self, fraction: float, random_state: RandomState = None) -> tuple[Transitions, Transitions]:
         """Random holdout split: ``(first, second)`` with ``round(fraction * N)``
         transitions in the first part (the paper trains on 2/3, Sec. 4.3)."""
         if not 0 < fraction < 1:
@@ -129,7 +138,7 @@ class Transitions:
         return self.subset(np.sort(order[:cut])), self.subset(np.sort(order[cut:]))
 
     # ----------------------------------------------------------------- I/O
-    def save(self, path):
+    def save(self, path: StrPath) -> None:
         """Write a versioned ``.npz`` atomically (temporary file, then rename)."""
         meta = {
             "format": FORMAT,
@@ -143,7 +152,7 @@ class Transitions:
         atomic_savez(path, meta, arrays)
 
     @classmethod
-    def load(cls, path):
+    def load(cls, path: StrPath) -> Transitions:
         """Read a file written by :meth:`save`, validating everything.
 
         Raises
@@ -165,7 +174,7 @@ class Transitions:
             raise ValueError(f"{path}: invalid transitions: {error}") from error
 
     @classmethod
-    def concatenate(cls, parts):
+    def concatenate(cls, parts: Iterable[Transitions]) -> Transitions:
         """Stack several Transitions of the same domain."""
         parts = list(parts)
         if not parts or not all(isinstance(p, Transitions) for p in parts):
@@ -178,7 +187,7 @@ class Transitions:
         )
 
 
-def _float3d(value, name):
+def _float3d(value: ArrayLike, name: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as error:
@@ -195,7 +204,7 @@ def _float3d(value, name):
 
 
 # ---------------------------------------------------------------- npz helpers
-def atomic_savez(path, meta, arrays):
+def atomic_savez(path: StrPath, meta: dict[str, Any], arrays: Mapping[str, ArrayLike]) -> None:
     """Save ``arrays`` and the JSON ``meta`` into one ``.npz``, atomically.
 
     The JSON is stored as the array ``__meta__`` (a unicode scalar), so the file
@@ -204,7 +213,7 @@ def atomic_savez(path, meta, arrays):
     path = os.fspath(path)
     if not path.endswith(".npz"):
         raise ValueError(f"path must end with .npz, got {path!r}")
-    payload = {"__meta__": np.array(json.dumps(meta))}
+    payload: dict[str, Any] = {"__meta__": np.array(json.dumps(meta))}  # Any: else mypy matches it to allow_pickle
     for name, array in arrays.items():
         if name == "__meta__":
             raise ValueError("'__meta__' is reserved")
@@ -212,13 +221,13 @@ def atomic_savez(path, meta, arrays):
     atomic_write(path, lambda handle: np.savez(handle, **payload), binary=True)
 
 
-def atomic_write_text(path, text):
+def atomic_write_text(path: StrPath, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` through a temporary file in the same
     directory and a rename, creating the directory if needed."""
     atomic_write(os.fspath(path), lambda handle: handle.write(text), binary=False)
 
 
-def atomic_write(path, write, binary=True):
+def atomic_write(path: StrPath, write: Callable[[IO[Any]], object], binary: bool = True) -> None:
     """Call ``write(handle)`` on a temporary file beside ``path``, then rename
     it to ``path``; on any error the temporary file is removed."""
     directory = os.path.dirname(os.path.abspath(path))
@@ -235,14 +244,15 @@ def atomic_write(path, write, binary=True):
         raise
 
 
-def _umask():
+def _umask() -> int:
     """The process umask (read by setting and restoring it)."""
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
 
 
-def load_npz(path, expected_format, expected_version):
+def load_npz(path: StrPath, expected_format: str,
+             expected_version: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read an ``.npz`` written by :func:`atomic_savez` and check its format.
 
     Returns ``(meta, arrays)``. Raises ``ValueError`` with the path for a
@@ -274,7 +284,8 @@ def load_npz(path, expected_format, expected_version):
 
 
 # ------------------------------------------------------------------ collect
-def collect_uniform(n_samples, random_state=None, domain=None):
+def collect_uniform(n_samples: int, random_state: RandomState = None,
+                    domain: CollectingDomain | None = None) -> Transitions:
     """The paper's training data (Sec. 5.4): non-episodic transitions from
     states uniform over the whole state space and uniform actions.
 
@@ -292,7 +303,7 @@ def collect_uniform(n_samples, random_state=None, domain=None):
     """
     n_samples = check_int(n_samples, "n_samples", minimum=1)
     rng = check_random_state(random_state)
-    domain = _default_domain(domain)
+    domain = resolve_domain(domain, CollectingDomain)
     states = domain.sample_uniform(rng, (n_samples,))
     actions = domain.sample_actions(rng, (n_samples,))
     next_states = domain.step(states, actions, rng)
@@ -302,7 +313,8 @@ def collect_uniform(n_samples, random_state=None, domain=None):
     )
 
 
-def collect_episodes(env, policy=None, n_episodes=1, random_state=None):
+def collect_episodes(env: gymnasium.Env, policy: Callable[[Any, np.random.Generator], SupportsInt] | None = None,
+                     n_episodes: int = 1, random_state: RandomState = None) -> Transitions:
     """Episodic transitions from a Gymnasium environment.
 
     Parameters
@@ -330,7 +342,8 @@ def collect_episodes(env, policy=None, n_episodes=1, random_state=None):
         object_types = info.get("object_types", object_types)
         done = False
         while not done:
-            action = int(rng.integers(env.action_space.n)) if policy is None else int(policy(observation, rng))
+            action = (int(rng.integers(env.action_space.n))  # type: ignore[attr-defined]  # Discrete, as documented
+                      if policy is None else int(policy(observation, rng)))
             next_observation, _, terminated, truncated, _ = env.step(action)
             states.append(observation)
             actions.append(action)
@@ -341,16 +354,7 @@ def collect_episodes(env, policy=None, n_episodes=1, random_state=None):
     domain = getattr(unwrapped, "domain", None)
     return Transitions(
         np.asarray(states), np.asarray(actions, dtype=np.int64), np.asarray(next_states), object_types,
-        n_actions=int(env.action_space.n), domain=domain.to_config() if domain is not None else None,
+        n_actions=int(env.action_space.n),  # type: ignore[attr-defined]  # a Discrete action space
+        domain=domain.to_config() if domain is not None else None,
     )
 
-
-def _default_domain(domain):
-    if domain is None:
-        from .envs.lake import LakeCrossing
-
-        return LakeCrossing()
-    for attribute in ("sample_uniform", "sample_actions", "step", "object_types", "n_actions", "to_config"):
-        if not hasattr(domain, attribute):
-            raise TypeError(f"domain must provide {attribute!r} (like LakeCrossing), got {type(domain).__name__}")
-    return domain

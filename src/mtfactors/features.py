@@ -30,10 +30,16 @@ linear in the features.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_float_array
+
+if TYPE_CHECKING:
+    from .domain import FactoredDomain
 
 
 class FeatureMap:
@@ -58,7 +64,9 @@ class FeatureMap:
         ``E``, the number of ``extra`` features per factor (required with ``extra``).
     """
 
-    def __init__(self, action_table, factor_dim, state_scale=None, action_scale=None, extra=None, n_extra=0):
+    def __init__(self, action_table: ArrayLike, factor_dim: int, state_scale: ArrayLike | None = None,
+                 action_scale: ArrayLike | None = None,
+                 extra: Callable[[np.ndarray, ArrayLike], ArrayLike] | None = None, n_extra: int = 0) -> None:
         action_table = as_float_array(action_table, "action_table")
         if action_table.ndim != 2 or action_table.shape[0] < 1:
             raise ValueError(f"action_table must have shape (n_actions, action_dim), got {action_table.shape}")
@@ -78,7 +86,7 @@ class FeatureMap:
         self.n_extra = int(n_extra)
 
     @classmethod
-    def for_domain(cls, domain, extra_features=False):
+    def for_domain(cls, domain: FactoredDomain, extra_features: bool = False) -> FeatureMap:
         """The feature map of a domain (its action table and scales).
 
         With ``extra_features`` (beyond the paper) the domain's
@@ -99,21 +107,21 @@ class FeatureMap:
             getattr(domain, "state_scale", None), getattr(domain, "action_scale", None), extra, int(n_extra),
         )
 
-    def z_dim(self, length):
+    def z_dim(self, length: int) -> int:
         """``len(z)`` for a dependency tuple of ``length`` factors."""
         return 1 + length * self.factor_dim + self.action_dim
 
-    def n_quadratic(self, length):
+    def n_quadratic(self, length: int) -> int:
         """The number of quadratic features (the paper's ``B``) for ``length`` factors."""
         z = self.z_dim(length)
         return z * (z + 1) // 2
 
-    def n_features(self, length):
+    def n_features(self, length: int) -> int:
         """``B``: the number of features for a tuple of ``length`` factors
         (the quadratic ones, then ``length * n_extra``)."""
         return self.n_quadratic(length) + length * self.n_extra
 
-    def extras(self, x, actions):
+    def extras(self, x: ArrayLike, actions: ArrayLike) -> np.ndarray:
         """The ``extra`` features of every factor: x (..., factor_dim), actions
         broadcastable to (...) -> array of shape (..., n_extra) (empty without ``extra``)."""
         x = np.asarray(x, dtype=float)
@@ -124,7 +132,7 @@ class FeatureMap:
             raise ValueError(f"extra(x, actions) must have shape {x.shape[:-1] + (self.n_extra,)}, got {out.shape}")
         return out
 
-    def transform(self, x_h, actions, order="F"):
+    def transform(self, x_h: np.ndarray, actions: ArrayLike, order: Literal["F", "C"] = "F") -> np.ndarray:
         """Features of a batch of rows.
 
         Parameters
@@ -157,13 +165,13 @@ class FeatureMap:
         return phi if order == "F" else np.ascontiguousarray(phi)
 
     @property
-    def scaled_actions(self):
+    def scaled_actions(self) -> np.ndarray:
         """The action table divided by ``action_scale``: shape (n_actions, action_dim), read-only."""
         view = self._scaled_actions.view()
         view.flags.writeable = False
         return view
 
-    def z(self, x_h, actions, order="C"):
+    def z(self, x_h: np.ndarray, actions: ArrayLike, order: Literal["C", "F"] = "C") -> np.ndarray:
         """``z = (1, x_h / state_scale, a / action_scale)`` of every row.
 
         x_h : (n_rows, length, factor_dim), actions : (n_rows,) ->
@@ -176,8 +184,10 @@ class FeatureMap:
         z[:, 1 + length * self.factor_dim :] = self._scaled_actions[actions]
         return z
 
-    @functools.lru_cache(maxsize=32)
-    def prefix_columns(self, length, prefix_length):
+    # Bounded (32 entries, so at most 32 maps kept alive) and keyed on the instance, which never changes after
+    # __init__; callers only index with the (shared) result.
+    @functools.lru_cache(maxsize=32)  # noqa: B019
+    def prefix_columns(self, length: int, prefix_length: int) -> np.ndarray:
         """Columns of ``phi`` for ``length`` factors that form ``phi`` of the
         first ``prefix_length`` factors (in the prefix's own column order)."""
         if not 1 <= prefix_length <= length:
@@ -185,14 +195,14 @@ class FeatureMap:
         keep = np.r_[0 : 1 + prefix_length * self.factor_dim,
                      1 + length * self.factor_dim : self.z_dim(length)]
         i, j = np.triu_indices(self.z_dim(length))
-        position = {(a, b): column for column, (a, b) in enumerate(zip(i, j))}
+        position = {(a, b): column for column, (a, b) in enumerate(zip(i, j, strict=True))}
         ki, kj = np.triu_indices(keep.size)
-        quadratic = [position[(keep[a], keep[b])] for a, b in zip(ki, kj)]
+        quadratic = [position[(keep[a], keep[b])] for a, b in zip(ki, kj, strict=True)]
         extra = self.n_quadratic(length) + np.arange(prefix_length * self.n_extra)
         return np.concatenate([np.array(quadratic, dtype=np.int64), extra.astype(np.int64)])
 
 
-def _scale(scale, size, name):
+def _scale(scale: ArrayLike | None, size: int, name: str) -> np.ndarray:
     if scale is None:
         return np.ones(size)
     scale = as_float_array(scale, name)

@@ -25,9 +25,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Mapping, Sequence
+from typing import Any
 
-import numba
 import numpy as np
+from numpy.typing import ArrayLike
+
+from . import _kernels
 
 DEFAULT_COVARIANCE_FLOOR = 1e-6
 
@@ -51,7 +55,7 @@ class Statistics:
     count: np.ndarray
 
     @classmethod
-    def from_rows(cls, phi, dx, weight=None):
+    def from_rows(cls, phi: np.ndarray, dx: np.ndarray, weight: np.ndarray | None = None) -> Statistics:
         """Statistics of rows ``phi (n, B)``, ``dx (n, D)``, optionally weighted."""
         if weight is None:
             return cls(phi.T @ phi, phi.T @ dx, dx.T @ dx, np.asarray(float(phi.shape[0])))
@@ -59,7 +63,7 @@ class Statistics:
         return cls(wphi.T @ phi, wphi.T @ dx, (dx * weight[:, None]).T @ dx, np.asarray(float(weight.sum())))
 
     @classmethod
-    def zeros(cls, shape, n_features, dim):
+    def zeros(cls, shape: tuple[int, ...], n_features: int, dim: int) -> Statistics:
         shape = tuple(shape)
         return cls(
             np.zeros(shape + (n_features, n_features)), np.zeros(shape + (n_features, dim)),
@@ -72,7 +76,7 @@ class Statistics:
     def __getitem__(self, index):
         return Statistics(self.xtx[index], self.xty[index], self.yty[index], self.count[index])
 
-    def combine(self, weights):
+    def combine(self, weights: Any) -> Statistics:
         """Weighted sums over the leading axis: ``weights (M, G)`` @ statistics ``(G, ...)``.
 
         ``weights`` may be a dense array or a scipy.sparse matrix.
@@ -87,12 +91,14 @@ class Statistics:
             np.asarray(weights @ self.count).reshape(m),
         )
 
-    def select_features(self, columns):
+    def select_features(self, columns: np.ndarray) -> Statistics:
         """Statistics of a subset of the feature columns (e.g. a tuple's prefix)."""
-        return Statistics(self.xtx[..., columns[:, None], columns[None, :]], self.xty[..., columns, :], self.yty, self.count)
+        return Statistics(self.xtx[..., columns[:, None], columns[None, :]], self.xty[..., columns, :], self.yty,
+                          self.count)
 
 
-def grouped_statistics(phi, dx, group, n_groups, weight=None, out=None):
+def grouped_statistics(phi: np.ndarray, dx: np.ndarray, group: np.ndarray, n_groups: int,
+                       weight: np.ndarray | None = None, out: Statistics | None = None) -> Statistics:
     """Statistics of the rows of each group: one matrix product per non-empty group.
 
     Parameters
@@ -121,7 +127,7 @@ def grouped_statistics(phi, dx, group, n_groups, weight=None, out=None):
         phi, dx = phi[order], dx[order]
         weight = None if weight is None else weight[order]
     bounds = np.flatnonzero(np.r_[True, sorted_group[1:] != sorted_group[:-1], True])
-    for start, stop in zip(bounds[:-1], bounds[1:]):
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
         g = sorted_group[start]
         w = None if weight is None else weight[start:stop]
         s = Statistics.from_rows(phi[start:stop], dx[start:stop], w)
@@ -155,7 +161,7 @@ class GaussianParameters:
     log_norm: np.ndarray
 
     @classmethod
-    def from_weights_and_covariance(cls, weights, covariance):
+    def from_weights_and_covariance(cls, weights: np.ndarray, covariance: np.ndarray) -> GaussianParameters:
         try:
             cholesky = np.linalg.cholesky(covariance)
         except np.linalg.LinAlgError:
@@ -176,16 +182,17 @@ class GaussianParameters:
                                   self.precision[index], self.log_norm[index])
 
     @property
-    def n_models(self):
+    def n_models(self) -> int:
         return self.weights.shape[0]
 
     @classmethod
-    def concatenate(cls, parts):
+    def concatenate(cls, parts: Sequence[GaussianParameters]) -> GaussianParameters:
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)))
 
 
-def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_count=0.0, prior_covariance=None,
-              prior_weights=None):
+def fit_ridge(stats: Statistics, ridge: float, covariance_floor: float = DEFAULT_COVARIANCE_FLOOR,
+              prior_count: float = 0.0, prior_covariance: np.ndarray | None = None,
+              prior_weights: np.ndarray | None = None) -> GaussianParameters:
     """The ridge MAP of App. B for statistics batched over models.
 
     Parameters
@@ -222,7 +229,7 @@ def fit_ridge(stats, ridge, covariance_floor=DEFAULT_COVARIANCE_FLOOR, prior_cou
     rss = stats.yty - cross - np.swapaxes(cross, -1, -2) + np.swapaxes(weights, -1, -2) @ stats.xtx @ weights
     rss = 0.5 * (rss + np.swapaxes(rss, -1, -2))
     if prior_count > 0:
-        rss = rss + prior_count * prior_covariance
+        rss = rss + prior_count * prior_covariance  # type: ignore[operator]  # required when prior_count > 0
     covariance = rss / np.maximum(stats.count + prior_count, 1e-300)[..., None, None]
     covariance = covariance + covariance_floor * _eye(d)
     return GaussianParameters.from_weights_and_covariance(weights, covariance)
@@ -235,7 +242,7 @@ def _eye(size):
     return eye
 
 
-def log_likelihood_from_statistics(stats, params):
+def log_likelihood_from_statistics(stats: Statistics, params: GaussianParameters) -> np.ndarray:
     """Summed log-density of every row set under every model.
 
     Parameters
@@ -259,7 +266,7 @@ def log_likelihood_from_statistics(stats, params):
     return -0.5 * (stats.count[:, None] * params.log_norm[None, :] + trace)
 
 
-def log_likelihood_paired(stats, params):
+def log_likelihood_paired(stats: Statistics, params: GaussianParameters) -> np.ndarray:
     """Summed log-density of row set ``i`` under model ``i``: shape (M,)."""
     wp = params.weights @ params.precision
     quad = wp @ np.swapaxes(params.weights, -1, -2)
@@ -271,7 +278,7 @@ def log_likelihood_paired(stats, params):
     return -0.5 * (stats.count * params.log_norm + trace)
 
 
-def log_density_rows(phi, dx, params):
+def log_density_rows(phi: np.ndarray, dx: np.ndarray, params: GaussianParameters) -> np.ndarray:
     """Log-density of every row under every model.
 
     phi : (n, B), dx : (n, D) -> ndarray of shape (n, M).
@@ -285,22 +292,23 @@ def log_density_rows(phi, dx, params):
     return -0.5 * (params.log_norm[None, :] + quad)
 
 
-def log_density_assigned(phi, dx, params, model):
+def log_density_assigned(phi: np.ndarray, dx: np.ndarray, params: GaussianParameters, model: np.ndarray) -> np.ndarray:
     """Log-density of row ``i`` under its own model ``model[i]``: shape (n,)."""
     resid = dx - grouped_matmul(phi, model, params.weights)
     z = grouped_solve_lower(resid, model, params.cholesky)
     return -0.5 * (params.log_norm[model] + np.einsum("nd,nd->n", z, z))
 
 
-def sample_assigned(phi, params, model, noise):
+def sample_assigned(phi: np.ndarray, params: GaussianParameters, model: np.ndarray, noise: np.ndarray) -> np.ndarray:
     """Draw ``dx`` of each row from its model: mean ``W^T phi`` plus
     ``cholesky @ noise`` (``noise`` standard normal of shape (n, D))."""
     mean = grouped_matmul(phi, model, params.weights)
     return mean + np.einsum("nde,ne->nd", params.cholesky[model], noise)
 
 
-def sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions, params,
-                   extras=None):
+def sample_factors(states: ArrayLike, actions: ArrayLike, dependency: ArrayLike, lengths: ArrayLike, model: ArrayLike,
+                   noise: ArrayLike, state_scale: ArrayLike, scaled_actions: ArrayLike,
+                   params: Mapping[int, GaussianParameters], extras: ArrayLike | None = None) -> np.ndarray:
     """Draw every factor's next state of a batch in one pass (the planner's
     hot path): for row ``(n, f)`` the features of
     ``z = (1, x_{g_1} / state_scale, ..., x_{g_L} / state_scale, a / action_scale)``
@@ -333,6 +341,10 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     Returns
     -------
     ndarray of shape (n, n_factors, D)
+
+    Notes
+    -----
+    The numba kernel and its numpy reference are in :mod:`mtfactors._kernels`.
     """
     states = np.asarray(states)
     d = states.shape[-1]
@@ -391,7 +403,7 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
                     for k in range(1, top + 1))
     cholesky = tuple(np.ascontiguousarray(params[k].cholesky, dtype=np.float64) if k in params else empty_c
                      for k in range(1, top + 1))
-    return _sample_factors(
+    return _kernels.sample_factors(
         np.ascontiguousarray(states, dtype=np.float64), np.ascontiguousarray(actions, dtype=np.int64),
         np.ascontiguousarray(dependency, dtype=np.int64), np.ascontiguousarray(lengths, dtype=np.int64),
         np.ascontiguousarray(model, dtype=np.int64), np.ascontiguousarray(noise, dtype=np.float64),
@@ -400,66 +412,7 @@ def sample_factors(states, actions, dependency, lengths, model, noise, state_sca
     )
 
 
-@numba.njit(cache=True, nogil=True, parallel=True)
-def _sample_factors(states, actions, dependency, lengths, model, noise, state_scale, scaled_actions,
-                    weights, cholesky, extras):
-    n, n_factors, d = states.shape
-    action_dim = scaled_actions.shape[1]
-    n_extra = extras.shape[2]
-    out = np.empty_like(states)
-    for s in numba.prange(n):
-        z = np.empty(1 + dependency.shape[2] * d + action_dim)
-        step = np.empty(d)
-        for f in range(n_factors):
-            length = lengths[s, f]
-            z[0] = 1.0
-            for position in range(length):
-                g = dependency[s, f, position]
-                for k in range(d):
-                    z[1 + position * d + k] = states[s, g, k] / state_scale[k]
-            base = 1 + length * d
-            for k in range(action_dim):
-                z[base + k] = scaled_actions[actions[s], k]
-            m = model[s, f]
-            width = base + action_dim
-            w = weights[length - 1][m]
-            _quadratic_step(z, width, w, cholesky[length - 1][m], noise[s, f], step)
-            column = width * (width + 1) // 2
-            for position in range(length):
-                g = dependency[s, f, position]
-                for c in range(n_extra):
-                    e = extras[s, g, c]
-                    for k in range(d):
-                        step[k] += e * w[column, k]
-                    column += 1
-            for k in range(d):
-                out[s, f, k] = states[s, f, k] + step[k]
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _quadratic_step(z, width, weights, cholesky, noise, out):
-    """``out = W^T phi(z[:width]) + cholesky @ noise``, ``phi`` the row-major
-    upper triangle of ``z z^T`` (the column order of ``FeatureMap``)."""
-    d = out.shape[0]
-    for k in range(d):
-        out[k] = 0.0
-    column = 0
-    for i in range(width):
-        zi = z[i]
-        for j in range(i, width):
-            p = zi * z[j]
-            for k in range(d):
-                out[k] += p * weights[column, k]
-            column += 1
-    for k in range(d):
-        acc = 0.0
-        for e in range(k + 1):
-            acc += cholesky[k, e] * noise[e]
-        out[k] += acc
-
-
-def grouped_matmul(x, model, matrices):
+def grouped_matmul(x: np.ndarray, model: np.ndarray, matrices: np.ndarray) -> np.ndarray:
     """``out[i] = x[i] @ matrices[model[i]]`` for x (n, B), matrices (M, B, D).
 
     The rows are sorted by model once; then one matrix product per distinct
@@ -471,7 +424,7 @@ def grouped_matmul(x, model, matrices):
         return out
     if np.all(model[1:] >= model[:-1]):  # already sorted: contiguous slices, no copy
         bounds = np.flatnonzero(np.r_[True, model[1:] != model[:-1], True])
-        for start, stop in zip(bounds[:-1], bounds[1:]):
+        for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
             np.matmul(x[start:stop], matrices[model[start]], out=out[start:stop])
         return out
     order = np.argsort(model, kind="stable")
@@ -479,13 +432,13 @@ def grouped_matmul(x, model, matrices):
     bounds = np.flatnonzero(np.r_[True, sorted_model[1:] != sorted_model[:-1], True])
     x_sorted = np.ascontiguousarray(x[order])
     result = np.empty_like(out)
-    for start, stop in zip(bounds[:-1], bounds[1:]):
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
         np.matmul(x_sorted[start:stop], matrices[sorted_model[start]], out=result[start:stop])
     out[order] = result
     return out
 
 
-def grouped_solve_lower(x, model, lower):
+def grouped_solve_lower(x: np.ndarray, model: np.ndarray, lower: np.ndarray) -> np.ndarray:
     """``out[i] = solve(lower[model[i]], x[i])`` (lower triangular), per model."""
     from scipy.linalg import solve_triangular
 
@@ -502,5 +455,5 @@ def _segments(model):
     order = np.argsort(model, kind="stable")
     sorted_model = model[order]
     bounds = np.flatnonzero(np.r_[True, sorted_model[1:] != sorted_model[:-1], True])
-    for start, stop in zip(bounds[:-1], bounds[1:]):
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
         yield sorted_model[start], order[start:stop]

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
+from typing import NoReturn
 
 from . import collect, evaluate, fit, render, reproduce, types
 
@@ -17,11 +19,11 @@ COMMANDS = (collect, render, fit, types, reproduce, evaluate)
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit code 2 (argparse's own code)
+    def error(self, message: str) -> NoReturn:  # one line, exit code 2 (argparse's own code)
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="mtfactors", description=__doc__.splitlines()[0])
     from .. import __version__
 
@@ -32,7 +34,7 @@ def build_parser():
     return parser
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -21,11 +21,17 @@ from __future__ import annotations
 import json
 import sys
 import time
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import argparse
+
+    from ..planning.policies import Policy
 
 POLICIES = ("mt", "st", "plain-fqi", "true-model", "random")
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser = subparsers.add_parser(
         "evaluate",
         help="run a policy (mt, st, plain-fqi, true-model, random) on the lake: value and success rate",
@@ -60,11 +66,18 @@ def add_parser(subparsers):
     parser.set_defaults(run=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..envs.lake import LakeCrossing
-    from ..planning import FittedQ, GreedyQPolicy, LookaheadPolicy, RandomPolicy, evaluate, summary
+    from ..planning import (
+        FittedQ,
+        GreedyQPolicy,
+        LookaheadPolicy,
+        RandomPolicy,
+        evaluate,
+        summary,
+    )
 
     if args.policy == "random" and args.model is not None:
         raise ValueError("--model is not used by --policy random")
@@ -84,7 +97,7 @@ def run(args):
     domain = LakeCrossing()
     info = {"policy": args.policy, "seed": args.seed}
     if args.policy == "random":
-        policy = RandomPolicy(domain)
+        policy: Policy = RandomPolicy(domain)
     else:
         model, agent_model = _models(args, domain, data_rng, st_rng, mt_rng, info)
         fqi_kwargs = dict(n_samples=args.fqi_samples, n_iterations=args.fqi_iterations,
@@ -92,7 +105,7 @@ def run(args):
                           backend=args.fqi_backend)
         if args.fqi_leaf is not None:
             fqi_kwargs["min_samples_leaf"] = tuple(args.fqi_leaf)
-        q_function = FittedQ(**fqi_kwargs).fit(agent_model, domain=domain, random_state=q_rng, progress=True)
+        q_function = FittedQ(**fqi_kwargs, random_state=q_rng).fit(agent_model, domain=domain, progress=True)
         info["fqi"] = {**fqi_kwargs, "min_samples_leaf": q_function.min_samples_leaf_,
                        "q_start": q_function.q_values(np.asarray(domain.params.boat_start)).tolist()}
         if args.policy == "plain-fqi":

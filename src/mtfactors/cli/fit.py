@@ -15,9 +15,13 @@ from __future__ import annotations
 import json
 import time
 import warnings
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import argparse
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser = subparsers.add_parser(
         "fit",
         help="fit ST-factors or MT-factors to transitions (.npz) and save the model",
@@ -42,12 +46,13 @@ def add_parser(subparsers):
     parser.set_defaults(run=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     import numpy as np
     from sklearn.exceptions import ConvergenceWarning
 
     from .._validation import check_random_state
     from ..data import Transitions
+    from ..domain import domain_from_config, resolve_domain
     from ..models import MTFactors, STFactors, select_model
 
     start = time.perf_counter()
@@ -59,13 +64,16 @@ def run(args):
         raise ValueError(f"--out must end with .npz, got {args.out!r}")
     rng = check_random_state(args.seed, "--seed")
     data = Transitions.load(args.data)
-    domain = _domain_of(data, args.data)
-    fixed = {"extra_features": True} if args.extra_features else {}
+    if data.domain is not None and data.domain.get("domain") != "lake":
+        raise ValueError(f"{args.data}: the command line fits lake data only; got domain "
+                         f"{data.domain.get('domain')!r} (use mtfactors.models from Python for other domains)")
+    domain = resolve_domain(None) if data.domain is None else domain_from_config(data.domain, source=str(args.data))
+    fixed: dict[str, Any] = {"extra_features": True} if args.extra_features else {}
     if args.method == "mt":
         fixed.update({"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter})
     cls = MTFactors if args.method == "mt" else STFactors
     # Validate every hyperparameter before any (possibly long) fit.
-    chosen = {} if args.select else {"ridge": 0.1 if args.ridge is None else args.ridge}
+    chosen: dict[str, Any] = {} if args.select else {"ridge": 0.1 if args.ridge is None else args.ridge}
     if args.method == "mt" and not args.select:
         chosen["n_components"] = 4 if args.components is None else args.components
     cls(domain, **fixed, **chosen)._check_hyperparameters()
@@ -85,9 +93,10 @@ def run(args):
             split_rng, fit_rng = rng.spawn(2)
             train, validation = data.split(2 / 3, split_rng)
             seeds = fit_rng.integers(2**31, size=2)
-            extra = {"random_state": int(seeds[0])} if args.method == "mt" else {}
+            extra: dict[str, Any] = {"random_state": int(seeds[0])} if args.method == "mt" else {}
             held_out = float(cls(domain, **fixed, **chosen, **extra).fit(train).log_likelihood(validation).sum())
-            n_validation, source = validation.n_samples, "fit on a random 2/3, scored on the other 1/3, then refit on all"
+            n_validation = validation.n_samples
+            source = "fit on a random 2/3, scored on the other 1/3, then refit on all"
             extra = {"random_state": int(seeds[1])} if args.method == "mt" else {}
             model = cls(domain, **fixed, **chosen, **extra).fit(data)
     model.save(args.out)
@@ -99,7 +108,7 @@ def run(args):
         "held_out_transitions": int(n_validation),
         "held_out": source,
     })
-    if args.method == "mt":
+    if isinstance(model, MTFactors):  # args.method == "mt"
         summary.update({"analytic_iterations": int(model.analytic_n_iter_), "iterations": int(model.n_iter_),
                         "converged": bool(model.converged_),
                         "convergence_warnings": sum(issubclass(w.category, ConvergenceWarning) for w in caught)})
@@ -109,18 +118,3 @@ def run(args):
     summary["seconds"] = time.perf_counter() - start
     summary["out"] = args.out
     print(json.dumps(summary, default=lambda value: value.item() if isinstance(value, np.generic) else str(value)))
-
-
-def _domain_of(data, path):
-    """The lake the data were drawn from (rebuilt from their config)."""
-    from ..envs.lake import LakeCrossing
-
-    if data.domain is None:
-        return LakeCrossing()
-    if data.domain.get("domain") != "lake":
-        raise ValueError(f"{path}: the command line fits lake data only; got domain {data.domain.get('domain')!r} "
-                         "(use mtfactors.models from Python for other domains)")
-    try:
-        return LakeCrossing.from_config(data.domain)
-    except (TypeError, ValueError, KeyError) as error:
-        raise ValueError(f"{path}: invalid lake config: {error}") from error

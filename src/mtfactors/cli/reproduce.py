@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
 
-def _sizes(text):
+if TYPE_CHECKING:
+    import argparse
+
+
+def _sizes(text: str) -> list[int]:
     import argparse
 
     try:
@@ -12,8 +17,8 @@ def _sizes(text):
         raise argparse.ArgumentTypeError(f"expected comma-separated ints such as 1000,2000, got {text!r}") from None
 
 
-def add_parser(subparsers):
-    from ..experiments.reproduce import PRESETS
+def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
+    from ..experiments.config import PRESETS
 
     parser = subparsers.add_parser(
         "reproduce",
@@ -38,8 +43,9 @@ def add_parser(subparsers):
     parser.set_defaults(run=run)
 
 
-def run(args):
-    from ..experiments.reproduce import reproduce, resolve_config
+def run(args: argparse.Namespace) -> None:
+    from ..experiments.config import resolve_config
+    from ..experiments.reproduce import reproduce
 
     config = resolve_config(args.preset, sizes=args.sizes, trials=args.trials, episodes=args.episodes, seed=args.seed)
     summary = reproduce(config, args.out, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)

@@ -16,23 +16,16 @@ chain, so labels are consistent across objects.
 from __future__ import annotations
 
 import json
-import os
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-
-def most_frequent_assignment(assignments):
-    """The row of ``assignments`` (K, n_objects) that occurs most often (first on a tie)."""
-    assignments = np.asarray(assignments)
-    if assignments.ndim != 2 or assignments.shape[0] < 1:
-        raise ValueError(f"assignments must have shape (K, n_objects) with K >= 1, got {assignments.shape}")
-    unique, first, counts = np.unique(assignments, axis=0, return_index=True, return_counts=True)
-    best = np.flatnonzero(counts == counts.max())
-    return assignments[first[best].min()].copy()
+if TYPE_CHECKING:
+    import argparse
 
 
-def add_parser(subparsers):
+def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser = subparsers.add_parser(
         "types",
         help="draw the co-assignment of objects to types of an MT-factors model (Figure 5); ARI vs true types",
@@ -46,9 +39,10 @@ def add_parser(subparsers):
     parser.set_defaults(run=run)
 
 
-def run(args):
+def run(args: argparse.Namespace) -> None:
     from ..data import Transitions
-    from ..models import MTFactors, load_model
+    from ..experiments.figures import plot_coassignment
+    from ..models import MTFactors, load_model, most_frequent_assignment
 
     start = time.perf_counter()
     if not str(args.out).lower().endswith(".png"):
@@ -66,7 +60,7 @@ def run(args):
             raise ValueError(f"{args.data}: {data.n_factors - 1} objects, the model has {n_objects}")
         true_types = data.object_types[1:]
     assignment = most_frequent_assignment(model.assignments_)
-    draw_coassignment(model.coassignment_, args.out, true_types=true_types,
+    plot_coassignment(model.coassignment_, args.out, true_types=true_types,
                       title=f"MT-factors, C = {model.n_components}, K = {model.assignments_.shape[0]} samples")
     summary = {"model": args.model, "out": args.out, "n_objects": int(n_objects),
                "n_components": int(model.n_components), "n_type_samples": int(model.assignments_.shape[0]),
@@ -78,53 +72,3 @@ def run(args):
         summary["true_types"] = true_types.tolist()
     summary["seconds"] = time.perf_counter() - start
     print(json.dumps(summary))
-
-
-def draw_coassignment(coassignment, path, true_types=None, title=None):
-    """Write the dot plot of a co-assignment matrix (n, n) to ``path`` (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    coassignment = np.asarray(coassignment, dtype=float)
-    n = coassignment.shape[0]
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise OSError(f"cannot write {path}: no directory {directory}")
-    size = min(12.0, 3.0 + 0.18 * n)
-    fig, ax = plt.subplots(figsize=(size + 1.0, size))
-    try:
-        i, j = np.nonzero(coassignment > 0)
-        frequency = coassignment[i, j]
-        cell = (0.9 * 72 * size * 0.8 / n) ** 2  # area of a full cell in points^2
-        dots = ax.scatter(j + 1, i + 1, s=frequency * cell, c=frequency, cmap="viridis", vmin=0, vmax=1,
-                          marker="o", linewidths=0)
-        fig.colorbar(dots, ax=ax, fraction=0.04, pad=0.02, label="frequency of sharing a type")
-        if true_types is not None:
-            true_types = np.asarray(true_types)
-            colours = plt.get_cmap("tab10")
-            for k in range(n):
-                colour = colours((int(true_types[k]) - 1) % 10)
-                ax.add_patch(plt.Rectangle((k + 0.5, 0.0), 1.0, 0.45, color=colour, clip_on=False))
-                ax.add_patch(plt.Rectangle((0.0, k + 0.5), 0.45, 1.0, color=colour, clip_on=False))
-            for k in np.flatnonzero(true_types[1:] != true_types[:-1]):
-                ax.axhline(k + 1.5, color="0.7", linewidth=0.6)
-                ax.axvline(k + 1.5, color="0.7", linewidth=0.6)
-            ax.set_xlabel("object (bar: true type)")
-            ax.set_ylabel("object (bar: true type)")
-        else:
-            ax.set_xlabel("object")
-            ax.set_ylabel("object")
-        ax.set_xlim(0.0, n + 0.5)
-        ax.set_ylim(n + 0.5, 0.0)
-        ax.set_aspect("equal")
-        step = max(1, n // 20)
-        ticks = np.arange(1, n + 1, step)
-        ax.set_xticks(ticks)
-        ax.set_yticks(ticks)
-        if title:
-            ax.set_title(title)
-        fig.savefig(path, dpi=100, bbox_inches="tight")
-    finally:
-        plt.close(fig)

@@ -1,4 +1,4 @@
-"""Environments: the lake crossing task (batched simulator and Gymnasium env).
+"""Environments: the lake crossing task (batched simulator and Gymnasium env) and the small beads-on-a-wire task.
 
 Importing this package registers ``mtfactors/LakeCrossing-v0`` with Gymnasium
 (``gymnasium.make`` and ``gymnasium.make_vec(...,
@@ -7,6 +7,7 @@ vectorization_mode="vector_entry_point")``).
 
 from gymnasium.envs.registration import register, registry
 
+from .beads import BeadsOnAWire
 from .lake import LakeCrossing, LakeParams
 
 ENV_ID = "mtfactors/LakeCrossing-v0"
@@ -18,4 +19,4 @@ if ENV_ID not in registry:
         vector_entry_point="mtfactors.envs.gym_env:LakeCrossingVectorEnv",
     )
 
-__all__ = ["ENV_ID", "LakeCrossing", "LakeParams"]
+__all__ = ["ENV_ID", "BeadsOnAWire", "LakeCrossing", "LakeParams"]

@@ -18,6 +18,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numpy.typing import ArrayLike
 
 from .._validation import check_int, check_states
 from .lake import LakeCrossing, LakeParams
@@ -85,7 +86,9 @@ def _initial_state(domain, rng, options):
             raise ValueError(f"unknown reset options {unknown}; the only option is 'state'")
         state = check_states(options["state"], domain.n_factors, domain.factor_dim, "options['state']")
         if state.shape != (domain.n_factors, domain.factor_dim):
-            raise ValueError(f"options['state'] must have shape {(domain.n_factors, domain.factor_dim)}, got {state.shape}")
+            raise ValueError(
+                f"options['state'] must have shape {(domain.n_factors, domain.factor_dim)}, got {state.shape}"
+            )
         outside = (state < domain.state_low) | (state > domain.state_high)
         if np.any(outside):
             f, k = np.argwhere(outside)[0]
@@ -203,27 +206,29 @@ class LakeCrossingEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    action_space: spaces.Discrete  # (declared: gym.Env's is a Space)
 
-    def __init__(self, params=None, render_mode=None):
+    def __init__(self, params: LakeParams | dict[str, Any] | None = None, render_mode: str | None = None) -> None:
         self.domain = _make_domain(params)
         self.render_mode = _check_render_mode(render_mode, self.metadata["render_modes"])
         self.observation_space = _observation_space(self.domain)
         self.action_space = spaces.Discrete(self.domain.n_actions)
-        self.state = None
+        self.state: np.ndarray | None = None
         self.steps = 0
         self._done = False
 
     def _info(self):
         return {"object_types": self.domain.object_types.copy()}
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         self.state = _initial_state(self.domain, self.np_random, options)
         self.steps = 0
         self._done = False
         return self.state.copy(), self._info()
 
-    def step(self, action):
+    def step(self, action: int | np.integer) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.state is None:
             raise RuntimeError("call reset() before step()")
         if self._done:
@@ -240,7 +245,7 @@ class LakeCrossingEnv(gym.Env):
         self._done = terminated or truncated
         return next_state.copy(), reward, terminated, truncated, self._info()
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             gym.logger.warn(
                 "render() called without a render mode; make the env with render_mode='rgb_array'"
@@ -291,7 +296,8 @@ class LakeCrossingVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs=1, params=None, render_mode=None):
+    def __init__(self, num_envs: int = 1, params: LakeParams | dict[str, Any] | None = None,
+                 render_mode: str | None = None) -> None:
         self.num_envs = check_int(num_envs, "num_envs", minimum=1)
         self.domain = _make_domain(params)
         self.render_mode = _check_render_mode(render_mode, self.metadata["render_modes"])
@@ -299,8 +305,8 @@ class LakeCrossingVectorEnv(VectorEnv):
         self.single_action_space = spaces.Discrete(self.domain.n_actions)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._rngs = [None] * self.num_envs
-        self.states = None
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self.states: np.ndarray | None = None
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
 
@@ -323,7 +329,8 @@ class LakeCrossingVectorEnv(VectorEnv):
             raise ValueError(f"seed must be None, an int or a list of {self.num_envs} ints/None, got {seed!r}")
         return seeds
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: int | list[int | None] | tuple[int | None, ...] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every sub-environment (``seed``: None, an int ``s`` giving
         ``s + i`` to sub-environment ``i``, or a list of ``num_envs`` seeds).
         ``options={"state": s}`` starts every sub-environment from ``s``;
@@ -354,7 +361,7 @@ class LakeCrossingVectorEnv(VectorEnv):
         self._autoreset[mask] = False
         return self.states.copy(), self._infos(mask)
 
-    def step(self, actions):
+    def step(self, actions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if self.states is None:
             raise RuntimeError("call reset() before step()")
         actions = np.asarray(actions)
@@ -376,7 +383,9 @@ class LakeCrossingVectorEnv(VectorEnv):
             self.states[i] = domain.sample_initial(self._rngs[i])
             self.steps[i] = 0
         if index.size:
-            noise = np.stack([self._rngs[i].standard_normal(self.states.shape[1:]) for i in index])
+            # The first reset() sets every generator (a partial reset needs one first).
+            noise = np.stack([self._rngs[i].standard_normal(self.states.shape[1:])  # type: ignore[union-attr]
+                              for i in index])
             next_states = domain._transition(self.states[index], actions[index].astype(np.int64), noise)
             rewards[index] = domain._reward(next_states)
             terminated[index] = domain._terminal(next_states)
@@ -386,7 +395,7 @@ class LakeCrossingVectorEnv(VectorEnv):
         self._autoreset = terminated | truncated
         return self.states.copy(), rewards, terminated, truncated, self._infos()
 
-    def render(self):
+    def render(self) -> tuple[np.ndarray, ...] | None:
         if self.render_mode is None:
             gym.logger.warn("render() called without a render mode; use render_mode='rgb_array'")
             return None
@@ -394,4 +403,5 @@ class LakeCrossingVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before render()")
         from .render import render_frame
 
-        return tuple(render_frame(self.domain, state, step=int(step)) for state, step in zip(self.states, self.steps))
+        return tuple(render_frame(self.domain, state, step=int(step))
+                     for state, step in zip(self.states, self.steps, strict=True))

@@ -10,9 +10,10 @@ The boat gets an extra action term. Every function works on any leading batch
 shape ``(..., n_factors, 5)``. The hot path (:meth:`LakeCrossing.step`,
 :meth:`LakeCrossing.expected_next`, :meth:`LakeCrossing.dependency`) is one
 numba kernel over the batch (about 5 ms for 2000 states x 41 factors, see
-``docs/benchmarks.md``); the same equations in plain numpy
-(:meth:`LakeCrossing._expected_next`, :meth:`LakeCrossing._transition_reference`)
-are the readable reference the tests hold the kernel to.
+``docs/benchmarks.md``); the kernels and the same equations in plain numpy,
+the readable reference the tests hold them to, are in
+:mod:`mtfactors.envs._kernels` (:meth:`LakeCrossing._expected_next` and
+:meth:`LakeCrossing._transition_reference` call the references).
 
 Every constant of the paper's Table 1 and every choice the paper leaves open
 is a field of :class:`LakeParams`; ``docs/lake.md`` gives the reason for each.
@@ -23,11 +24,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from typing import Any, overload
 
-import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
-from .._validation import check_actions, check_int, check_random_state, check_states
+from .._validation import RandomState, check_actions, check_int, check_random_state, check_states
+from . import _kernels
 
 _OBJECT_SHORE_RULES = ("none", "reflect")
 
@@ -135,7 +138,8 @@ class LakeParams:
         counts = np.asarray(self.n_objects_per_type)
         if counts.ndim != 1 or counts.size < 1 or not np.issubdtype(counts.dtype, np.integer) or np.any(counts < 0):
             raise ValueError(
-                f"LakeParams.n_objects_per_type must be non-negative ints, one per type, got {self.n_objects_per_type!r}"
+                "LakeParams.n_objects_per_type must be non-negative ints, one per type, "
+                f"got {self.n_objects_per_type!r}"
             )
         n_types = counts.size + 1
         object.__setattr__(self, "n_objects_per_type", tuple(int(c) for c in counts))
@@ -186,7 +190,7 @@ class LakeParams:
         for name in ("goal_reward", "shore_reward"):
             object.__setattr__(self, name, float(getattr(self, name)))
 
-    def to_dict(self):
+    def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every field (``LakeParams(**d)`` rebuilds it)."""
         return {
             field.name: (list(map(list, value)) if isinstance(value, tuple) and value and isinstance(value[0], tuple)
@@ -196,7 +200,7 @@ class LakeParams:
         }
 
     @classmethod
-    def from_dict(cls, values):
+    def from_dict(cls, values: dict[str, Any]) -> LakeParams:
         """Rebuild from :meth:`to_dict` output, rejecting unknown fields."""
         if not isinstance(values, dict):
             raise TypeError(f"LakeParams.from_dict expects a dict, got {type(values).__name__}")
@@ -234,7 +238,7 @@ class LakeCrossing:
 
     factor_dim = 5
 
-    def __init__(self, params=None):
+    def __init__(self, params: LakeParams | None = None) -> None:
         if params is None:
             params = LakeParams()
         if not isinstance(params, LakeParams):
@@ -256,7 +260,7 @@ class LakeCrossing:
         # Scales that bring each entry of z = (1, x, a) to about [-1, 1] for the
         # features (see mtfactors.features).
         self.state_scale = np.array([p.size, p.size, p.max_speed, p.max_speed, p.max_rotation])
-        self.action_scale = np.maximum(np.abs(self.action_table).max(axis=0), 1e-12)
+        self.action_scale: np.ndarray = np.maximum(np.abs(self.action_table).max(axis=0), 1e-12)
         inertia = np.asarray(p.inertia)[self.object_types]
         self._inertia = inertia
         # pair_weight[f, g] = rho[type_f, type_g] * inertia[type_g] (unnormalised w).
@@ -265,12 +269,12 @@ class LakeCrossing:
         self._noise_std = np.asarray(p.noise_std)
 
     # ------------------------------------------------------------------ config
-    def to_config(self):
+    def to_config(self) -> dict[str, Any]:
         """JSON-ready description, rebuilt by :meth:`from_config`."""
         return {"domain": "lake", "params": self.params.to_dict()}
 
     @classmethod
-    def from_config(cls, config):
+    def from_config(cls, config: dict[str, Any]) -> LakeCrossing:
         if not isinstance(config, dict) or config.get("domain") != "lake":
             raise ValueError(f"not a lake domain config: {json.dumps(config)[:200]}")
         return cls(LakeParams.from_dict(config["params"]))
@@ -279,14 +283,20 @@ class LakeCrossing:
         return f"LakeCrossing(n_factors={self.n_factors}, n_types={self.n_types})"
 
     # ------------------------------------------------------------- validation
-    def _check(self, states, actions=None):
+    @overload
+    def _check(self, states: ArrayLike) -> np.ndarray: ...
+
+    @overload
+    def _check(self, states: ArrayLike, actions: ArrayLike) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def _check(self, states: ArrayLike, actions: ArrayLike | None = None) -> Any:
         states = check_states(states, self.n_factors, self.factor_dim)
         if actions is None:
             return states
         return states, check_actions(actions, self.n_actions, states.shape[:-2])
 
     # ------------------------------------------------------------- structure
-    def dependency(self, states):
+    def dependency(self, states: ArrayLike) -> np.ndarray:
         """The paper's ``g_f(s)`` for every factor (Sec. 3.2, eq. 5).
 
         Parameters
@@ -306,14 +316,14 @@ class LakeCrossing:
         n = self.n_factors
         batch = states.shape[:-2]
         flat = np.ascontiguousarray(states.reshape((-1, n, self.factor_dim))[..., :2])
-        out = _nearest_within(flat, self.params.radius**2, self.params.max_neighbours)
+        out = _kernels.nearest_within(flat, self.params.radius**2, self.params.max_neighbours)
         return out.reshape(batch + (n, 1 + self.params.max_neighbours))
 
     # -------------------------------------------------------------- dynamics
     #: ``E`` of :meth:`extra_features`.
     n_extra_features = 6
 
-    def extra_features(self, x, actions):
+    def extra_features(self, x: ArrayLike, actions: ArrayLike) -> np.ndarray:
         """Per-factor features that make the lake's mean step linear (beyond the paper).
 
         With ``v = (db, dd) / v_max``, ``u = v / |v|`` (0 at rest),
@@ -363,7 +373,7 @@ class LakeCrossing:
         out[..., 5] = nu / p.max_rotation * speed
         return out
 
-    def expected_next(self, states, actions):
+    def expected_next(self, states: ArrayLike, actions: ArrayLike) -> np.ndarray:
         """The noise-free next state of the paper's equations (Sec. 5.1).
 
         Positions advance by the current velocity; the velocity becomes the
@@ -384,43 +394,18 @@ class LakeCrossing:
         return self._kernel(states, actions, None)
 
     def _expected_next(self, states, actions, dependency, pair_weight=None):
-        """Numpy reference of the paper's equations (readable, not the hot path).
+        """Numpy reference of the paper's equations (readable, not the hot path):
+        :func:`mtfactors.envs._kernels.expected_next_reference` with this lake's constants.
 
         :meth:`expected_next` and :meth:`step` run the numba kernel
-        :func:`_transition_kernel`; the tests check it against this function
-        and :meth:`_transition_reference`.
+        :func:`mtfactors.envs._kernels.transition`; the tests check it against
+        this function and :meth:`_transition_reference`.
         """
-        p = self.params
-        db, dd, nu = states[..., 2], states[..., 3], states[..., 4]
-        cos, sin = np.cos(nu), np.sin(nu)
-        rotated = np.stack([db * cos - dd * sin, db * sin + dd * cos], axis=-1)  # (..., F, 2)
-        valid = dependency >= 0
-        index = np.where(valid, dependency, 0)
         pair_weight = self._pair_weight if pair_weight is None else pair_weight
-        factor = np.arange(pair_weight.shape[0])[:, None]
-        weight = np.where(valid, pair_weight[factor, index], 0.0)  # (..., F, L)
-        weight = weight / weight.sum(axis=-1, keepdims=True)
-        neighbour_velocity = _gather_factors(rotated, index)  # (..., F, L, 2)
-        velocity = np.einsum("...fl,...flk->...fk", weight, neighbour_velocity)
-        out = np.empty_like(states)
-        out[..., 0] = states[..., 0] + db
-        out[..., 1] = states[..., 1] + dd
-        out[..., 2:4] = velocity
-        out[..., 4] = nu
-        # The boat's action term (Sec. 5.1).
-        a1 = self.action_table[actions, 0]
-        a2 = self.action_table[actions, 1]
-        boat = states[..., 0, :]
-        speed = np.hypot(boat[..., 2], boat[..., 3])
-        moving = speed > 1e-12
-        safe_speed = np.where(moving, speed, 1.0)
-        push = np.where(moving, (a1 - speed) * self._inertia[0] / safe_speed, 0.0)
-        out[..., 0, 2] += push * boat[..., 2]
-        out[..., 0, 3] += push * boat[..., 3]
-        out[..., 0, 4] += (a2 - boat[..., 4]) * speed / p.max_speed
-        return out
+        return _kernels.expected_next_reference(states, actions, dependency, pair_weight, self.action_table,
+                                                self._inertia[0], self.params.max_speed)
 
-    def step(self, states, actions, rng):
+    def step(self, states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
         """One noisy step of the true dynamics, then the shore rules.
 
         Parameters
@@ -443,7 +428,8 @@ class LakeCrossing:
         noise = rng.standard_normal(states.shape)
         return self._transition(states, actions, noise)
 
-    def transition_with_noise(self, states, actions, noise, *, type_sample=None):
+    def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
+                              type_sample: int | None = None) -> np.ndarray:
         """:meth:`step` driven by pre-drawn standard-normal ``noise``.
 
         Parameters
@@ -466,7 +452,8 @@ class LakeCrossing:
             raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
         return self._transition(states, actions, noise)
 
-    def sample_next(self, states, actions, rng, *, type_sample=None):
+    def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: RandomState, *,
+                    type_sample: int | None = None) -> np.ndarray:
         """TransitionModel interface: the simulator itself (True-Model)."""
         return self.step(states, actions, rng)
 
@@ -495,7 +482,7 @@ class LakeCrossing:
             noise = np.ascontiguousarray(noise.reshape(flat.shape))
         else:
             noise = np.empty((0, 0, 0))
-        out = _transition_kernel(
+        out = _kernels.transition(
             flat, flat_actions, noise, with_noise, self._pair_weight, self.action_table, self._noise_std,
             p.radius**2, p.max_neighbours, self._inertia[0], p.max_speed, p.max_rotation, p.size,
             p.object_shore == "reflect",
@@ -504,24 +491,16 @@ class LakeCrossing:
 
     def _transition_reference(self, states, actions, noise):
         """Numpy reference of :meth:`_transition`: the equations, the noise,
-        the clipping and the shore rules, step by step."""
+        the clipping and the shore rules, step by step
+        (:func:`mtfactors.envs._kernels.transition_reference`)."""
         p = self.params
-        out = self._add_noise_and_clip(self._expected_next(states, actions, self._dependency(states)), noise)
-        if p.object_shore != "reflect":
-            return out
-        # object_shore="reflect": objects bounce off the shore; the boat (factor 0) does not.
-        objects = out[..., 1:, :]
-        for axis in (0, 1):
-            pos = objects[..., axis]
-            vel = objects[..., axis + 2]
-            low, high = pos < 0, pos > p.size
-            pos[:] = np.where(low, -pos, np.where(high, 2 * p.size - pos, pos))
-            vel[:] = np.where(low | high, -vel, vel)
-            np.clip(pos, 0.0, p.size, out=pos)
-        return out
+        return _kernels.transition_reference(
+            states, actions, noise, True, self._pair_weight, self.action_table, self._noise_std, p.radius**2,
+            p.max_neighbours, self._inertia[0], p.max_speed, p.max_rotation, p.size, p.object_shore == "reflect",
+        )
 
     # ------------------------------------------------------- the agent alone
-    def sample_agent_alone(self, agent_states, actions, rng):
+    def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
         """True dynamics of the boat in an empty lake (``g_0(s) = (0)``).
 
         Parameters
@@ -547,17 +526,14 @@ class LakeCrossing:
         """``out + noise * noise_std`` with velocities and rotation speeds
         clipped to the state space, in place; returns ``out``."""
         p = self.params
-        out += noise * self._noise_std
-        np.clip(out[..., 2:4], -p.max_speed, p.max_speed, out=out[..., 2:4])
-        np.clip(out[..., 4], -p.max_rotation, p.max_rotation, out=out[..., 4])
-        return out
+        return _kernels.add_noise_and_clip(out, noise, self._noise_std, p.max_speed, p.max_rotation)
 
-    def agent_reward(self, next_agent_states):
+    def agent_reward(self, next_agent_states: ArrayLike) -> np.ndarray:
         """Reward from the boat's next state alone, shape (...) (the lake's
         reward depends on the boat only)."""
         return self._reward(_as_full(next_agent_states, self.factor_dim))
 
-    def agent_terminal(self, next_agent_states):
+    def agent_terminal(self, next_agent_states: ArrayLike) -> np.ndarray:
         """Episode end from the boat's next state alone, shape (...)."""
         return self._terminal(_as_full(next_agent_states, self.factor_dim))
 
@@ -569,7 +545,7 @@ class LakeCrossing:
         outside = np.any((boat < 0) | (boat > p.size), axis=-1)
         return at_goal, outside & ~at_goal
 
-    def reward(self, states, actions, next_states):
+    def reward(self, states: ArrayLike, actions: ArrayLike, next_states: ArrayLike) -> np.ndarray:
         """Reward of each transition: ``goal_reward`` within ``goal_radius`` of
         the goal, ``shore_reward`` when the boat left the lake, else 0.
 
@@ -586,7 +562,7 @@ class LakeCrossing:
         at_goal, shore = self._goal_and_shore(next_states)
         return np.where(at_goal, self.params.goal_reward, np.where(shore, self.params.shore_reward, 0.0))
 
-    def terminal(self, next_states):
+    def terminal(self, next_states: ArrayLike) -> np.ndarray:
         """True where the boat reached the goal or the shore: shape (...)."""
         next_states = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
         return self._terminal(next_states)
@@ -595,13 +571,13 @@ class LakeCrossing:
         at_goal, shore = self._goal_and_shore(next_states)
         return at_goal | shore
 
-    def at_goal(self, next_states):
+    def at_goal(self, next_states: ArrayLike) -> np.ndarray:
         """True where the boat is within ``goal_radius`` of the goal: shape (...)."""
         next_states = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
         return self._goal_and_shore(next_states)[0]
 
     # -------------------------------------------------------------- samplers
-    def sample_initial(self, rng, batch_shape=()):
+    def sample_initial(self, rng: RandomState, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
         """The paper's initial state: boat at ``boat_start``, objects uniform.
 
         Returns an array of shape ``batch_shape + (n_factors, 5)``.
@@ -610,7 +586,7 @@ class LakeCrossing:
         states[..., 0, :] = self.params.boat_start
         return states
 
-    def sample_uniform(self, rng, batch_shape=()):
+    def sample_uniform(self, rng: RandomState, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
         """States uniform over the whole state space (every factor, every entry).
 
         Returns an array of shape ``batch_shape + (n_factors, 5)``.
@@ -620,159 +596,10 @@ class LakeCrossing:
         unit = rng.random(batch_shape + (self.n_factors, self.factor_dim))
         return self.state_low + unit * (self.state_high - self.state_low)
 
-    def sample_actions(self, rng, batch_shape=()):
+    def sample_actions(self, rng: RandomState, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
         """Action indices uniform over the action table: int array of ``batch_shape``."""
         rng = check_random_state(rng, "rng")
         return rng.integers(0, self.n_actions, size=_check_batch_shape(batch_shape))
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _nearest_into(positions, f, radius2, max_neighbours, best_d, best_i):
-    """The at most ``max_neighbours`` factors other than ``f`` with squared
-    distance to ``f`` below ``radius2``, nearest first (ties: lower index
-    first), written into ``best_i[:count]``; returns ``count``.
-
-    positions : (F, 2). One O(F) scan with insertion into a short sorted list.
-    """
-    n = positions.shape[0]
-    count = 0
-    bf = positions[f, 0]
-    df = positions[f, 1]
-    for g in range(n):
-        if g == f:
-            continue
-        db = positions[g, 0] - bf
-        dd = positions[g, 1] - df
-        dist2 = db * db + dd * dd
-        if dist2 >= radius2:
-            continue
-        j = count
-        while j > 0 and best_d[j - 1] > dist2:
-            best_d[j] = best_d[j - 1]
-            best_i[j] = best_i[j - 1]
-            j -= 1
-        best_d[j] = dist2
-        best_i[j] = g
-        if count < max_neighbours:
-            count += 1
-    return count
-
-
-@numba.njit(cache=True, nogil=True)
-def _nearest_within(positions, radius2, max_neighbours):
-    """Dependency tuples: for each factor itself, then the at most
-    ``max_neighbours`` other factors with squared distance below ``radius2``,
-    nearest first (ties: lower index first), padded with -1.
-
-    A numba kernel: the O(F^2) pair scan per state is the simulator's hot
-    spot, and numpy needs several passes over an (N, F, F) array for it.
-
-    positions : (N, F, 2) float64 -> (N, F, 1 + max_neighbours) int64.
-    """
-    n_states, n, _ = positions.shape
-    out = np.full((n_states, n, 1 + max_neighbours), -1, dtype=np.int64)
-    best_d = np.empty(max_neighbours + 1)
-    best_i = np.empty(max_neighbours + 1, dtype=np.int64)
-    for s in range(n_states):
-        for f in range(n):
-            out[s, f, 0] = f
-            count = _nearest_into(positions[s, :, :2], f, radius2, max_neighbours, best_d, best_i)
-            for j in range(count):
-                out[s, f, 1 + j] = best_i[j]
-    return out
-
-
-@numba.njit(cache=True, nogil=True)
-def _transition_kernel(states, actions, noise, with_noise, pair_weight, action_table, noise_std,
-                       radius2, max_neighbours, boat_inertia, max_speed, max_rotation, size, reflect):
-    """The whole transition of one batch in one pass (Sec. 5.1).
-
-    The same equations as :meth:`LakeCrossing._expected_next` (and, with
-    ``with_noise``, :meth:`LakeCrossing._transition_reference`), state by
-    state, without the temporary (N, F, L, 2) arrays numpy needs:
-
-    - ``w_f' = pair_weight[f, f'] / sum`` over ``f' in g_f(s)``;
-    - ``(db', dd')_f = sum_f' w_f' R(nu_f') (db, dd)_f'``, ``(b', d') = (b, d) + (db, dd)``,
-      ``nu' = nu``;
-    - the boat adds ``(a1 - v) I_0 (db, dd) / v`` (0 at ``v = 0``) and
-      ``(a2 - nu) v / v_max``;
-    - with noise: ``+ noise * noise_std``, velocities and rotation clipped,
-      and, with ``reflect``, objects (not the boat) reflected at the shore.
-
-    states (N, F, 5), actions (N,), noise (N, F, 5) or unused -> (N, F, 5).
-    """
-    n_states, n, dim = states.shape
-    out = np.empty_like(states)
-    rotated = np.empty((n, 2))
-    best_d = np.empty(max_neighbours + 1)
-    best_i = np.empty(max_neighbours + 1, dtype=np.int64)
-    weight = np.empty(max_neighbours + 1)
-    for s in range(n_states):
-        x = states[s]
-        y = out[s]
-        for f in range(n):
-            c = math.cos(x[f, 4])
-            sn = math.sin(x[f, 4])
-            rotated[f, 0] = x[f, 2] * c - x[f, 3] * sn
-            rotated[f, 1] = x[f, 2] * sn + x[f, 3] * c
-        for f in range(n):
-            count = _nearest_into(x[:, :2], f, radius2, max_neighbours, best_d, best_i)
-            total = pair_weight[f, f]
-            for j in range(count):
-                weight[j] = pair_weight[f, best_i[j]]
-                total += weight[j]
-            vb = (pair_weight[f, f] / total) * rotated[f, 0]
-            vd = (pair_weight[f, f] / total) * rotated[f, 1]
-            for j in range(count):
-                g = best_i[j]
-                vb += (weight[j] / total) * rotated[g, 0]
-                vd += (weight[j] / total) * rotated[g, 1]
-            y[f, 0] = x[f, 0] + x[f, 2]
-            y[f, 1] = x[f, 1] + x[f, 3]
-            y[f, 2] = vb
-            y[f, 3] = vd
-            y[f, 4] = x[f, 4]
-        # The boat's action term.
-        a1 = action_table[actions[s], 0]
-        a2 = action_table[actions[s], 1]
-        speed = math.hypot(x[0, 2], x[0, 3])
-        if speed > 1e-12:
-            push = (a1 - speed) * boat_inertia / speed
-            y[0, 2] += push * x[0, 2]
-            y[0, 3] += push * x[0, 3]
-        y[0, 4] += (a2 - x[0, 4]) * speed / max_speed
-        if not with_noise:
-            continue
-        for f in range(n):
-            for k in range(dim):
-                y[f, k] += noise[s, f, k] * noise_std[k]
-            for k in (2, 3):
-                y[f, k] = min(max(y[f, k], -max_speed), max_speed)
-            y[f, 4] = min(max(y[f, 4], -max_rotation), max_rotation)
-            if f == 0 or not reflect:
-                continue  # the boat does not bounce: the shore ends the episode
-            for k in (0, 1):
-                if y[f, k] < 0.0:
-                    y[f, k] = -y[f, k]
-                    y[f, k + 2] = -y[f, k + 2]
-                elif y[f, k] > size:
-                    y[f, k] = 2.0 * size - y[f, k]
-                    y[f, k + 2] = -y[f, k + 2]
-                y[f, k] = min(max(y[f, k], 0.0), size)
-    return out
-
-
-def _gather_factors(values, index):
-    """``values[..., index[..., f, l], :]`` for every f, l.
-
-    values : (..., F, K), index : (..., F, L) -> (..., F, L, K).
-    """
-    batch = values.shape[:-2]
-    n, k = values.shape[-2:]
-    flat_values = values.reshape((-1, n, k))
-    flat_index = index.reshape((flat_values.shape[0],) + index.shape[-2:])
-    rows = np.arange(flat_values.shape[0])[:, None, None]
-    return flat_values[rows, flat_index].reshape(batch + index.shape[-2:] + (k,))
 
 
 def _as_full(agent_states, factor_dim):

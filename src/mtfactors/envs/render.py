@@ -16,11 +16,17 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from .._validation import check_int, check_states
+from .._validation import StrPath, check_int, check_states
 from ..data import atomic_write
+
+if TYPE_CHECKING:
+    from .lake import LakeCrossing
 
 #: RGB colour of each type: 0 = boat, then the four object types.
 TYPE_COLOURS = np.array(
@@ -46,7 +52,8 @@ def _type_colour(types):
     return TYPE_COLOURS[np.where(types < len(TYPE_COLOURS), types, extra)]
 
 
-def render_frame(domain, state, *, step=None, pixels=400, margin=10.0):
+def render_frame(domain: LakeCrossing, state: ArrayLike, *, step: int | None = None, pixels: int = 400,
+                 margin: float = 10.0) -> np.ndarray:
     """Draw one state of the lake.
 
     Parameters
@@ -139,7 +146,7 @@ def _line(image, c0, r0, c1, r1, colour):
     image[rr[keep], cc[keep]] = colour
 
 
-def save_gif(frames, path, fps=10):
+def save_gif(frames: Sequence[np.ndarray], path: StrPath, fps: float = 10) -> None:
     """Write RGB frames as an animated, looping GIF, atomically.
 
     Parameters

@@ -1,7 +1,7 @@
 """What one job of the experiment does (see :mod:`mtfactors.experiments.reproduce`).
 
 :func:`run_job` is a pure function of ``(job, config)``: every random stream
-comes from :func:`~mtfactors.experiments.reproduce.job_seed`, so a job gives
+comes from :func:`~mtfactors.experiments.grid.job_seed`, so a job gives
 the same result in this process, in a local worker or on a Dask worker. It
 returns plain data (rows of floats and small arrays) that the launching
 process stores.
@@ -10,22 +10,26 @@ process stores.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-from .reproduce import beyond_options, job_seed
+from ..domain import domain_from_config
+from .config import beyond_options
+from .grid import job_seed
 
 
-def run_job(job, config, threads=1):
+def run_job(job: Mapping[str, Any], config: Mapping[str, Any], threads: int = 1) -> dict[str, Any]:
     """Run one job.
 
     Parameters
     ----------
     job : dict
         ``{"kind": "trial" | "random" | "types", "size", "trial"[, "methods"]}``
-        from :func:`~mtfactors.experiments.reproduce.make_jobs`.
+        from :func:`~mtfactors.experiments.grid.make_jobs`.
     config : dict
-        From :func:`~mtfactors.experiments.reproduce.resolve_config`.
+        From :func:`~mtfactors.experiments.config.resolve_config`.
     threads : int
         Threads for Fitted-Q's trees (its result does not depend on them).
 
@@ -61,9 +65,7 @@ def run_job(job, config, threads=1):
 
 
 def _domain(config):
-    from ..envs.lake import LakeCrossing
-
-    return LakeCrossing.from_config(config["domain"])
+    return domain_from_config(config["domain"])
 
 
 def _rng(config, stream, size, trial):
@@ -170,8 +172,8 @@ def _fit_q(config, model, domain, size, trial, threads, stream="q"):
     return FittedQ(
         n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
         min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
-        backend=fq["backend"], n_jobs=threads,
-    ).fit(model, domain=domain, random_state=_rng(config, stream, size, trial))
+        backend=fq["backend"], n_jobs=threads, random_state=_rng(config, stream, size, trial),
+    ).fit(model, domain=domain)
 
 
 def _lookahead(config, model, q_function, domain):

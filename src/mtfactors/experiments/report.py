@@ -10,37 +10,41 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 import warnings
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .._validation import StrPath
 from ..data import atomic_write_text
+from ..domain import domain_from_config
+from .figures import LABELS, plot_coassignment, plot_curves
 
 METHOD_ORDER = ("mt", "st", "plain-fqi", "true-model", "random")
-LABELS = {
-    "mt": "MT-factors", "st": "ST-factors", "plain-fqi": "Plain Fitted-Q",
-    "true-model": "True-Model", "random": "Random",
-}
 RUN_COLUMNS = ("method", "size", "trial", "value", "value_std", "success", "mean_length", "success_mean_length",
                "n_components", "ridge", "seconds", "shared_seconds", "fqi_seconds", "fqi_min_samples_leaf")
 SUMMARY_COLUMNS = ("method", "size", "trials", "value_mean", "value_std", "success_mean", "success_std",
                    "p_mt_vs_st", "p_mt_vs_plain")
 # The paper's figures (Sec. 5.4).
 PAPER = {"random": (-0.3, 0.0), "true-model": (1.8, 0.95), "significance": 0.01, "from_size": 2000}
+#: ``[(job, result), ...]`` of a run: the stored results of its jobs.
+Results: TypeAlias = "Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]]"
+
 FILES = ("runs.csv", "summary.csv", "fig3_value.png", "fig4_success.png", "fig5_coassignment.png",
          "fig5_coassignment.csv", "report.md", "config.json")
 
 
 # ---------------------------------------------------------------- tables
-def collect_runs(results):
+def collect_runs(results: Results) -> list[dict[str, Any]]:
     """The rows of ``runs.csv`` from ``[(job, result), ...]``, in a fixed order."""
     rows = [row for _, result in results for row in result["rows"] if row["method"] in METHOD_ORDER]
     return sorted(rows, key=lambda r: (METHOD_ORDER.index(r["method"]), r["size"], r["trial"]))
 
 
-def paired_t_test(a, b):
+def paired_t_test(a: ArrayLike, b: ArrayLike) -> float:
     """Two-sided paired t-test p-value of ``a`` vs ``b`` (paired by trial: the
     methods of a trial share its data). NaN with fewer than two pairs; 1.0
     when every difference is zero."""
@@ -57,11 +61,11 @@ def paired_t_test(a, b):
         return float(ttest_rel(a, b).pvalue)
 
 
-def summarize(runs):
+def summarize(runs: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """The rows of ``summary.csv``: mean and standard deviation (ddof=1, over
     trials) per method and size, and on the MT-factors rows the paired t-test
     p-values of MT vs ST and MT vs Plain Fitted-Q on the value."""
-    by_key = {}
+    by_key: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
     for row in runs:
         by_key.setdefault((row["method"], row["size"]), []).append(row)
     summary = []
@@ -104,7 +108,7 @@ def _cell(value):
     return str(value)
 
 
-def write_csv(path, columns, rows):
+def write_csv(path: StrPath, columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> None:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(columns)
@@ -113,7 +117,7 @@ def write_csv(path, columns, rows):
     atomic_write_text(path, buffer.getvalue())
 
 
-def coassignment(results, n_factors):
+def coassignment(results: Results, n_factors: int) -> tuple[np.ndarray | None, int]:
     """Mean co-assignment matrix of the objects over the ``types`` runs
     (Figure 5), shape (n_objects, n_objects), and the number of runs."""
     matrices = [result["arrays"]["coassignment"] for job, result in results if job["kind"] == "types"]
@@ -123,74 +127,6 @@ def coassignment(results, n_factors):
     if matrix.shape[0] == n_factors:  # drop the agent's row and column
         matrix = matrix[1:, 1:]
     return matrix, len(matrices)
-
-
-# --------------------------------------------------------------- figures
-def _savefig(figure, path):
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    try:
-        figure.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def plot_curves(summary, column, ylabel, title, path):
-    """Mean and standard deviation against sample size, as Figures 3 and 4;
-    Random and True-Model (not in the paper's figures) as dashed levels."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(figsize=(5.2, 3.6))
-    markers = {"mt": "o", "st": "s", "plain-fqi": "^"}
-    for method in ("mt", "st", "plain-fqi"):
-        rows = [r for r in summary if r["method"] == method]
-        if rows:
-            sizes = [r["size"] for r in rows]
-            means = [r[f"{column}_mean"] for r in rows]
-            stds = [0.0 if math.isnan(r[f"{column}_std"]) else r[f"{column}_std"] for r in rows]
-            axes.errorbar(sizes, means, yerr=stds, marker=markers[method], capsize=3, label=LABELS[method])
-    for method, style in (("true-model", "--"), ("random", ":")):
-        rows = [r for r in summary if r["method"] == method]
-        if rows:
-            axes.axhline(rows[0][f"{column}_mean"], color="grey", linestyle=style, linewidth=1,
-                         label=f"{LABELS[method]} ({rows[0][f'{column}_mean']:.2f})")
-    axes.set_xlabel("training samples")
-    axes.set_ylabel(ylabel)
-    axes.set_title(title)
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=8)
-    _savefig(figure, path)
-    plt.close(figure)
-
-
-def plot_coassignment(matrix, object_types, n_runs, path):
-    """Figure 5: a dot per pair of objects, its area the frequency that the two
-    share a type; no dot for never. Lines separate the true types."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = matrix.shape[0]
-    figure, axes = plt.subplots(figsize=(4.8, 4.6))
-    rows, cols = np.nonzero(matrix > 0)
-    axes.scatter(cols + 1, rows + 1, s=22 * matrix[rows, cols], c="black", linewidths=0)
-    for boundary in np.nonzero(np.diff(object_types))[0]:
-        axes.axhline(boundary + 1.5, color="tab:red", linewidth=0.6)
-        axes.axvline(boundary + 1.5, color="tab:red", linewidth=0.6)
-    axes.set_xlim(0.5, n + 0.5)
-    axes.set_ylim(n + 0.5, 0.5)
-    axes.set_aspect("equal")
-    axes.set_xlabel("object")
-    axes.set_ylabel("object")
-    axes.set_title(f"Co-assignment frequency ({n_runs} runs)")
-    _savefig(figure, path)
-    plt.close(figure)
 
 
 # ---------------------------------------------------------------- report
@@ -207,7 +143,7 @@ def _entry(summary, method, size=None):
     return None
 
 
-def type_blocks(matrix, object_types):
+def type_blocks(matrix: np.ndarray, object_types: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean co-assignment between and within true types: (types, (T, T) array)."""
     types = np.unique(object_types)
     blocks = np.empty((types.size, types.size))
@@ -220,7 +156,7 @@ def type_blocks(matrix, object_types):
     return types, blocks
 
 
-def type_block_table(types, blocks):
+def type_block_table(types: np.ndarray, blocks: np.ndarray) -> list[str]:
     """The markdown rows of :func:`type_blocks`' table (true type by true type)."""
     lines = ["| | " + " | ".join(f"type {t}" for t in types) + " |", "|---|" + "---:|" * types.size]
     for i, t in enumerate(types):
@@ -285,7 +221,7 @@ def _claims(config, summary, matrix, object_types):
     return lines
 
 
-def merged_types(types, blocks, threshold=0.5):
+def merged_types(types: np.ndarray, blocks: np.ndarray, threshold: float = 0.5) -> list[list[int]]:
     """Groups of true types whose objects share a fitted type with frequency
     >= ``threshold`` (linked types joined transitively), sorted."""
     group = {int(t): {int(t)} for t in types}
@@ -298,15 +234,13 @@ def merged_types(types, blocks, threshold=0.5):
     return [list(g) for g in sorted({tuple(sorted(g)) for g in group.values()})]
 
 
-def write_report(directory, config, results):
+def write_report(directory: StrPath, config: Mapping[str, Any], results: Results) -> list[str]:
     """Write every output of a run into ``directory`` from ``[(job, result)]``.
 
     Returns the list of files written (``config.json`` is written by the run).
     """
-    from ..envs.lake import LakeCrossing
-
     directory = Path(directory)
-    domain = LakeCrossing.from_config(config["domain"])
+    domain = domain_from_config(config["domain"])
     object_types = domain.object_types[1:]
     runs = collect_runs(results)
     summary = summarize(runs)
@@ -321,7 +255,8 @@ def write_report(directory, config, results):
         buffer = io.StringIO()
         np.savetxt(buffer, matrix, delimiter=",", fmt="%.6g", header=header, comments="")
         atomic_write_text(directory / "fig5_coassignment.csv", buffer.getvalue())
-        plot_coassignment(matrix, object_types, n_runs, directory / "fig5_coassignment.png")
+        plot_coassignment(matrix, directory / "fig5_coassignment.png", true_types=object_types,
+                          title=f"Figure 5: co-assignment frequency ({n_runs} runs)")
         written += ["fig5_coassignment.png", "fig5_coassignment.csv"]
     type_rows = [row for _, result in results for row in result["rows"] if row["method"] == "types"]
     compute = (len(results), sum(result["seconds"] for _, result in results),
@@ -364,7 +299,8 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
     for row in summary:
         size = row["size"] if row["method"] != "random" else "-"
         out.append(
-            f"| {LABELS[row['method']]} | {size} | {row['trials']} | {_fmt(row['value_mean'])} ± {_fmt(row['value_std'])} "
+            f"| {LABELS[row['method']]} | {size} | {row['trials']} "
+            f"| {_fmt(row['value_mean'])} ± {_fmt(row['value_std'])} "
             f"| {_fmt(row['success_mean'])} ± {_fmt(row['success_std'])} | {_fmt(row['p_mt_vs_st'], '.2g')} "
             f"| {_fmt(row['p_mt_vs_plain'], '.2g')} |"
         )
@@ -376,7 +312,7 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
             counts[r["size"]][(r["n_components"], r["ridge"])] += 1
         out += ["", "## Models chosen by MT-factors' selection (C, lambda: trials)", ""]
         for size in sorted(counts):
-            choices = ", ".join(f"C={c}, lambda={l:g}: {n}" for (c, l), n in sorted(counts[size].items()))
+            choices = ", ".join(f"C={c}, lambda={ridge:g}: {n}" for (c, ridge), n in sorted(counts[size].items()))
             out.append(f"- {size} samples: {choices}")
     out += ["", "![value](fig3_value.png) ![success](fig4_success.png)", ""]
     if matrix is not None:

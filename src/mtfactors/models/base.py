@@ -23,12 +23,16 @@ import inspect
 import json
 import threading
 import time
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 
-from .._validation import check_actions, check_float, check_random_state, check_states
-from ..data import Transitions, atomic_savez, load_npz
+from .._validation import RandomState, StrPath, check_actions, check_float, check_random_state, check_states
+from ..data import Transitions, atomic_savez
+from ..domain import FactoredDomain, resolve_domain
 from ..features import FeatureMap
 from ..gaussian import (
     DEFAULT_COVARIANCE_FLOOR,
@@ -43,6 +47,9 @@ from ..gaussian import (
 
 MODEL_FORMAT = "mtfactors.model"
 MODEL_VERSION = 1
+
+_T = TypeVar("_T")
+_Model = TypeVar("_Model", bound="FactoredGaussianModel")
 
 
 class RowBlock:
@@ -64,34 +71,37 @@ class RowBlock:
     #: Rows whose features are formed at once by :meth:`statistics`.
     chunk_rows = 16384
 
-    def __init__(self, length, sample, factor, keys, x_h, actions, dx, features):
+    def __init__(self, length: int, sample: np.ndarray, factor: np.ndarray, keys: np.ndarray, x_h: np.ndarray,
+                 actions: np.ndarray, dx: np.ndarray | None, features: FeatureMap) -> None:
         self.length, self.sample, self.factor, self.keys = length, sample, factor, keys
         self.x_h, self.actions, self.dx, self.features = x_h, actions, dx, features
 
     @property
-    def n_rows(self):
+    def n_rows(self) -> int:
         return self.sample.size
 
     @functools.cached_property
-    def phi(self):
+    def phi(self) -> np.ndarray:
         return self.features.transform(self.x_h, self.actions)
 
-    def statistics(self, group, n_groups):
+    def statistics(self, group: np.ndarray, n_groups: int) -> Statistics:
         """Statistics of the rows of each group, forming the features chunk
         by chunk (never all rows' features at once: the rows of factors
         alone are most of the data)."""
+        dx = cast(np.ndarray, self.dx)  # the rows of training data (with next states): dx is set
         if "phi" in self.__dict__:
-            return grouped_statistics(self.phi, self.dx, group, n_groups)
+            return grouped_statistics(self.phi, dx, group, n_groups)
         order = None if np.all(group[1:] >= group[:-1]) else np.argsort(group, kind="stable")
-        out = Statistics.zeros((n_groups,), self.features.n_features(self.length), self.dx.shape[1])
+        out = Statistics.zeros((n_groups,), self.features.n_features(self.length), dx.shape[1])
         for start in range(0, self.n_rows, self.chunk_rows):
             rows = slice(start, start + self.chunk_rows) if order is None else order[start:start + self.chunk_rows]
             phi = self.features.transform(self.x_h[rows], self.actions[rows])
-            grouped_statistics(phi, self.dx[rows], group[rows], n_groups, out=out)
+            grouped_statistics(phi, dx[rows], group[rows], n_groups, out=out)
         return out
 
 
-def build_blocks(features, states, actions, dependency, next_states=None, lengths=None):
+def build_blocks(features: FeatureMap, states: np.ndarray, actions: np.ndarray, dependency: np.ndarray,
+                 next_states: np.ndarray | None = None, lengths: np.ndarray | None = None) -> dict[int, RowBlock]:
     """Split the rows of a batch into blocks by tuple length.
 
     Parameters
@@ -128,7 +138,7 @@ _shared = threading.local()
 
 
 @contextlib.contextmanager
-def shared_preprocessing():
+def shared_preprocessing() -> Iterator[None]:
     """Within the block, fits and scores on the same ``Transitions`` reuse the
     work that depends only on the data and the domain: the dependency tuples
     ``g_f(s)``, the row blocks and their features (the many fits of one
@@ -143,7 +153,7 @@ def shared_preprocessing():
         _shared.store = outer
 
 
-def reuse(transitions, domain, tag, compute):
+def reuse(transitions: Transitions, domain: object, tag: str, compute: Callable[[], _T]) -> _T:
     """``compute()``, or its result from an earlier call with the same data,
     domain and tag inside :func:`shared_preprocessing`."""
     store = getattr(_shared, "store", None)
@@ -157,7 +167,7 @@ def reuse(transitions, domain, tag, compute):
     return store[key][1]
 
 
-def single_threaded_blas():
+def single_threaded_blas() -> contextlib.AbstractContextManager[Any]:
     """Context that limits BLAS to one thread.
 
     The models' linear algebra is many small products and solves (matrices
@@ -178,10 +188,14 @@ class FactoredGaussianModel:
     :meth:`_model_index`.
     """
 
-    _kind = None  # "st" or "mt", set by subclasses
+    _kind: str | None = None  # "st" or "mt", set by subclasses
+    # Set by select_model on the model it returns (declared for the type checker only).
+    selection_: list[dict[str, Any]]
+    selected_: dict[str, Any]
 
-    def __init__(self, domain=None, *, ridge=0.1, covariance_prior=None, covariance_floor=DEFAULT_COVARIANCE_FLOOR,
-                 extra_features=False, shrink_to_pooled=False):
+    def __init__(self, domain: FactoredDomain | None = None, *, ridge: float = 0.1,
+                 covariance_prior: float | None = None, covariance_floor: float = DEFAULT_COVARIANCE_FLOOR,
+                 extra_features: bool = False, shrink_to_pooled: bool = False) -> None:
         self.domain = domain
         self.ridge = ridge
         self.covariance_prior = covariance_prior
@@ -195,11 +209,11 @@ class FactoredGaussianModel:
         signature = inspect.signature(cls.__init__)
         return [name for name in signature.parameters if name != "self"]
 
-    def get_params(self, deep=False):
+    def get_params(self, deep: bool = False) -> dict[str, Any]:
         """The constructor arguments (scikit-learn's convention)."""
         return {name: getattr(self, name) for name in self._parameter_names()}
 
-    def set_params(self, **params):
+    def set_params(self: _Model, **params: Any) -> _Model:
         """Set constructor arguments; returns self."""
         names = self._parameter_names()
         for name, value in params.items():
@@ -208,7 +222,7 @@ class FactoredGaussianModel:
             setattr(self, name, value)
         return self
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         shown = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "domain")
         return f"{type(self).__name__}({shown})"
 
@@ -216,19 +230,11 @@ class FactoredGaussianModel:
     def _domain(self):
         """The domain: ``domain``, or the paper's lake when it is None (kept
         privately: fitting never changes a constructor parameter)."""
-        domain = self.domain
-        if domain is None:
-            domain = getattr(self, "_default_lake", None)
-            if domain is None:
-                from ..envs.lake import LakeCrossing
-
-                domain = self._default_lake = LakeCrossing()
-        for attribute in ("dependency", "action_table", "n_factors", "factor_dim", "n_actions"):
-            if not hasattr(domain, attribute):
-                raise TypeError(
-                    f"domain must provide {attribute!r} (see mtfactors.envs.LakeCrossing), got {type(domain).__name__}"
-                )
-        return domain
+        if self.domain is not None:
+            return resolve_domain(self.domain, FactoredDomain)
+        if getattr(self, "_default_lake", None) is None:
+            self._default_lake = resolve_domain(None)
+        return self._default_lake
 
     def _check_hyperparameters(self):
         check_float(self.ridge, "ridge", minimum=0.0)
@@ -293,7 +299,7 @@ class FactoredGaussianModel:
         self.features_ = FeatureMap.for_domain(domain, extra_features=bool(self.extra_features))
         self.max_length_ = int(getattr(domain, "max_dependencies", 3))
 
-    def fit(self, transitions):
+    def fit(self: _Model, transitions: Transitions) -> _Model:
         """Validate, fit the models (:meth:`_fit_models` of the subclass) on
         single-threaded BLAS, record ``fit_seconds_``. Returns self."""
         start = time.perf_counter()
@@ -324,7 +330,7 @@ class FactoredGaussianModel:
         return f"{name}-extra" if self.extra_features else name
 
     @property
-    def n_type_samples(self):
+    def n_type_samples(self) -> int:
         return 1
 
     def _distinct_type_samples(self):
@@ -376,7 +382,8 @@ class FactoredGaussianModel:
         return type_sample
 
     # ------------------------------------------------------------ prediction
-    def sample_next(self, states, actions, rng, *, type_sample=None):
+    def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: RandomState, *,
+                    type_sample: ArrayLike | None = None) -> np.ndarray:
         """Draw next states from the fitted model (end of Sec. 4.3).
 
         Parameters
@@ -403,7 +410,8 @@ class FactoredGaussianModel:
         noise = rng.standard_normal(states.shape)
         return self._transition(states, actions, noise, type_sample)
 
-    def transition_with_noise(self, states, actions, noise, *, type_sample=None):
+    def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
+                              type_sample: ArrayLike | None = None) -> np.ndarray:
         """:meth:`sample_next` driven by pre-drawn standard-normal ``noise``.
 
         Parameters
@@ -442,7 +450,7 @@ class FactoredGaussianModel:
                              self.features_.state_scale, self.features_.scaled_actions, self.parameters_, extras)
         return out.reshape(states.shape)
 
-    def sample_agent_alone(self, agent_states, actions, rng):
+    def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
         """Draw the agent's next state from its no-interaction model ``g_0 = (0)``.
 
         agent_states : (..., D), actions : int (...) -> (..., D).
@@ -462,7 +470,7 @@ class FactoredGaussianModel:
         out = flat[:, 0] + sample_assigned(phi, self.parameters_[1], model, noise)
         return out.reshape(batch_shape + (domain.factor_dim,))
 
-    def log_likelihood(self, transitions):
+    def log_likelihood(self, transitions: Transitions) -> np.ndarray:
         """Log-density of each transition under the model: shape (n_samples,).
 
         For a model with ``K`` type samples this is
@@ -506,7 +514,7 @@ class FactoredGaussianModel:
                 index = (block.sample[rows], block.factor[rows])
                 yield (*index, log_density_assigned(phi, block.dx[rows], self.parameters_[int(length)], model[index]))
 
-    def score(self, transitions):
+    def score(self, transitions: Transitions) -> float:
         """Mean log-likelihood per transition (scikit-learn's convention)."""
         return float(self.log_likelihood(transitions).mean())
 
@@ -523,7 +531,8 @@ class FactoredGaussianModel:
         self._prepare()
         self.parameters_ = {}
         for length in meta["lengths"]:
-            if not (np.all(np.isfinite(arrays[f"weights_{length}"])) and np.all(np.isfinite(arrays[f"covariance_{length}"]))):
+            if not (np.all(np.isfinite(arrays[f"weights_{length}"]))
+                    and np.all(np.isfinite(arrays[f"covariance_{length}"]))):
                 raise ValueError(f"weights_{length} or covariance_{length} are not finite")
             # A saved covariance is positive definite: refuse (LinAlgError) rather than repair a corrupt one.
             np.linalg.cholesky(arrays[f"covariance_{length}"])
@@ -534,7 +543,7 @@ class FactoredGaussianModel:
     def _hyperparameters(self):
         raise NotImplementedError
 
-    def save(self, path):
+    def save(self, path: StrPath) -> None:
         """Write the fitted model as ``.npz`` with JSON metadata (no pickle)."""
         self._check_fitted()
         domain = self._domain()
@@ -555,54 +564,7 @@ class FactoredGaussianModel:
         return {}
 
 
-def load_model(path, domain=None):
-    """Load a model written by ``save``.
-
-    Parameters
-    ----------
-    path : str or path
-    domain : optional
-        The domain to attach; rebuilt from the file's config when omitted
-        (the lake).
-
-    Returns
-    -------
-    STFactors or MTFactors
-
-    Raises
-    ------
-    ValueError
-        For a missing, corrupt, foreign or inconsistent file.
-    """
-    from .mt_factors import MTFactors
-    from .st_factors import STFactors
-
-    meta, arrays = load_npz(path, MODEL_FORMAT, MODEL_VERSION)
-    kinds = {"st": STFactors, "mt": MTFactors}
-    if meta.get("kind") not in kinds:
-        raise ValueError(f"{path}: unknown model kind {meta.get('kind')!r}")
-    if domain is None:
-        config = meta.get("domain")
-        if not isinstance(config, dict) or config.get("domain") != "lake":
-            raise ValueError(f"{path}: the model's domain is not the lake; pass domain=... to load_model")
-        from ..envs.lake import LakeCrossing
-
-        try:
-            domain = LakeCrossing.from_config(config)
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"{path}: invalid domain config: {error}") from error
-    hyper = meta.get("hyperparameters")
-    if not isinstance(hyper, dict):
-        raise ValueError(f"{path}: missing hyperparameters")
-    try:
-        model = kinds[meta["kind"]](domain, **hyper)
-        model._restore(arrays, meta)
-    except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as error:
-        raise ValueError(f"{path}: corrupt or inconsistent model file ({type(error).__name__}: {error})") from error
-    return model
-
-
-def encode_keys(keys, base):
+def encode_keys(keys: ArrayLike, base: int) -> np.ndarray:
     """Encode tuples of small non-negative ints as int64 (``sum k_j base^(L-1-j)``)."""
     keys = np.asarray(keys, dtype=np.int64)
     powers = base ** np.arange(keys.shape[-1] - 1, -1, -1, dtype=np.int64)

@@ -34,10 +34,12 @@ import warnings
 
 import numpy as np
 import scipy.sparse
+from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 from sklearn.exceptions import ConvergenceWarning
 
-from .._validation import check_float, check_int, check_random_state
+from .._validation import RandomState, check_float, check_int, check_random_state
+from ..domain import FactoredDomain
 from ..gaussian import (
     GaussianParameters,
     Statistics,
@@ -196,9 +198,11 @@ class MTFactors(FactoredGaussianModel):
 
     _kind = "mt"
 
-    def __init__(self, domain=None, *, n_components=4, ridge=0.1, n_gibbs_samples=10, max_iter=30,
-                 analytic_max_iter=100, tol=1e-4, n_init=3, covariance_prior=None, covariance_floor=1e-6,
-                 extra_features=False, shrink_to_pooled=False, random_state=None):
+    def __init__(self, domain: FactoredDomain | None = None, *, n_components: int = 4, ridge: float = 0.1,
+                 n_gibbs_samples: int = 10, max_iter: int = 30, analytic_max_iter: int = 100, tol: float = 1e-4,
+                 n_init: int = 3, covariance_prior: float | None = None, covariance_floor: float = 1e-6,
+                 extra_features: bool = False, shrink_to_pooled: bool = False,
+                 random_state: RandomState = None) -> None:
         super().__init__(domain, ridge=ridge, covariance_prior=covariance_prior, covariance_floor=covariance_floor,
                          extra_features=extra_features, shrink_to_pooled=shrink_to_pooled)
         self.n_components = n_components
@@ -210,7 +214,7 @@ class MTFactors(FactoredGaussianModel):
         self.random_state = random_state
 
     @property
-    def n_type_samples(self):
+    def n_type_samples(self) -> int:
         return self.assignments_.shape[0] if hasattr(self, "assignments_") else 1
 
     def _distinct_type_samples(self):
@@ -556,7 +560,8 @@ class MTFactors(FactoredGaussianModel):
             parameters, fitted = parameters_new, fitted_new
             self.n_iter_ = iteration
             if len(self.log_likelihood_) > 1:
-                ll_change = abs(self.log_likelihood_[-1] - self.log_likelihood_[-2]) / max(abs(self.log_likelihood_[-2]), 1e-300)
+                ll_change = (abs(self.log_likelihood_[-1] - self.log_likelihood_[-2])
+                             / max(abs(self.log_likelihood_[-2]), 1e-300))
                 if ll_change <= self.tol or change <= self.tol:
                     self.converged_ = True
                     break
@@ -583,7 +588,8 @@ class MTFactors(FactoredGaussianModel):
             "n_components": int(self.n_components), "ridge": float(self.ridge),
             "n_gibbs_samples": int(self.n_gibbs_samples), "max_iter": int(self.max_iter),
             "analytic_max_iter": int(self.analytic_max_iter), "tol": float(self.tol), "n_init": int(self.n_init),
-            "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior), "covariance_floor": float(self.covariance_floor),
+            "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
+            "covariance_floor": float(self.covariance_floor),
             "extra_features": bool(self.extra_features), "shrink_to_pooled": bool(self.shrink_to_pooled),
         }
 
@@ -647,3 +653,26 @@ def _parameter_change(old, old_fitted, new, new_fitted):
     if any((old_fitted[length] != new_fitted[length]).any() for length in new):
         change = np.inf
     return change
+
+
+def most_frequent_assignment(assignments: ArrayLike) -> np.ndarray:
+    """The type vector that occurs most often among the stored type samples (the first of them on a tie).
+
+    A real sample of the Gibbs chain, so its labels are consistent across
+    objects (unlike a per-object mode).
+
+    Parameters
+    ----------
+    assignments : int array of shape (K, n_objects)
+        For example :attr:`MTFactors.assignments_`.
+
+    Returns
+    -------
+    ndarray of shape (n_objects,)
+    """
+    assignments = np.asarray(assignments)
+    if assignments.ndim != 2 or assignments.shape[0] < 1:
+        raise ValueError(f"assignments must have shape (K, n_objects) with K >= 1, got {assignments.shape}")
+    _, first, counts = np.unique(assignments, axis=0, return_index=True, return_counts=True)
+    best = np.flatnonzero(counts == counts.max())
+    return assignments[first[best].min()].copy()

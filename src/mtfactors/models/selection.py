@@ -5,11 +5,14 @@ from __future__ import annotations
 import itertools
 import time
 import warnings
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from sklearn.exceptions import ConvergenceWarning
 
-from .._validation import check_random_state
+from .._validation import RandomState, check_random_state
 from ..data import Transitions
+from ..domain import FactoredDomain
 from .base import shared_preprocessing
 from .mt_factors import MTFactors
 from .st_factors import STFactors
@@ -17,11 +20,12 @@ from .st_factors import STFactors
 #: The paper's grid (Sec. 4.3).
 PAPER_GRID = {"mt": {"n_components": (2, 4, 6), "ridge": (1.0, 0.1, 0.01)}, "st": {"ridge": (1.0, 0.1, 0.01)}}
 
-_METHODS = {"mt": MTFactors, "st": STFactors}
+_METHODS: dict[str, type[MTFactors] | type[STFactors]] = {"mt": MTFactors, "st": STFactors}
 
 
-def select_model(transitions, method, random_state=None, *, grid=None, domain=None, train_fraction=2 / 3,
-                 **fixed):
+def select_model(transitions: Transitions, method: str, random_state: RandomState = None, *,
+                 grid: Mapping[str, Sequence[Any]] | None = None, domain: FactoredDomain | None = None,
+                 train_fraction: float = 2 / 3, **fixed: Any) -> STFactors | MTFactors:
     """Choose hyperparameters by held-out log-likelihood, then refit on all data.
 
     Parameters
@@ -77,7 +81,7 @@ def select_model(transitions, method, random_state=None, *, grid=None, domain=No
     records = []
     with shared_preprocessing():  # every fit and score reuses the rows of train, validation and all
         for values in itertools.product(*(grid[name] for name in names)):
-            params = dict(zip(names, values))
+            params = dict(zip(names, values, strict=True))
             start = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from ..gaussian import GaussianParameters
@@ -98,7 +97,8 @@ class STFactors(FactoredGaussianModel):
 
     # ------------------------------------------------------------------ I/O
     def _hyperparameters(self):
-        return {"ridge": float(self.ridge), "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
+        return {"ridge": float(self.ridge),
+                "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
                 "covariance_floor": float(self.covariance_floor), "extra_features": bool(self.extra_features),
                 "shrink_to_pooled": bool(self.shrink_to_pooled)}
 

@@ -1,22 +1,11 @@
-"""Small helpers shared by the planning modules: the default domain and progress bars."""
+"""Progress bars for the planning modules (a silent stand-in when disabled)."""
 
 from __future__ import annotations
 
-
-def default_domain(domain, attributes):
-    """``domain``, or the paper's lake when None; a TypeError naming the first
-    missing attribute otherwise."""
-    if domain is None:
-        from ..envs.lake import LakeCrossing
-
-        return LakeCrossing()
-    for attribute in attributes:
-        if not hasattr(domain, attribute):
-            raise TypeError(f"domain must provide {attribute!r} (like LakeCrossing), got {type(domain).__name__}")
-    return domain
+from typing import Any
 
 
-def progress_bar(total, enabled, description, unit):
+def progress_bar(total: int, enabled: bool, description: str, unit: str) -> Any:
     """A tqdm bar, or a silent stand-in when ``enabled`` is false."""
     if not enabled:
         return _NoBar()
@@ -26,11 +15,11 @@ def progress_bar(total, enabled, description, unit):
 
 
 class _NoBar:
-    def update(self, n=1):
+    def update(self, n: float = 1) -> None:
         pass
 
-    def set_postfix(self, **values):
+    def set_postfix(self, **values: Any) -> None:
         pass
 
-    def close(self):
+    def close(self) -> None:
         pass

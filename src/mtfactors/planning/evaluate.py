@@ -4,7 +4,8 @@ All episodes advance together as one batch. Each episode has its own
 Generator, spawned from the top-level one, and from it three streams: its
 initial state, the noise of the true dynamics (drawn up front, shape
 ``(max_steps, n_factors, D)``) and its policy's randomness. The batch goes
-through the simulator's noise-driven ``_transition``, so that an episode's
+through the domain's ``transition_with_noise`` (the simulator's step from
+given noise), so that an episode's
 course depends on its own streams only: the batched evaluation equals running
 the episodes one by one, whatever the batch, and the same seed gives the same
 result.
@@ -13,17 +14,19 @@ result.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
-from .._validation import check_int, check_random_state
-from ._util import default_domain, progress_bar
+from .._validation import RandomState, check_int, check_random_state
+from ..domain import EvaluationDomain, resolve_domain
+from ._util import progress_bar
+from .policies import Policy
 
-_DOMAIN_ATTRIBUTES = ("sample_initial", "_transition", "reward", "terminal", "at_goal", "gamma",
-                      "n_factors", "factor_dim")
 
-
-def evaluate(policy, n_episodes=100, max_steps=200, random_state=None, domain=None, progress=False):
+def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random_state: RandomState = None,
+             domain: EvaluationDomain | None = None, progress: bool = False) -> dict[str, Any]:
     """Run ``n_episodes`` episodes of ``policy`` from the paper's initial state.
 
     Each episode starts at ``domain.sample_initial`` (the boat at its start,
@@ -39,8 +42,9 @@ def evaluate(policy, n_episodes=100, max_steps=200, random_state=None, domain=No
     n_episodes : int, default 100
     max_steps : int, default 200
     random_state : None, int or numpy.random.Generator
-    domain : LakeCrossing, optional
-        The true environment; the paper's lake by default.
+    domain : EvaluationDomain, optional
+        The true environment. By default the policy's ``domain`` (every
+        policy of :mod:`mtfactors.planning` has one), else the paper's lake.
     progress : bool
         Show a tqdm progress bar over the steps.
 
@@ -57,7 +61,7 @@ def evaluate(policy, n_episodes=100, max_steps=200, random_state=None, domain=No
         raise TypeError(f"policy must provide act(states, rngs), got {type(policy).__name__}")
     n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
     max_steps = check_int(max_steps, "max_steps", minimum=1)
-    domain = default_domain(domain, _DOMAIN_ATTRIBUTES)
+    domain = resolve_domain(domain if domain is not None else getattr(policy, "domain", None), EvaluationDomain)
     rng = check_random_state(random_state)
     start_time = time.perf_counter()
     streams = [episode.spawn(3) for episode in rng.spawn(n_episodes)]
@@ -82,7 +86,7 @@ def evaluate(policy, n_episodes=100, max_steps=200, random_state=None, domain=No
                     f"policy.act must return {index.size} integer actions, got shape {actions.shape} "
                     f"dtype {actions.dtype}"
                 )
-            following = domain._transition(current, actions, noise[index, t])
+            following = domain.transition_with_noise(current, actions, noise[index, t])
             returns[index] += discount * domain.reward(current, actions, following)
             success[index] |= domain.at_goal(following)
             lengths[index] += 1
@@ -108,7 +112,7 @@ def evaluate(policy, n_episodes=100, max_steps=200, random_state=None, domain=No
     }
 
 
-def summary(result):
+def summary(result: Mapping[str, Any]) -> dict[str, Any]:
     """The JSON-ready summary of :func:`evaluate`'s result (no per-episode arrays)."""
     keys = ("value", "success_rate", "mean_length", "n_episodes", "max_steps", "seconds")
     return {key: result[key] for key in keys}

@@ -42,16 +42,19 @@ from __future__ import annotations
 
 import numbers
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
-from .._validation import as_float_array, check_float, check_int, check_random_state
-from ._util import default_domain, progress_bar
+from .._validation import RandomState, as_float_array, check_float, check_int, check_random_state
+from ..domain import AgentDomain, AgentModel, check_provides, domain_of, resolve_domain
+from ._util import progress_bar
 from .trees import Forests, build_sorted, float_keys, locality_order
 
 _DEFAULT_LEAF_GRID = (1, 2, 5, 10, 20, 50)
-_DOMAIN_ATTRIBUTES = ("state_low", "state_high", "n_actions", "gamma", "agent_reward", "agent_terminal")
 _BACKENDS = ("numba", "sklearn")
 
 
@@ -92,6 +95,10 @@ class FittedQ:
     n_jobs : int, optional
         Threads for fitting the trees and for prediction (default: all cores).
         The result does not depend on it.
+    random_state : None, int or numpy.random.Generator
+        The randomness of a fit (the agent-alone samples of :meth:`fit`, the
+        holdout split and the trees); an int gives the same Q-function at
+        every fit, a Generator is drawn from.
 
     Attributes
     ----------
@@ -114,16 +121,17 @@ class FittedQ:
 
     def __init__(
         self,
-        n_samples=500_000,
-        n_iterations=40,
-        n_estimators=15,
-        min_samples_leaf=_DEFAULT_LEAF_GRID,
-        validation_fraction=1 / 3,
-        selection_iteration=1,
-        n_frozen_iterations=0,
-        backend="numba",
-        n_jobs=None,
-    ):
+        n_samples: int = 500_000,
+        n_iterations: int = 40,
+        n_estimators: int = 15,
+        min_samples_leaf: int | Sequence[int] = _DEFAULT_LEAF_GRID,
+        validation_fraction: float = 1 / 3,
+        selection_iteration: int = 1,
+        n_frozen_iterations: int = 0,
+        backend: str = "numba",
+        n_jobs: int | None = None,
+        random_state: RandomState = None,
+    ) -> None:
         self.n_samples = n_samples
         self.n_iterations = n_iterations
         self.n_estimators = n_estimators
@@ -133,6 +141,7 @@ class FittedQ:
         self.n_frozen_iterations = n_frozen_iterations
         self.backend = backend
         self.n_jobs = n_jobs
+        self.random_state = random_state
 
     # ------------------------------------------------------------ checking
     def _check_hyperparameters(self):
@@ -164,7 +173,8 @@ class FittedQ:
         return self.n_jobs if self.n_jobs is not None else numba.config.NUMBA_NUM_THREADS
 
     # ---------------------------------------------------------------- fit
-    def fit(self, model, *, domain=None, random_state=None, progress=False, monitor=None):
+    def fit(self, model: AgentModel, *, domain: AgentDomain | None = None, progress: bool = False,
+            monitor: ArrayLike | None = None) -> FittedQ:
         """Learn the Q-function of the agent alone from a transition model.
 
         Draws ``n_samples`` agent states uniform over
@@ -179,9 +189,9 @@ class FittedQ:
         model : TransitionModel
             Anything with ``sample_agent_alone(agent_states, actions, rng)``:
             STFactors, MTFactors or the simulator itself.
-        domain : LakeCrossing, optional
-            The paper's lake by default.
-        random_state : None, int or numpy.random.Generator
+        domain : AgentDomain, optional
+            By default the model's ``domain`` (a learned model), the model
+            itself when it is a domain (a simulator), else the paper's lake.
         progress : bool
             Show a tqdm progress bar over the iterations.
         monitor : array of shape (m, D), optional
@@ -194,22 +204,20 @@ class FittedQ:
         self
         """
         self._check_hyperparameters()
-        if not callable(getattr(model, "sample_agent_alone", None)):
-            raise TypeError(
-                f"model must provide sample_agent_alone(agent_states, actions, rng), got {type(model).__name__}"
-            )
-        domain = default_domain(domain, _DOMAIN_ATTRIBUTES)
-        rng = check_random_state(random_state)
+        check_provides(model, AgentModel, "model")
+        domain = resolve_domain(domain if domain is not None else domain_of(model, AgentDomain), AgentDomain)
+        rng = check_random_state(self.random_state)
         states, actions, rewards, next_states, absorbing = agent_alone_transitions(
             model, domain, self.n_samples, rng
         )
-        return self.fit_transitions(
+        return self._fit_transitions(
             states, actions, rewards, next_states, absorbing,
-            n_actions=domain.n_actions, gamma=domain.gamma, random_state=rng, progress=progress, monitor=monitor,
+            n_actions=domain.n_actions, gamma=domain.gamma, rng=rng, progress=progress, monitor=monitor,
         )
 
-    def fit_transitions(self, states, actions, rewards, next_states, absorbing, *, n_actions, gamma,
-                        random_state=None, progress=False, monitor=None):
+    def fit_transitions(self, states: ArrayLike, actions: ArrayLike, rewards: ArrayLike, next_states: ArrayLike,
+                        absorbing: ArrayLike, *, n_actions: int, gamma: float, progress: bool = False,
+                        monitor: ArrayLike | None = None) -> FittedQ:
         """Run Fitted-Q iteration on given transitions.
 
         Parameters
@@ -222,7 +230,6 @@ class FittedQ:
             True where ``s'`` ends the episode: no bootstrap from it.
         n_actions : int
         gamma : float in [0, 1)
-        random_state : None, int or numpy.random.Generator
         progress : bool
         monitor : array of shape (m, d), optional
             States whose ``Q(s, .)`` is recorded after every iteration.
@@ -231,6 +238,14 @@ class FittedQ:
         -------
         self
         """
+        return self._fit_transitions(states, actions, rewards, next_states, absorbing, n_actions=n_actions,
+                                     gamma=gamma, rng=None, progress=progress, monitor=monitor)
+
+    def _fit_transitions(self, states: ArrayLike, actions: ArrayLike, rewards: ArrayLike, next_states: ArrayLike,
+                         absorbing: ArrayLike, *, n_actions: int, gamma: float, rng: np.random.Generator | None,
+                         progress: bool, monitor: ArrayLike | None) -> FittedQ:
+        """:meth:`fit_transitions` drawing from ``rng`` (the Generator of :meth:`fit`), or from
+        ``random_state`` when None."""
         grid = self._check_hyperparameters()
         n_actions = check_int(n_actions, "n_actions", minimum=1)
         gamma = check_float(gamma, "gamma", minimum=0.0, maximum=1.0)
@@ -239,7 +254,10 @@ class FittedQ:
         states, actions, rewards, next_states, absorbing = _check_transitions(
             states, actions, rewards, next_states, absorbing, n_actions, 2 * grid[0]
         )
-        rng = check_random_state(random_state)
+        if rng is None:
+            rng = check_random_state(self.random_state)
+        n: int  # declared: with Any (the shape), mypy would pick the float overload of rng.random(n)
+        d: int
         n, d = states.shape
         if monitor is not None:
             monitor = as_float_array(monitor, "monitor")
@@ -275,14 +293,14 @@ class FittedQ:
         if len(grid) == 1:
             self.min_samples_leaf_ = leaf
         targets = rewards.copy()
-        self.history_ = []
+        self.history_: list[dict[str, Any]] = []
         self.gamma_ = gamma
         self.n_actions_ = n_actions
         self.n_features_ = d
         total = self.n_iterations + self.n_frozen_iterations
         bar = progress_bar(total, progress, "Fitted-Q", "it")
         next_value = np.zeros(n)
-        forest = None
+        forest: Forests | None = None
         try:
             for iteration in range(1, self.n_iterations + 1):
                 start = time.perf_counter()
@@ -305,6 +323,7 @@ class FittedQ:
                 if monitor is not None:
                     self.history_[-1]["monitor"] = forest.predict(monitor, threads)
                 bar.update(1)
+            assert forest is not None  # n_iterations >= 1 (checked): for the type checker
             if self.n_frozen_iterations:
                 by_action = [np.flatnonzero(actions == a) for a in range(n_actions)]
                 leaves = [forest.apply(x[index], a, threads) for a, index in enumerate(by_action)]
@@ -332,7 +351,7 @@ class FittedQ:
         if not hasattr(self, "forest_"):
             raise ValueError("this FittedQ is not fitted yet: call fit(model) or fit_transitions(...) first")
 
-    def q_values(self, agent_states):
+    def q_values(self, agent_states: ArrayLike) -> np.ndarray:
         """``Q(s, a)`` for every action.
 
         Parameters
@@ -355,16 +374,17 @@ class FittedQ:
         flat = agent_states.reshape(-1, self.n_features_).astype(np.float32)
         return self.forest_.predict(flat, self._threads()).reshape(agent_states.shape[:-1] + (self.n_actions_,))
 
-    def values(self, agent_states):
+    def values(self, agent_states: ArrayLike) -> np.ndarray:
         """``max_a Q(s, a)``: shape (...)."""
         return self.q_values(agent_states).max(axis=-1)
 
-    def greedy_actions(self, agent_states):
+    def greedy_actions(self, agent_states: ArrayLike) -> np.ndarray:
         """``argmax_a Q(s, a)`` (ties: the lowest index): int array of shape (...)."""
         return self.q_values(agent_states).argmax(axis=-1)
 
 
-def agent_alone_transitions(model, domain, n_samples, random_state=None):
+def agent_alone_transitions(model: AgentModel, domain: AgentDomain, n_samples: int, random_state: RandomState = None,
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Transitions of the agent alone from a model's no-interaction dynamics.
 
     States uniform over ``[domain.state_low, domain.state_high]``, actions
@@ -404,7 +424,9 @@ def _bellman(rewards, gamma, new_value, old_value, iteration, start, history, fr
     return targets, new_value
 
 
-def _check_transitions(states, actions, rewards, next_states, absorbing, n_actions, min_per_action):
+def _check_transitions(states: ArrayLike, actions: ArrayLike, rewards: ArrayLike, next_states: ArrayLike,
+                       absorbing: ArrayLike, n_actions: int, min_per_action: int,
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     states = as_float_array(states, "states")
     if states.ndim != 2 or states.shape[0] < 1 or states.shape[1] < 1:
         raise ValueError(f"states must have shape (n, d), got shape {states.shape}")

@@ -44,9 +44,11 @@ deterministic under a seed, but no longer independent of the batch.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validation import check_float, check_int
-from .policies import _check_batch, _default_domain, check_q_function, per_episode_rngs
+from ..domain import PlanningDomain, TransitionModel, check_provides, domain_of, resolve_domain
+from .policies import QFunction, Rngs, _check_batch, check_q_function, per_episode_rngs
 
 
 class LookaheadPolicy:
@@ -65,8 +67,10 @@ class LookaheadPolicy:
         policy of the Q-function.
     n_rollouts : int, default 4
         Rollouts per action (the paper: 4).
-    domain : LakeCrossing, optional
-        Known reward, terminal states, gamma; the paper's lake by default.
+    domain : PlanningDomain, optional
+        Known reward, terminal states, gamma. By default the model's
+        ``domain`` (a learned model), the model itself when it is a domain (a
+        simulator: the True-Model), else the paper's lake.
     common_random_numbers : bool, default False
         Beyond the paper: rollout ``r`` of every action sees the same noise
         (and type sample), so the actions are compared on the same draws and
@@ -81,17 +85,14 @@ class LookaheadPolicy:
     (``transition_with_noise``, or the simulator).
     """
 
-    def __init__(self, model, q_function, depth=5, n_rollouts=4, domain=None, *, common_random_numbers=False,
-                 noise_scale=1.0):
-        if not callable(getattr(model, "sample_next", None)):
-            raise TypeError(
-                f"model must provide sample_next(states, actions, rng, *, type_sample=None), got {type(model).__name__}"
-            )
-        self.model = model
+    def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
+                 domain: PlanningDomain | None = None, *, common_random_numbers: bool = False,
+                 noise_scale: float = 1.0) -> None:
+        self.model = check_provides(model, TransitionModel, "model")
         self.q_function = check_q_function(q_function)
         self.depth = check_int(depth, "depth", minimum=0)
         self.n_rollouts = check_int(n_rollouts, "n_rollouts", minimum=1)
-        self.domain = _default_domain(domain)
+        self.domain = resolve_domain(domain if domain is not None else domain_of(model, PlanningDomain), PlanningDomain)
         if not isinstance(common_random_numbers, (bool, np.bool_)):
             raise TypeError(f"common_random_numbers must be a bool, got {type(common_random_numbers).__name__}")
         self.common_random_numbers = bool(common_random_numbers)
@@ -99,16 +100,16 @@ class LookaheadPolicy:
         if (self.common_random_numbers or self.noise_scale != 1.0) and _noise_transition(model) is None:
             raise ValueError(
                 "common_random_numbers and noise_scale need a model with transition_with_noise(states, actions, "
-                f"noise, type_sample=...) or the simulator; {type(model).__name__} has neither"
+                f"noise, type_sample=...) (mtfactors.domain.NoiseDrivenModel); {type(model).__name__} has none"
             )
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         extra = "".join([", common_random_numbers=True" if self.common_random_numbers else "",
                          f", noise_scale={self.noise_scale:g}" if self.noise_scale != 1.0 else ""])
         return (f"LookaheadPolicy(model={type(self.model).__name__}, depth={self.depth}, "
                 f"n_rollouts={self.n_rollouts}{extra})")
 
-    def scores(self, states, rngs):
+    def scores(self, states: ArrayLike, rngs: Rngs) -> np.ndarray:
         """The average rollout return of every action.
 
         Parameters
@@ -155,7 +156,7 @@ class LookaheadPolicy:
         total += np.where(alive, discount * q.max(axis=-1), 0.0)
         return total.sum(axis=-1) / n_rollouts
 
-    def act(self, states, rngs):
+    def act(self, states: ArrayLike, rngs: Rngs) -> np.ndarray:
         """The action with the highest average rollout return (ties: the
         lowest index): int array of shape (B,)."""
         return self.scores(states, rngs).argmax(axis=-1).astype(np.int64)

@@ -17,10 +17,35 @@ True-Model) lives in :mod:`mtfactors.planning.lookahead`.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Protocol, TypeAlias, TypeVar
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validation import check_random_state, check_states
-from ._util import default_domain
+from ..domain import PlanningDomain, resolve_domain
+
+#: A policy's randomness: one Generator for the batch, one per episode, or an int / None for a new Generator.
+Rngs: TypeAlias = "np.random.Generator | Sequence[np.random.Generator] | int | None"
+
+_T = TypeVar("_T")
+
+
+class QFunction(Protocol):
+    """What the policies need of a Q-function (a fitted :class:`~mtfactors.planning.FittedQ` is one)."""
+
+    def q_values(self, agent_states: ArrayLike) -> np.ndarray:
+        """``Q(s, a)`` of every action: shape ``agent_states.shape[:-1] + (n_actions,)``."""
+        ...
+
+
+class Policy(Protocol):
+    """What :func:`~mtfactors.planning.evaluate` runs: ``act(states, rngs) -> actions`` (see above)."""
+
+    def act(self, states: np.ndarray, rngs: Sequence[np.random.Generator]) -> ArrayLike:
+        """Int action indices of shape ``(B,)`` for the states ``(B, n_factors, D)``, one Generator per state."""
+        ...
 
 
 class RandomPolicy:
@@ -33,10 +58,10 @@ class RandomPolicy:
         by default.
     """
 
-    def __init__(self, domain=None):
-        self.domain = _default_domain(domain)
+    def __init__(self, domain: PlanningDomain | None = None) -> None:
+        self.domain = resolve_domain(domain, PlanningDomain)
 
-    def act(self, states, rngs):
+    def act(self, states: ArrayLike, rngs: Rngs) -> np.ndarray:
         """One uniform action per state: int array of shape (B,)."""
         states = _check_batch(states, self.domain)
         generators = per_episode_rngs(rngs, states.shape[0])
@@ -44,7 +69,7 @@ class RandomPolicy:
             return generators.integers(0, self.domain.n_actions, size=states.shape[0])
         return np.array([rng.integers(0, self.domain.n_actions) for rng in generators], dtype=np.int64)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return "RandomPolicy()"
 
 
@@ -61,21 +86,21 @@ class GreedyQPolicy:
     domain : LakeCrossing, optional
     """
 
-    def __init__(self, q_function, domain=None):
+    def __init__(self, q_function: QFunction, domain: PlanningDomain | None = None) -> None:
         self.q_function = check_q_function(q_function)
-        self.domain = _default_domain(domain)
+        self.domain = resolve_domain(domain, PlanningDomain)
 
-    def act(self, states, rngs=None):
+    def act(self, states: ArrayLike, rngs: Rngs = None) -> np.ndarray:
         """Greedy actions, shape (B,); ``rngs`` is accepted and unused."""
         states = _check_batch(states, self.domain)
         return self.q_function.q_values(states[:, 0, :]).argmax(axis=-1).astype(np.int64)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return "GreedyQPolicy()"
 
 
 # ----------------------------------------------------------------- helpers
-def per_episode_rngs(rngs, batch):
+def per_episode_rngs(rngs: Rngs, batch: int) -> np.random.Generator | list[np.random.Generator]:
     """Validate a policy's ``rngs``: a Generator, or a sequence of ``batch`` Generators.
 
     An int or None is turned into one Generator. Returns the Generator or a
@@ -99,7 +124,7 @@ def per_episode_rngs(rngs, batch):
     return generators
 
 
-def check_q_function(q_function):
+def check_q_function(q_function: _T) -> _T:
     if not callable(getattr(q_function, "q_values", None)):
         raise TypeError(
             f"q_function must provide q_values(agent_states) (a fitted FittedQ), got {type(q_function).__name__}"
@@ -107,14 +132,10 @@ def check_q_function(q_function):
     return q_function
 
 
-def _check_batch(states, domain):
+def _check_batch(states: ArrayLike, domain: PlanningDomain) -> np.ndarray:
     states = check_states(states, domain.n_factors, domain.factor_dim)
     if states.ndim != 3:
         raise ValueError(
             f"states must have shape (B, {domain.n_factors}, {domain.factor_dim}), got shape {states.shape}"
         )
     return states
-
-
-def _default_domain(domain):
-    return default_domain(domain, ("n_actions", "n_factors", "factor_dim", "gamma", "reward", "terminal"))

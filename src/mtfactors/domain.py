@@ -1,0 +1,322 @@
+"""What the library asks of a domain and of a transition model, and the one resolver every entry point uses.
+
+A *domain* is an object-factored task: ``n_factors`` factors (the agent is
+factor 0) of ``factor_dim`` numbers each, a table of discrete actions, the
+dependency function ``g_f`` of the paper (Sec. 3.2) and, for planning, the
+reward and the episode end. Each entry point needs only part of it, so the
+interface is split into small :class:`typing.Protocol` classes by who uses
+them; :class:`Domain` is all of them, and :class:`~mtfactors.envs.LakeCrossing`
+(the paper's lake) is one:
+
+========================  ==========================================  ============================================
+protocol                  members                                     used by
+========================  ==========================================  ============================================
+:class:`FactoredDomain`   sizes, ``action_table``, scales,             ``STFactors``, ``MTFactors``, ``FeatureMap``
+                          ``dependency``
+:class:`CollectingDomain` + samplers, ``step``, ``object_types``,      :func:`~mtfactors.data.collect_uniform`
+                          ``to_config``
+:class:`AgentDomain`      bounds, ``gamma``, agent reward and end      :class:`~mtfactors.planning.FittedQ`
+:class:`PlanningDomain`   sizes, ``gamma``, ``reward``, ``terminal``   the policies
+:class:`EvaluationDomain` + ``sample_initial``,                        :func:`~mtfactors.planning.evaluate`
+                          ``transition_with_noise``, ``at_goal``
+========================  ==========================================  ============================================
+
+A *transition model* (:class:`TransitionModel`) samples next states on any
+leading batch shape (all the lookahead needs); a :class:`NoiseDrivenModel`
+also steps from given noise (for common random numbers and a noise scale);
+:class:`AgentModel` is what Fitted-Q needs (the agent alone) and
+:class:`FittedModel` what a learned model is: all of these and the held-out
+log-likelihood of the model selection. The simulator, ST-factors and
+MT-factors are noise-driven agent models (the simulator is the True-Model);
+ST- and MT-factors are fitted models.
+
+Optional members (beyond the paper): ``extra_features(x, actions)`` and
+``n_extra_features`` on a :class:`FactoredDomain`, used by the models when
+``extra_features=True`` (see :class:`~mtfactors.features.FeatureMap`).
+
+:func:`resolve_domain` is the single place that turns a ``domain`` argument
+into a domain: None gives the paper's lake, anything else must provide the
+members of the protocol asked for, or a ``TypeError`` names what is missing.
+:func:`domain_from_config` rebuilds a known domain from the config stored
+in data, model and run files.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .envs.beads import BeadsOnAWire
+from .envs.lake import LakeCrossing
+
+__all__ = [
+    "AgentDomain", "AgentModel", "CollectingDomain", "Domain", "EvaluationDomain", "FactoredDomain", "FittedModel",
+    "KNOWN_DOMAINS", "NoiseDrivenModel", "PlanningDomain", "TransitionModel", "check_provides", "domain_from_config",
+    "domain_of", "protocol_members", "resolve_domain",
+]
+
+
+class FactoredDomain(Protocol):
+    """What the learners see: sizes, the action table, the scales and ``g_f``.
+
+    Attributes
+    ----------
+    n_factors : int
+        Number of factors, the agent first.
+    factor_dim : int
+        Numbers per factor.
+    n_actions : int
+        Number of discrete actions.
+    max_dependencies : int
+        Longest dependency tuple (the factor itself included).
+    action_table : ndarray of shape (n_actions, action_dim)
+        The continuous action of each action index.
+    state_scale : ndarray of shape (factor_dim,)
+        Positive scale of each state number for the features.
+    action_scale : ndarray of shape (action_dim,)
+        Positive scale of each action number for the features.
+    """
+
+    n_factors: int
+    factor_dim: int
+    n_actions: int
+    max_dependencies: int
+    action_table: np.ndarray
+    state_scale: np.ndarray
+    action_scale: np.ndarray
+
+    def dependency(self, states: ArrayLike) -> np.ndarray:
+        """``g_f(s)`` of every factor: int array of shape ``states.shape[:-1] + (max_dependencies,)``,
+        row ``f`` starting with ``f`` itself, padded with -1."""
+        ...
+
+
+class CollectingDomain(FactoredDomain, Protocol):
+    """What drawing training data needs (the paper's uniform data, Sec. 5.3)."""
+
+    object_types: np.ndarray
+
+    def sample_uniform(self, rng: np.random.Generator, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
+        """States drawn uniformly: shape ``batch_shape + (n_factors, factor_dim)``."""
+        ...
+
+    def sample_actions(self, rng: np.random.Generator, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
+        """Action indices drawn uniformly: int array of shape ``batch_shape``."""
+        ...
+
+    def step(self, states: ArrayLike, actions: ArrayLike, rng: np.random.Generator) -> np.ndarray:
+        """The true next states, shape of ``states``."""
+        ...
+
+    def to_config(self) -> dict[str, Any]:
+        """A JSON-ready description stored with the data."""
+        ...
+
+
+class AgentDomain(Protocol):
+    """What Fitted-Q needs: the agent's bounds, the discount and its reward and episode end alone."""
+
+    n_actions: int
+    gamma: float
+    state_low: np.ndarray
+    state_high: np.ndarray
+
+    def agent_reward(self, next_agent_states: ArrayLike) -> np.ndarray:
+        """Reward of the agent alone, shape ``next_agent_states.shape[:-1]``."""
+        ...
+
+    def agent_terminal(self, next_agent_states: ArrayLike) -> np.ndarray:
+        """Episode end of the agent alone (bool), shape ``next_agent_states.shape[:-1]``."""
+        ...
+
+
+class PlanningDomain(Protocol):
+    """What a policy needs: sizes, the discount, the reward and the episode end."""
+
+    n_factors: int
+    factor_dim: int
+    n_actions: int
+    gamma: float
+
+    def reward(self, states: ArrayLike, actions: ArrayLike, next_states: ArrayLike) -> np.ndarray:
+        """Reward of each transition, shape ``states.shape[:-2]``."""
+        ...
+
+    def terminal(self, next_states: ArrayLike) -> np.ndarray:
+        """Whether the episode ends in each next state (bool), shape ``next_states.shape[:-2]``."""
+        ...
+
+
+class EvaluationDomain(PlanningDomain, Protocol):
+    """What running episodes needs: the initial state and the true step from given noise."""
+
+    def sample_initial(self, rng: np.random.Generator, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
+        """Initial states, shape ``batch_shape + (n_factors, factor_dim)``."""
+        ...
+
+    def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
+                              type_sample: int | None = None) -> np.ndarray:
+        """The true step from standard-normal ``noise`` of the shape of ``states``."""
+        ...
+
+    def at_goal(self, next_states: ArrayLike) -> np.ndarray:
+        """Whether each next state is a success (bool), shape ``next_states.shape[:-2]``."""
+        ...
+
+
+class Domain(CollectingDomain, AgentDomain, EvaluationDomain, Protocol):
+    """Everything the library can use of a domain (:class:`~mtfactors.envs.LakeCrossing` is one)."""
+
+
+class TransitionModel(Protocol):
+    """What the lookahead needs of a model at least: next states drawn on any leading batch shape.
+
+    Optional: ``n_type_samples``, the number of posterior draws of the latent
+    types the model holds (1 when absent); ``type_sample`` picks one.
+    """
+
+    def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: Any, *,
+                    type_sample: Any = None) -> np.ndarray:
+        """Next states drawn from the model, shape of ``states``."""
+        ...
+
+
+class NoiseDrivenModel(TransitionModel, Protocol):
+    """A model whose step can be driven by given noise (common random numbers, a noise scale).
+
+    The simulator, ST-factors and MT-factors are all one.
+    """
+
+    @property
+    def n_type_samples(self) -> int:
+        """The number of stored draws of the latent types (1 for a model without latent types)."""
+        ...
+
+    def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
+                              type_sample: Any = None) -> np.ndarray:
+        """The model's step from pre-drawn standard-normal ``noise`` of the shape of ``states``."""
+        ...
+
+
+class AgentModel(Protocol):
+    """What Fitted-Q needs of a model: the agent's next state without interactions."""
+
+    def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: Any) -> np.ndarray:
+        """Next agent states, shape of ``agent_states`` (..., factor_dim)."""
+        ...
+
+
+class FittedModel(NoiseDrivenModel, AgentModel, Protocol):
+    """A learned model (ST- or MT-factors): a transition model with a held-out log-likelihood."""
+
+    def log_likelihood(self, transitions: Any) -> np.ndarray:
+        """Log-density of each transition's next state under the model, shape ``(n_samples,)``."""
+        ...
+
+
+_PROTOCOL_INTERNALS = frozenset(vars(Protocol)) | {"__annotations__", "__dict__", "__weakref__", "__doc__",
+                                                   "__module__", "__qualname__", "__init__", "__parameters__",
+                                                   "__protocol_attrs__", "__non_callable_proto_members__"}
+
+
+def protocol_members(protocol: type) -> tuple[str, ...]:
+    """The public members (attributes and methods) a protocol asks for, its bases' included, sorted."""
+    names = set()
+    for klass in protocol.__mro__:
+        if klass in (Protocol, object) or not getattr(klass, "_is_protocol", False):
+            continue
+        names.update(klass.__dict__.get("__annotations__", {}))
+        names.update(name for name in klass.__dict__ if name not in _PROTOCOL_INTERNALS)
+    return tuple(sorted(name for name in names if not name.startswith("_")))
+
+
+def check_provides(value: Any, protocol: type, name: str) -> Any:
+    """``value`` if it has every member of ``protocol``, else a TypeError naming the missing ones.
+
+    Parameters
+    ----------
+    value : object
+    protocol : type
+        One of this module's protocols.
+    name : str
+        The argument's name, for the message.
+    """
+    missing = [member for member in protocol_members(protocol) if not hasattr(value, member)]
+    if missing:
+        listed = ", ".join(repr(member) for member in missing)
+        raise TypeError(
+            f"{name} must provide {listed} (mtfactors.domain.{protocol.__name__}; LakeCrossing is one), "
+            f"got {type(value).__name__} without them"
+        )
+    return value
+
+
+def resolve_domain(domain: Any, protocol: type = FactoredDomain, *, name: str = "domain") -> Any:
+    """The domain of an entry point: the paper's lake when ``domain`` is None, else ``domain`` checked.
+
+    Parameters
+    ----------
+    domain : object or None
+        A user's domain, or None for ``LakeCrossing()`` (the paper's lake).
+    protocol : type, default FactoredDomain
+        The part of :class:`Domain` the caller uses.
+    name : str, default "domain"
+        The argument's name, for the error message.
+
+    Returns
+    -------
+    object
+        A new ``LakeCrossing()`` when ``domain`` is None, else ``domain``.
+
+    Raises
+    ------
+    TypeError
+        If ``domain`` lacks a member of ``protocol``.
+    """
+    if domain is None:
+        return LakeCrossing()
+    return check_provides(domain, protocol, name)
+
+
+def domain_of(model: Any, protocol: type) -> Any:
+    """The domain a model belongs to, for an entry point given no ``domain``: the model's ``domain``
+    attribute when set (a learned model), the model itself when it provides ``protocol`` (a simulator
+    used as the True-Model), else None (:func:`resolve_domain` then gives the paper's lake)."""
+    domain = getattr(model, "domain", None)
+    if domain is not None:
+        return domain
+    if all(hasattr(model, member) for member in protocol_members(protocol)):
+        return model
+    return None
+
+
+def domain_from_config(config: Any, *, source: str = "config") -> Any:
+    """Rebuild a domain from the ``to_config()`` stored with data, models and runs.
+
+    Parameters
+    ----------
+    config : dict
+        A domain's ``to_config()``: ``{"domain": name, ...}`` with a name of
+        :data:`KNOWN_DOMAINS` (the lake, the beads of ``docs/own-domain.md``).
+    source : str
+        Where the config comes from (a file's path), for the error message.
+
+    Raises
+    ------
+    ValueError
+        If ``config`` names no known domain or its parameters are invalid.
+    """
+    kind = config.get("domain") if isinstance(config, dict) else type(config).__name__
+    if not isinstance(config, dict) or kind not in KNOWN_DOMAINS:
+        raise ValueError(f"{source}: a domain config of {sorted(KNOWN_DOMAINS)} can be rebuilt by name, got domain "
+                         f"{kind!r}; pass the domain object (domain=...) instead")
+    try:
+        return KNOWN_DOMAINS[kind].from_config(config)
+    except (TypeError, ValueError, KeyError) as error:
+        raise ValueError(f"{source}: invalid {kind} config: {error}") from error
+
+
+#: The domains whose ``to_config()`` :func:`domain_from_config` rebuilds, by their config's ``"domain"`` name.
+KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire}

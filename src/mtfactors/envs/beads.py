@@ -1,0 +1,541 @@
+"""A small object-factored task: beads on a wire, batched (a second :class:`~mtfactors.domain.Domain` beside the lake).
+
+An agent bead (factor 0) slides along a wire among ``n_objects`` other beads
+of two types; a bead's velocity and internal state are pulled by its nearest
+neighbour within ``radius``, with a strength that depends on the neighbour's
+type. Every next state is linear in ``z = (1, x_h, a)``, so ST- and
+MT-factors can represent the true dynamics exactly, and MT-factors can
+recover the two types. The agent's task: reach the right end of the wire,
+paying for every step next to a bead of the dangerous type.
+``docs/own-domain.md`` walks through it; :class:`BeadsOnAWire` is the whole
+domain.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .._validation import check_actions, check_float, check_int, check_random_state, check_states
+
+__all__ = ["BeadsOnAWire"]
+
+
+class BeadsOnAWire:
+    """
+    Beads on a wire: a batched object-factored simulator with a reaching task.
+
+    ## Description
+
+    ``1 + sum(n_objects_per_type)`` beads (13 by default) slide along a wire;
+    bead 0 is the agent, the others are objects of type 1 or 2 (6 of each by
+    default, in an order shuffled by ``shuffle_seed``; ``object_types`` holds
+    them, 0 for the agent). Bead ``g`` affects bead ``f`` when it is ``f``'s
+    nearest bead and ``|p_f - p_g| < radius`` (``g_f(s) = (f, g)``, else
+    ``(f,)``). With ``t_f`` the type of ``f``, ``t_g`` the type of its
+    neighbour and ``a`` the action's push (agent only)::
+
+        p' = p + v
+        v' = A[t_f] v + k[t_g] (v_g - v) + push * a
+        u' = B[t_f] u + c[t_f] + e[t_g] u_g
+
+    (the ``k`` and ``e`` terms only with a neighbour) plus Gaussian noise of
+    standard deviation ``noise_std`` on every entry; nothing is clipped.
+
+    | Type    | A    | B    | c    | k   | e    | Behaviour                               |
+    |---------|------|------|------|-----|------|-----------------------------------------|
+    | 0 agent | 0.8  | 0.2  | 0    | 0.2 | 0    | pushed by the action                    |
+    | 1       | 0.9  | 0.5  | +0.4 | 0.1 | 0.1  | keeps its velocity, couples weakly      |
+    | 2       | -0.6 | -0.3 | -0.3 | 0.5 | -0.4 | reverses its velocity, couples strongly |
+
+    A type-2 neighbour drags the agent's velocity halfway to its own (about
+    0 after a few reversals): next to one, the agent at full push moves about
+    0.43 per step instead of 1.5 alone. Two type-2 beads that are each
+    other's neighbours push their velocities apart (the mode ``v_f = -v_g``
+    has the factor -1.6): they oscillate more and more until they separate,
+    and an agent caught next to them is shaken back and forth. Type 2 is also
+    the dangerous type of the reward (``dangerous_types``).
+
+    ## Action Space
+
+    3 discrete actions, indices into ``action_table`` (shape ``(3, 1)``):
+
+    | Num | a    | Meaning                              |
+    |-----|------|--------------------------------------|
+    | 0   | -1   | push left (``v' += -push``)          |
+    | 1   | 0    | coast                                |
+    | 2   | +1   | push right (``v' += +push``)         |
+
+    ## State of a factor
+
+    A state is an array of shape ``(..., n_factors, 3)``; each factor is:
+
+    | Col | Observation            | ``state_low`` | ``state_high`` |
+    |-----|------------------------|---------------|----------------|
+    | 0   | position ``p``         | 0             | ``length`` (60)|
+    | 1   | velocity ``v``         | -1            | 1              |
+    | 2   | internal state ``u``   | -1            | 1              |
+
+    The bounds are those of the uniform training data (``sample_uniform``)
+    and of the agent states of Fitted-Q; the dynamics are not bounded (the
+    agent reaches ``v = 1.5`` at full push, objects drift off the wire).
+
+    ## Rewards
+
+    Of a transition ``(s, a, s')``, from ``s'`` (the terms add up):
+
+    | Event (in ``s'``)                                               | Reward                         |
+    |-----------------------------------------------------------------|--------------------------------|
+    | the agent reached the goal, ``p_0 >= goal``                     | ``goal_reward`` (+10)          |
+    | the agent fell off the left end, ``p_0 < 0``                    | ``fall_reward`` (-1)           |
+    | a bead of a dangerous type within ``radius`` of the agent       | ``touch_reward`` (-0.05)       |
+    | otherwise                                                       | 0                              |
+
+    ``agent_reward`` is the first two rows (the agent alone touches nobody).
+    Discount ``gamma`` (0.98).
+
+    ## Starting State
+
+    The agent at ``(start, 0, 0)`` (``start`` is 30 by default, the middle of the wire);
+    every object uniform over ``[state_low, state_high]``.
+
+    ## Episode End
+
+    1. Termination: the agent reaches the goal or falls off the left end
+       (``terminal``; ``at_goal`` is the success).
+    2. Truncation: after ``max_steps`` (150) steps, the length
+       :func:`~mtfactors.planning.evaluate` is meant to be given.
+
+    Parameters
+    ----------
+    n_objects_per_type : tuple of int, default (6, 6)
+        Objects of type 1 and (optionally) type 2.
+    length : float, default 60.0
+        The wire is ``[0, length]``.
+    radius : float, default 3.0
+        Interaction (and touch) distance, strict.
+    noise_std : float, default 0.05
+        Standard deviation of the noise on every entry; 0 turns it off.
+    push : float, default 0.3
+        Velocity change of the agent per unit of action.
+    shuffle_seed : int, default 0
+        Seed of the order of the object types (not a source of the dynamics' randomness).
+    start : float, optional
+        The agent's initial position, in ``[0, goal)``; ``length / 2`` by default.
+    goal : float, optional
+        The goal position, in ``(0, length]``; ``length`` by default.
+    goal_reward, fall_reward, touch_reward : float, default 10.0, -1.0, -0.05
+    dangerous_types : tuple of int, optional
+        The object types (in ``1 .. n_types``) whose touch costs ``touch_reward``;
+        ``(2,)`` by default, ``()`` when there is only type 1.
+    gamma : float, default 0.98
+        Discount factor, in ``[0, 1)``.
+    max_steps : int, default 150
+        Episode length before truncation.
+
+    Attributes
+    ----------
+    n_factors : int
+        ``1 + sum(n_objects_per_type)``.
+    factor_dim : int
+        3: ``(p, v, u)``.
+    n_types : int
+        Number of object types (2 by default).
+    object_types : ndarray of int64, shape (n_factors,)
+        True type of each factor, 0 for the agent.
+    action_table : ndarray of shape (3, 1)
+    n_actions : int
+    max_dependencies : int
+        2: the factor and its nearest neighbour.
+    state_low, state_high, state_scale : ndarray of shape (3,)
+    action_scale : ndarray of shape (1,)
+    n_type_samples : int
+        1: the simulator has one set of types (its ``type_sample`` is ignored).
+    A, B, c, k, e : ndarray of shape (3,)
+        The constants of the equations by type (class attributes).
+
+    Every parameter is also an attribute of the same name (``start`` and
+    ``goal`` with their defaults resolved, tuples for the sequences).
+
+    Examples
+    --------
+    >>> from mtfactors.envs import BeadsOnAWire
+    >>> beads = BeadsOnAWire()
+    >>> s = beads.sample_initial(0, (4,))
+    >>> s.shape, beads.step(s, [2, 2, 2, 2], 1).shape, beads.reward(s, [2, 2, 2, 2], s).shape
+    ((4, 13, 3), (4, 13, 3), (4,))
+    """
+
+    factor_dim = 3
+    max_dependencies = 2
+    n_actions = 3
+    n_type_samples = 1
+
+    #: Velocity persistence by type (0 = agent).
+    A = np.array([0.8, 0.9, -0.6])
+    #: Internal-state persistence by type.
+    B = np.array([0.2, 0.5, -0.3])
+    #: Internal-state drift by type.
+    c = np.array([0.0, 0.4, -0.3])
+    #: Velocity coupling as a neighbour, by type.
+    k = np.array([0.2, 0.1, 0.5])
+    #: Internal-state coupling as a neighbour, by type.
+    e = np.array([0.0, 0.1, -0.4])
+
+    def __init__(self, n_objects_per_type=(6, 6), length=60.0, radius=3.0, noise_std=0.05, push=0.3,
+                 shuffle_seed=0, *, start=None, goal=None, goal_reward=10.0, fall_reward=-1.0, touch_reward=-0.05,
+                 dangerous_types=None, gamma=0.98, max_steps=150):
+        counts = _int_tuple(n_objects_per_type, "n_objects_per_type")
+        if not 1 <= len(counts) <= self.A.size - 1 or any(n < 0 for n in counts) or sum(counts) < 1:
+            raise ValueError(f"n_objects_per_type must be 1 or {self.A.size - 1} non-negative ints with at least "
+                             f"one object, got {n_objects_per_type!r}")
+        self.n_objects_per_type = counts
+        self.n_types = len(counts)
+        self.length = check_float(length, "length", minimum=0.0, strict_minimum=True)
+        self.radius = check_float(radius, "radius", minimum=0.0, strict_minimum=True)
+        self.noise_std = check_float(noise_std, "noise_std", minimum=0.0)
+        self.push = check_float(push, "push")
+        self.shuffle_seed = check_int(shuffle_seed, "shuffle_seed", minimum=0)
+        self.goal = self.length if goal is None else check_float(goal, "goal", minimum=0.0, strict_minimum=True,
+                                                                 maximum=self.length)
+        self.start = self.length / 2 if start is None else check_float(start, "start", minimum=0.0)
+        if self.start >= self.goal:
+            raise ValueError(f"start must be < goal ({self.goal}), got {self.start}")
+        self.goal_reward = check_float(goal_reward, "goal_reward")
+        self.fall_reward = check_float(fall_reward, "fall_reward")
+        self.touch_reward = check_float(touch_reward, "touch_reward")
+        if dangerous_types is None:
+            dangerous_types = (2,) if self.n_types >= 2 else ()
+        dangerous = _int_tuple(dangerous_types, "dangerous_types")
+        if any(not 1 <= t <= self.n_types for t in dangerous):
+            raise ValueError(f"dangerous_types must be object types in 1..{self.n_types}, got {dangerous_types!r}")
+        self.dangerous_types = tuple(sorted(set(dangerous)))
+        self.gamma = check_float(gamma, "gamma", minimum=0.0)
+        if self.gamma >= 1.0:
+            raise ValueError(f"gamma must be < 1, got {self.gamma}")
+        self.max_steps = check_int(max_steps, "max_steps", minimum=1)
+
+        types = np.repeat(np.arange(1, self.n_types + 1), counts)
+        # Interleave the types so that "the first half" is not type 1.
+        types = np.random.default_rng(self.shuffle_seed).permutation(types)
+        self.object_types = np.r_[0, types].astype(np.int64)
+        self.n_factors = int(self.object_types.size)
+        self.action_table = np.array([[-1.0], [0.0], [1.0]])
+        self.state_low = np.array([0.0, -1.0, -1.0])
+        self.state_high = np.array([self.length, 1.0, 1.0])
+        self.state_scale = np.array([self.length, 1.0, 1.0])
+        self.action_scale = np.array([1.0])
+        self._dangerous = np.isin(self.object_types, self.dangerous_types)
+
+    # ------------------------------------------------------------------ config
+    def to_config(self) -> dict[str, Any]:
+        """JSON-ready description (``domain: "beads"``), rebuilt by :meth:`from_config`."""
+        return {"domain": "beads", "n_objects_per_type": list(self.n_objects_per_type), "length": self.length,
+                "radius": self.radius, "noise_std": self.noise_std, "push": self.push,
+                "shuffle_seed": self.shuffle_seed, "start": self.start, "goal": self.goal,
+                "goal_reward": self.goal_reward, "fall_reward": self.fall_reward,
+                "touch_reward": self.touch_reward, "dangerous_types": list(self.dangerous_types),
+                "gamma": self.gamma, "max_steps": self.max_steps}
+
+    @classmethod
+    def from_config(cls, config: Any) -> BeadsOnAWire:
+        """The domain of a :meth:`to_config` dict.
+
+        Raises
+        ------
+        ValueError
+            If ``config`` is not a beads config or has unknown fields.
+        """
+        if not isinstance(config, dict) or config.get("domain") != "beads":
+            raise ValueError(f"config must be a beads domain config ({{'domain': 'beads', ...}}), got {config!r}")
+        fields = {key: value for key, value in config.items() if key != "domain"}
+        known = set(cls().to_config()) - {"domain"}
+        unknown = sorted(set(fields) - known)
+        if unknown:
+            raise ValueError(f"config has unknown fields {unknown}; known: {sorted(known)}")
+        return cls(**fields)
+
+    def __repr__(self):
+        return f"BeadsOnAWire(n_factors={self.n_factors}, n_types={self.n_types})"
+
+    # ------------------------------------------------------------- structure
+    def dependency(self, states: ArrayLike) -> np.ndarray:
+        """``g_f(s)`` of every factor: itself, then its nearest bead within ``radius``.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 3)
+
+        Returns
+        -------
+        ndarray of int64, shape (..., n_factors, 2)
+            Column 0 is the factor itself, column 1 its nearest other bead
+            closer than ``radius`` (exact ties to the lower index) or -1.
+        """
+        return self._dependency(check_states(states, self.n_factors, self.factor_dim))
+
+    def _dependency(self, states):
+        p = states[..., 0]
+        distance = np.abs(p[..., :, None] - p[..., None, :])
+        distance[..., np.arange(self.n_factors), np.arange(self.n_factors)] = np.inf
+        nearest = np.argmin(distance, axis=-1)  # argmin takes the lower index on ties
+        close = np.take_along_axis(distance, nearest[..., None], -1)[..., 0] < self.radius
+        out = np.full(states.shape[:-1] + (2,), -1, dtype=np.int64)
+        out[..., 0] = np.arange(self.n_factors)
+        out[..., 1] = np.where(close, nearest, -1)
+        return out
+
+    # -------------------------------------------------------------- dynamics
+    def expected_next(self, states: ArrayLike, actions: ArrayLike) -> np.ndarray:
+        """The noise-free next state (the equations of the class docstring).
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 3)
+        actions : int array of shape (...)
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 3)
+        """
+        current, action_index = self._check(states, actions)
+        return self._mean(current, action_index, self._dependency(current)[..., 1], self.object_types)
+
+    def _mean(self, states, actions, neighbour, types):
+        """Noise-free step of valid ``states`` (..., n, 3) whose factor ``i`` has type ``types[i]``
+        and neighbour ``neighbour[..., i]`` (-1: none); factor 0 is the agent."""
+        has = neighbour >= 0
+        index = np.where(has, neighbour, 0)
+        other = np.take_along_axis(states, index[..., None], axis=-2)  # (..., n, 3)
+        t_other = types[index]
+        p, v, u = states[..., 0], states[..., 1], states[..., 2]
+        out = np.empty_like(states)
+        out[..., 0] = p + v
+        out[..., 1] = self.A[types] * v + np.where(has, self.k[t_other] * (other[..., 1] - v), 0.0)
+        out[..., 1][..., 0] += self.push * self.action_table[actions, 0]
+        out[..., 2] = self.B[types] * u + self.c[types] + np.where(has, self.e[t_other] * other[..., 2], 0.0)
+        return out
+
+    def step(self, states: ArrayLike, actions: ArrayLike, rng: Any) -> np.ndarray:
+        """One noisy step of the true dynamics.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 3)
+        actions : int array of shape (...)
+        rng : numpy.random.Generator or int
+            Draws ``states.shape`` standard normals (the ``noise`` of :meth:`transition_with_noise`).
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 3)
+        """
+        rng = check_random_state(rng, "rng")
+        mean = self.expected_next(states, actions)
+        return mean + self.noise_std * rng.standard_normal(mean.shape)
+
+    def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
+                              type_sample: Any = None) -> np.ndarray:
+        """:meth:`step` driven by pre-drawn standard-normal ``noise``.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 3)
+        actions : int array of shape (...)
+        noise : array of shape (..., n_factors, 3)
+            Standard normal, scaled by ``noise_std``.
+        type_sample : ignored
+            For the interface of the learned models.
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 3)
+            ``expected_next(states, actions) + noise_std * noise``.
+        """
+        current, action_index = self._check(states, actions)
+        drawn = check_states(noise, self.n_factors, self.factor_dim, "noise")
+        if drawn.shape != current.shape:
+            raise ValueError(f"noise must have the shape of states {current.shape}, got {drawn.shape}")
+        mean = self._mean(current, action_index, self._dependency(current)[..., 1], self.object_types)
+        return mean + self.noise_std * drawn
+
+    def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: Any, *, type_sample: Any = None) -> np.ndarray:
+        """TransitionModel interface: the simulator itself (the True-Model); same as :meth:`step`."""
+        return self.step(states, actions, rng)
+
+    def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: Any) -> np.ndarray:
+        """The agent's true dynamics with no bead within ``radius`` (``g_0(s) = (0)``).
+
+        Parameters
+        ----------
+        agent_states : array of shape (..., 3)
+        actions : int array of shape (...)
+        rng : numpy.random.Generator or int
+            Draws ``agent_states.shape`` standard normals.
+
+        Returns
+        -------
+        ndarray of shape (..., 3)
+            ``(p + v, 0.8 v + push a, 0.2 u)`` plus noise: factor 0 of :meth:`step` when it has no neighbour.
+        """
+        agent = check_states(np.asarray(agent_states)[..., None, :], 1, self.factor_dim, "agent_states")
+        actions = check_actions(actions, self.n_actions, agent.shape[:-2])
+        rng = check_random_state(rng, "rng")
+        alone = np.full(agent.shape[:-1], -1, dtype=np.int64)
+        mean = self._mean(agent, actions, alone, self.object_types[:1])[..., 0, :]
+        return mean + self.noise_std * rng.standard_normal(mean.shape)
+
+    # ---------------------------------------------------------- reward / end
+    def reward(self, states: ArrayLike, actions: ArrayLike, next_states: ArrayLike) -> np.ndarray:
+        """Reward of each transition (the table of the class docstring).
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 3)
+            Validated, unused (the reward depends on ``next_states`` only).
+        actions : int array of shape (...)
+            Validated, unused.
+        next_states : array of shape of ``states``
+
+        Returns
+        -------
+        ndarray of shape (...)
+        """
+        current, _ = self._check(states, actions)
+        following = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
+        if following.shape != current.shape:
+            raise ValueError(f"next_states must have shape {current.shape}, got {following.shape}")
+        return self._agent_reward(following[..., 0, 0]) + np.where(self._touching(following), self.touch_reward, 0.0)
+
+    def touching(self, next_states: ArrayLike) -> np.ndarray:
+        """Whether a bead of a dangerous type lies within ``radius`` of the agent (bool), shape (...).
+
+        Parameters
+        ----------
+        next_states : array of shape (..., n_factors, 3)
+        """
+        return self._touching(check_states(next_states, self.n_factors, self.factor_dim, "next_states"))
+
+    def _touching(self, states):
+        p = states[..., 0]
+        close = np.abs(p[..., 1:] - p[..., :1]) < self.radius
+        return np.any(close & self._dangerous[1:], axis=-1)
+
+    def terminal(self, next_states: ArrayLike) -> np.ndarray:
+        """True where the agent reached the goal or fell off the left end: bool, shape (...).
+
+        Parameters
+        ----------
+        next_states : array of shape (..., n_factors, 3)
+        """
+        following = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
+        return self._agent_terminal(following[..., 0, 0])
+
+    def at_goal(self, next_states: ArrayLike) -> np.ndarray:
+        """True where the agent reached the goal, ``p_0 >= goal``: bool, shape (...).
+
+        Parameters
+        ----------
+        next_states : array of shape (..., n_factors, 3)
+        """
+        following = check_states(next_states, self.n_factors, self.factor_dim, "next_states")
+        return following[..., 0, 0] >= self.goal
+
+    def agent_reward(self, next_agent_states: ArrayLike) -> np.ndarray:
+        """Reward of the agent alone (goal and fall, no touch): shape (...).
+
+        Parameters
+        ----------
+        next_agent_states : array of shape (..., 3)
+        """
+        return self._agent_reward(self._check_agent(next_agent_states)[..., 0])
+
+    def agent_terminal(self, next_agent_states: ArrayLike) -> np.ndarray:
+        """Episode end of the agent alone (goal or fall): bool, shape (...).
+
+        Parameters
+        ----------
+        next_agent_states : array of shape (..., 3)
+        """
+        return self._agent_terminal(self._check_agent(next_agent_states)[..., 0])
+
+    def _agent_reward(self, position):
+        return np.where(position >= self.goal, self.goal_reward, np.where(position < 0.0, self.fall_reward, 0.0))
+
+    def _agent_terminal(self, position):
+        return (position >= self.goal) | (position < 0.0)
+
+    # -------------------------------------------------------------- samplers
+    def sample_initial(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
+        """Initial states: the agent at ``(start, 0, 0)``, the objects uniform.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator or int
+        batch_shape : int or tuple of int, default ()
+
+        Returns
+        -------
+        ndarray of shape ``batch_shape + (n_factors, 3)``
+        """
+        states = self.sample_uniform(rng, batch_shape)
+        states[..., 0, :] = (self.start, 0.0, 0.0)
+        return states
+
+    def sample_uniform(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
+        """States uniform over ``[state_low, state_high]`` (every factor, every entry).
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator or int
+        batch_shape : int or tuple of int, default ()
+
+        Returns
+        -------
+        ndarray of shape ``batch_shape + (n_factors, 3)``
+        """
+        rng = check_random_state(rng, "rng")
+        unit = rng.random(_batch_shape(batch_shape) + (self.n_factors, self.factor_dim))
+        return self.state_low + unit * (self.state_high - self.state_low)
+
+    def sample_actions(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
+        """Action indices uniform over the action table: int array of shape ``batch_shape``."""
+        rng = check_random_state(rng, "rng")
+        return rng.integers(0, self.n_actions, size=_batch_shape(batch_shape))
+
+    # ------------------------------------------------------------- validation
+    def _check(self, states, actions):
+        states = check_states(states, self.n_factors, self.factor_dim)
+        return states, check_actions(actions, self.n_actions, states.shape[:-2])
+
+    def _check_agent(self, agent_states):
+        return check_states(np.asarray(agent_states)[..., None, :], 1, self.factor_dim, "next_agent_states")[..., 0, :]
+
+
+def _int_tuple(value, name):
+    """``value`` as a tuple of ints, or a TypeError naming ``name``."""
+    if isinstance(value, (str, bytes)) or isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be a sequence of ints, got {value!r}")
+    try:
+        items = tuple(value)
+    except TypeError:
+        raise TypeError(f"{name} must be a sequence of ints, got {type(value).__name__}") from None
+    return tuple(check_int(item, name) for item in items)
+
+
+def _batch_shape(batch_shape):
+    """A batch shape (an int or a tuple of non-negative ints) as a tuple."""
+    if isinstance(batch_shape, numbers.Integral) and not isinstance(batch_shape, bool):
+        batch_shape = (int(batch_shape),)
+    if isinstance(batch_shape, (str, bytes)):
+        raise TypeError(f"batch_shape must be an int or a tuple of ints, got {batch_shape!r}")
+    try:
+        batch_shape = tuple(check_int(v, "batch_shape") for v in batch_shape)
+    except TypeError:
+        raise TypeError(f"batch_shape must be an int or a tuple of ints, got {batch_shape!r}") from None
+    if any(v < 0 for v in batch_shape):
+        raise ValueError(f"batch_shape must be non-negative, got {batch_shape}")
+    return batch_shape

@@ -1,0 +1,78 @@
+"""The numba kernels of the lake (mtfactors.envs._kernels) against their numpy references."""
+
+import numpy as np
+import pytest
+
+from mtfactors.envs import _kernels
+from mtfactors.envs.lake import LakeCrossing, LakeParams
+
+
+def _positions(rng, n_states, n_factors, grid):
+    """Positions in a small square; on an integer grid many distances tie exactly."""
+    positions = rng.uniform(40, 60, (n_states, n_factors, 2))
+    return np.round(positions) if grid else positions
+
+
+@pytest.mark.parametrize("max_neighbours", [0, 1, 2, 3, 45])
+@pytest.mark.parametrize("grid", [False, True])
+def test_nearest_within_equals_the_numpy_reference(max_neighbours, grid):
+    rng = np.random.default_rng(max_neighbours + 10 * grid)
+    for n_factors in (1, 2, 41):
+        positions = _positions(rng, 30, n_factors, grid)
+        out = _kernels.nearest_within(positions, 25.0, max_neighbours)
+        assert out.shape == (30, n_factors, 1 + max_neighbours) and out.dtype == np.int64
+        np.testing.assert_array_equal(out, _kernels.nearest_within_reference(positions, 25.0, max_neighbours))
+
+
+def _kernel_args(lake, states, actions, noise, with_noise):
+    p = lake.params
+    return (states, actions, noise, with_noise, lake._pair_weight, lake.action_table, lake._noise_std, p.radius**2,
+            p.max_neighbours, lake._inertia[0], p.max_speed, p.max_rotation, p.size, p.object_shore == "reflect")
+
+
+@pytest.mark.parametrize("object_shore", ["none", "reflect"])
+@pytest.mark.parametrize("max_neighbours", [0, 2, 3])
+def test_transition_equals_the_numpy_reference(object_shore, max_neighbours):
+    rng = np.random.default_rng(max_neighbours)
+    rho = np.eye(5) + (1 - np.eye(5)) * rng.uniform(0, 1, (5, 5))
+    lake = LakeCrossing(LakeParams(rho=rho, max_neighbours=max_neighbours, object_shore=object_shore))
+    states = lake.sample_uniform(rng, (64,))
+    states[:32, :, :2] = 50.0 + rng.uniform(0, 15, (32, lake.n_factors, 2))  # dense: many interactions
+    states[40:, :, :2] = rng.uniform(-2, 2, (24, lake.n_factors, 2)) + rng.choice([0.0, 200.0], (24, lake.n_factors, 2))
+    states[5, 0, 2:4] = 0.0  # the boat at rest: no push
+    actions = lake.sample_actions(rng, (64,)).astype(np.int64)
+    noise = rng.standard_normal(states.shape) * 20  # large: clipping and the shore
+    for with_noise in (False, True):
+        args = _kernel_args(lake, states, actions, noise if with_noise else np.empty((0, 0, 0)), with_noise)
+        np.testing.assert_allclose(_kernels.transition(*args), _kernels.transition_reference(*args), rtol=1e-12,
+                                   atol=1e-12)
+
+
+def test_reference_takes_any_batch_shape():
+    lake = LakeCrossing(LakeParams(object_shore="reflect"))
+    rng = np.random.default_rng(3)
+    states = lake.sample_uniform(rng, (2, 3))
+    actions = lake.sample_actions(rng, (2, 3))
+    noise = rng.standard_normal(states.shape) * 5
+    batched = _kernels.transition_reference(*_kernel_args(lake, states, actions, noise, True))
+    flat = _kernels.transition_reference(*_kernel_args(lake, states.reshape(6, -1, 5), actions.reshape(6),
+                                                       noise.reshape(6, -1, 5), True))
+    np.testing.assert_array_equal(batched.reshape(flat.shape), flat)
+    single = _kernels.transition_reference(*_kernel_args(lake, states[1, 2], actions[1, 2], noise[1, 2], True))
+    np.testing.assert_array_equal(single, batched[1, 2])
+
+
+def test_the_lakes_methods_run_the_kernels_and_the_references():
+    lake = LakeCrossing()
+    rng = np.random.default_rng(4)
+    states = lake.sample_uniform(rng, (8,))
+    actions = lake.sample_actions(rng, (8,))
+    noise = rng.standard_normal(states.shape)
+    np.testing.assert_array_equal(lake.transition_with_noise(states, actions, noise),
+                                  _kernels.transition(*_kernel_args(lake, states, actions, noise, True)))
+    np.testing.assert_array_equal(lake.expected_next(states, actions),
+                                  _kernels.transition(*_kernel_args(lake, states, actions, noise, False)))
+    np.testing.assert_array_equal(lake._transition_reference(states, actions, noise),
+                                  _kernels.transition_reference(*_kernel_args(lake, states, actions, noise, True)))
+    np.testing.assert_array_equal(lake.dependency(states),
+                                  _kernels.nearest_within_reference(states[..., :2], 25.0, 2))

@@ -1,0 +1,27 @@
+"""The README's two commands: the second is exactly what CI runs (``.ci/run``)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def readme_commands():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(r"```bash\n(.*?)```", text, re.S)
+    assert block is not None, "README.md must start with a bash block of its two commands"
+    return [line for line in block.group(1).splitlines() if line.strip()]
+
+
+def test_the_readme_starts_with_the_install_and_run_and_the_test_commands():
+    install_and_run, test = readme_commands()
+    assert install_and_run.startswith("pip install -e . && mtfactors reproduce --preset quick")
+    assert test.startswith('pip install -e ".[test]" && ')
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    lines = [line for line in (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+             if line.strip() and not line.startswith("#") and not line.startswith(("set ", "cd "))]
+    assert lines == [readme_commands()[1]]
