@@ -9,7 +9,7 @@ check the same members at run time with the resolver's ``check_provides``.
 from __future__ import annotations
 
 from mtfactors.domain import AgentModel, Domain, FittedModel, NoiseDrivenModel, check_provides
-from mtfactors.envs import LakeCrossing
+from mtfactors.envs import BeadsOnAWire, LakeCrossing
 from mtfactors.models import MTFactors, STFactors
 from mtfactors.planning import FittedQ, GreedyQPolicy, LookaheadPolicy, RandomPolicy
 from mtfactors.planning.policies import Policy, QFunction
@@ -19,6 +19,13 @@ def test_the_lake_conforms_to_the_domain_and_model_protocols() -> None:
     lake: Domain = LakeCrossing()
     simulator: NoiseDrivenModel = LakeCrossing()
     check_provides(lake, Domain, "domain")
+    check_provides(simulator, NoiseDrivenModel, "model")
+
+
+def test_the_beads_conform_to_the_domain_and_model_protocols() -> None:
+    beads: Domain = BeadsOnAWire()
+    simulator: NoiseDrivenModel = BeadsOnAWire()
+    check_provides(beads, Domain, "domain")
     check_provides(simulator, NoiseDrivenModel, "model")
 
 

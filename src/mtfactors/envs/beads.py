@@ -14,6 +14,7 @@ domain.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -185,9 +186,11 @@ class BeadsOnAWire:
     #: Internal-state coupling as a neighbour, by type.
     e = np.array([0.0, 0.1, -0.4])
 
-    def __init__(self, n_objects_per_type=(6, 6), length=60.0, radius=3.0, noise_std=0.05, push=0.3,
-                 shuffle_seed=0, *, start=None, goal=None, goal_reward=10.0, fall_reward=-1.0, touch_reward=-0.05,
-                 dangerous_types=None, gamma=0.98, max_steps=150):
+    def __init__(self, n_objects_per_type: Sequence[int] = (6, 6), length: float = 60.0, radius: float = 3.0,
+                 noise_std: float = 0.05, push: float = 0.3, shuffle_seed: int = 0, *, start: float | None = None,
+                 goal: float | None = None, goal_reward: float = 10.0, fall_reward: float = -1.0,
+                 touch_reward: float = -0.05, dangerous_types: Sequence[int] | None = None, gamma: float = 0.98,
+                 max_steps: int = 150) -> None:
         counts = _int_tuple(n_objects_per_type, "n_objects_per_type")
         if not 1 <= len(counts) <= self.A.size - 1 or any(n < 0 for n in counts) or sum(counts) < 1:
             raise ValueError(f"n_objects_per_type must be 1 or {self.A.size - 1} non-negative ints with at least "
