@@ -54,7 +54,7 @@ def test_render_writes_an_animated_gif(tmp_path, capsys):
 @pytest.mark.parametrize(
     "argv, match",
     [
-        (["collect", "--samples", "0", "--out", "{tmp}/a.npz"], "n_samples must be >= 1"),
+        (["collect", "--samples", "0", "--out", "{tmp}/a.npz"], "--samples must be >= 1"),
         (["collect", "--samples", "ten", "--out", "{tmp}/a.npz"], "invalid int value"),
         (["collect", "--samples", "5", "--seed", "-2", "--out", "{tmp}/a.npz"], "non-negative"),
         (["collect", "--samples", "5", "--out", "{tmp}/a.txt"], "must end with .npz"),

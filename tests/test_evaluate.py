@@ -179,7 +179,7 @@ def test_cli_plain_fqi_and_true_model(capsys):
 
 def test_cli_errors(capsys, tmp_path):
     assert main(["evaluate", "--policy", "random", "--episodes", "0"]) == 2
-    assert "n_episodes must be >= 1" in capsys.readouterr().err
+    assert "--episodes must be >= 1" in capsys.readouterr().err
     missing = tmp_path / "missing.npz"
     assert main(["evaluate", "--policy", "st", "--model", str(missing), "--episodes", "1"] + TINY) == 2
     assert "no such file" in capsys.readouterr().err

@@ -115,3 +115,101 @@ def check_actions(actions: ArrayLike, n_actions: int, batch_shape: tuple[int, ..
         bad = array[(array < 0) | (array >= n_actions)].ravel()[0]
         raise ValueError(f"{name} must be in [0, {n_actions - 1}], got {bad}")
     return array
+
+
+# ------------------------------------------------------------------ resources
+#: Memory assumed when the machine's physical memory cannot be read (8 GiB).
+FALLBACK_MEMORY_BYTES = 8 * 2**30
+#: Most factors (agent and objects) a stored domain description may claim.
+MAX_FACTORS = 10_000
+
+
+def memory_limit() -> int:
+    """Bytes of physical memory of this machine (:data:`FALLBACK_MEMORY_BYTES`
+    when the platform does not tell)."""
+    try:
+        pages, page_size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):  # not a POSIX system, or the names are unknown
+        return FALLBACK_MEMORY_BYTES
+    if pages <= 0 or page_size <= 0:
+        return FALLBACK_MEMORY_BYTES
+    return int(pages) * int(page_size)
+
+
+def format_bytes(n_bytes: float) -> str:
+    """``n_bytes`` in binary units, e.g. ``"7.3 TiB"`` (for messages)."""
+    value = float(n_bytes)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(value) < 1024 or unit == "PiB":
+            return f"{value:.0f} {unit}" if unit == "B" else f"{value:.1f} {unit}"
+        value /= 1024
+    return f"{value:.1f} PiB"  # pragma: no cover  (the loop always returns)
+
+
+def check_memory(n_bytes: int | float, what: str, hint: str = "") -> int:
+    """Refuse work whose estimated memory exceeds this machine's memory, before allocating it.
+
+    Parameters
+    ----------
+    n_bytes : int or float
+        Estimated bytes (a Python int does not overflow, so compute it with Python ints).
+    what : str
+        What needs the memory, naming the argument (e.g. ``"collect_uniform: n_samples=10**12"``).
+    hint : str, optional
+        What to do instead, appended to the message.
+
+    Returns
+    -------
+    int
+        The limit in bytes (:func:`memory_limit`).
+
+    Raises
+    ------
+    ValueError
+        Naming ``what``, the estimate and the limit.
+    """
+    limit = memory_limit()
+    if n_bytes > limit:
+        raise ValueError(
+            f"{what} would need about {format_bytes(n_bytes)} of memory (estimate), more than this machine's "
+            f"{format_bytes(limit)}{'; ' + hint if hint else ''}"
+        )
+    return limit
+
+
+def check_domain_config(config: object, source: str = "domain") -> None:
+    """Refuse a stored domain description (``domain.to_config()``) that claims an absurd size.
+
+    A file's description is checked before the domain is built from it: a
+    domain allocates tables over its factors (the lake: every pair of
+    factors and of types), so ``n_objects_per_type`` (at the top level or
+    under ``"params"``) may claim at most :data:`MAX_FACTORS` factors and
+    ``max_neighbours`` at most :data:`MAX_FACTORS` neighbours. Everything
+    else is the domain's own ``from_config`` to check.
+
+    Raises
+    ------
+    ValueError
+        Naming ``source`` and the field.
+    """
+    if not isinstance(config, dict):
+        return
+    fields = dict(config)
+    if isinstance(config.get("params"), dict):
+        fields.update(config["params"])
+    counts = fields.get("n_objects_per_type")
+    if isinstance(counts, (list, tuple)):
+        if len(counts) > MAX_FACTORS:
+            raise ValueError(f"{source}: n_objects_per_type lists {len(counts)} types, more than the limit of "
+                             f"{MAX_FACTORS}")
+        numbers_only = [int(c) for c in counts if isinstance(c, numbers.Integral) and not isinstance(c, bool)]
+        total = sum(c for c in numbers_only if c > 0)
+        if total > MAX_FACTORS:
+            raise ValueError(f"{source}: n_objects_per_type claims {total} objects, more than the limit of "
+                             f"{MAX_FACTORS} factors a domain description may claim")
+        n_factors, n_types = total + 1, len(counts) + 1
+        check_memory(8 * 4 * (n_factors**2 + n_types**2), f"{source}: a domain of {n_factors} factors and "
+                     f"{n_types} types (its tables over pairs of factors and of types)")
+    neighbours = fields.get("max_neighbours")
+    if isinstance(neighbours, numbers.Integral) and not isinstance(neighbours, bool) and int(neighbours) > MAX_FACTORS:
+        raise ValueError(f"{source}: max_neighbours is {neighbours}, more than the limit of {MAX_FACTORS}")

@@ -11,23 +11,38 @@ versioned ``.npz``; everything is validated on the way in.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Callable, Iterable, Mapping
 from typing import IO, TYPE_CHECKING, Any, SupportsInt
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import RandomState, StrPath, check_int, check_random_state
-from .domain import CollectingDomain, resolve_domain
+from ._validation import (
+    RandomState,
+    StrPath,
+    check_domain_config,
+    check_int,
+    check_memory,
+    check_random_state,
+    format_bytes,
+)
+from .domain import KNOWN_DOMAINS, CollectingDomain, domain_from_config, resolve_domain
 
 if TYPE_CHECKING:
     import gymnasium
 
 FORMAT = "mtfactors.transitions"
 FORMAT_VERSION = 1
+
+#: Longest JSON metadata (characters) a file may hold.
+MAX_META_CHARS = 10_000_000
+#: Deepest nesting of lists and objects in a file's JSON metadata.
+MAX_META_DEPTH = 64
 
 
 class Transitions:
@@ -78,6 +93,8 @@ class Transitions:
             if object_types.shape != (states.shape[1],):
                 raise ValueError(f"object_types must have shape ({states.shape[1]},), got {object_types.shape}")
             object_types = object_types.astype(np.int64)
+            if object_types.min() < 0:
+                raise ValueError(f"object_types must be >= 0 (0 for the agent), got {object_types.min()}")
         if domain is not None and not isinstance(domain, dict):
             raise TypeError(f"domain must be a dict (domain.to_config()), got {type(domain).__name__}")
         self.states = states
@@ -158,20 +175,25 @@ class Transitions:
         Raises
         ------
         ValueError
-            When the file is missing, not an ``.npz``, truncated, of another
-            format or version, or its arrays are invalid.
+            When the file is missing, not an ``.npz``, truncated, crafted
+            (see :func:`load_npz`), of another format or version, its arrays
+            are invalid, or its domain (one of
+            :data:`~mtfactors.domain.KNOWN_DOMAINS`) is invalid or does not
+            match the arrays.
         """
         meta, arrays = load_npz(path, FORMAT, FORMAT_VERSION)
         for name in ("states", "actions", "next_states"):
             if name not in arrays:
                 raise ValueError(f"{path}: missing array {name!r}")
         try:
-            return cls(
+            transitions = cls(
                 arrays["states"], arrays["actions"], arrays["next_states"], arrays.get("object_types"),
                 n_actions=meta.get("n_actions"), domain=meta.get("domain"),
             )
         except (TypeError, ValueError) as error:
             raise ValueError(f"{path}: invalid transitions: {error}") from error
+        _check_known_domain(path, transitions)
+        return transitions
 
     @classmethod
     def concatenate(cls, parts: Iterable[Transitions]) -> Transitions:
@@ -187,7 +209,29 @@ class Transitions:
         )
 
 
+def _check_known_domain(path: StrPath, transitions: Transitions) -> None:
+    """A file's domain of :data:`~mtfactors.domain.KNOWN_DOMAINS` must be valid and match the arrays."""
+    config = transitions.domain
+    if not isinstance(config, dict) or config.get("domain") not in KNOWN_DOMAINS:
+        return  # no domain, or one only its author can rebuild
+    domain = domain_from_config(config, source=f"{path}: domain")
+    expected = (domain.n_factors, domain.factor_dim)
+    if (transitions.n_factors, transitions.factor_dim) != expected:
+        raise ValueError(
+            f"{path}: invalid transitions: states have {transitions.n_factors} factors of dimension "
+            f"{transitions.factor_dim}, the file's domain has {expected[0]} of dimension {expected[1]}"
+        )
+    if transitions.n_actions is not None and transitions.n_actions != domain.n_actions:
+        raise ValueError(f"{path}: invalid transitions: n_actions is {transitions.n_actions}, the file's domain has "
+                         f"{domain.n_actions} actions")
+    if transitions.actions.max() >= domain.n_actions:
+        raise ValueError(f"{path}: invalid transitions: actions must be in [0, {domain.n_actions - 1}] (the file's "
+                         f"domain), got {transitions.actions.max()}")
+
+
 def _float3d(value: ArrayLike, name: str) -> np.ndarray:
+    if isinstance(value, np.ndarray) and value.dtype.kind not in "biuf":
+        raise TypeError(f"{name} must be a real numeric array, got dtype {value.dtype}")
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as error:
@@ -255,32 +299,144 @@ def load_npz(path: StrPath, expected_format: str,
              expected_version: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read an ``.npz`` written by :func:`atomic_savez` and check its format.
 
+    Every member's ``.npy`` header is read and checked before any array is:
+    a member must be an array (never pickle: no object dtype), of a shape
+    whose bytes the member holds and the machine's memory can take; the JSON
+    metadata is at most :data:`MAX_META_CHARS` characters and
+    :data:`MAX_META_DEPTH` levels deep, and a domain description in it may
+    not claim an absurd size (:func:`~mtfactors._validation.check_domain_config`).
+
     Returns ``(meta, arrays)``. Raises ``ValueError`` with the path for a
-    missing, corrupt, foreign or newer file; never unpickles.
+    missing, corrupt, foreign, newer or oversized file; never unpickles and
+    never allocates what a header claims before checking it.
     """
     path = os.fspath(path)
     if not os.path.exists(path):
         raise ValueError(f"{path}: no such file")
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        with zipfile.ZipFile(path) as archive:
+            arrays = _read_arrays(path, archive)
+    except _Refused as error:
+        raise ValueError(str(error)) from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError,
+            RuntimeError) as error:  # RuntimeError: an encrypted member; NotImplementedError: unknown compression
         raise ValueError(f"{path}: not a readable .npz file ({error})") from error
     if "__meta__" not in arrays:
         raise ValueError(f"{path}: not an mtfactors file (no metadata); expected {expected_format}")
-    try:
-        meta = json.loads(str(arrays.pop("__meta__")))
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: corrupt metadata ({error})") from error
+    meta = _parse_meta(path, arrays.pop("__meta__"))
     if not isinstance(meta, dict) or meta.get("format") != expected_format:
         found = meta.get("format") if isinstance(meta, dict) else None
         raise ValueError(f"{path}: expected a {expected_format} file, got {found!r}")
     version = meta.get("version")
-    if not isinstance(version, int) or version < 1 or version > expected_version:
+    if not isinstance(version, int) or isinstance(version, bool) or version < 1 or version > expected_version:
         raise ValueError(
             f"{path}: unsupported {expected_format} version {version!r} (this mtfactors reads up to {expected_version})"
         )
+    check_domain_config(meta.get("domain"), f"{path}: domain")
     return meta, arrays
+
+
+class _Refused(ValueError):
+    """A refusal of :func:`load_npz` whose message is final (it names the file)."""
+
+
+def _read_arrays(path: str, archive: zipfile.ZipFile) -> dict[str, np.ndarray]:
+    """Check every member's header, then read the arrays (as ``numpy.load`` does)."""
+    members = []
+    total = 0
+    seen = set()
+    for info in archive.infolist():
+        name = info.filename
+        if not name.endswith(".npy"):
+            raise _Refused(f"{path}: not a readable .npz file: member {name!r} is not a .npy array")
+        if name in seen:
+            raise _Refused(f"{path}: not a readable .npz file: member {name!r} appears twice")
+        seen.add(name)
+        with archive.open(info) as handle:
+            dtype, shape = _read_header(path, name, handle)
+            header_size = handle.tell()
+        count = math.prod(shape)
+        n_bytes = count * dtype.itemsize
+        held = info.file_size - header_size
+        if info.compress_type == zipfile.ZIP_STORED:
+            held = min(held, info.compress_size - header_size)
+        if n_bytes > held:
+            raise _Refused(
+                f"{path}: not a readable .npz file: {name} claims shape {shape} of {dtype} "
+                f"({format_bytes(n_bytes)}) but holds only {max(held, 0)} bytes of data"
+            )
+        if dtype.itemsize == 0 and count > 0:
+            raise _Refused(f"{path}: not a readable .npz file: {name} has dtype {dtype} of size 0 with shape {shape}")
+        if name == "__meta__.npy" and n_bytes > 4 * MAX_META_CHARS:
+            raise _Refused(f"{path}: metadata too large: {format_bytes(n_bytes)}, more than the limit of "
+                           f"{MAX_META_CHARS} characters")
+        total += count * max(dtype.itemsize, 8)  # as read, and as float64 / int64 once validated
+        members.append((name[:-4], info))
+    try:
+        check_memory(total, f"{path}: the arrays of the file", "this is not a file to load on this machine")
+    except ValueError as error:
+        raise _Refused(str(error)) from None
+    arrays = {}
+    for key, info in members:
+        with archive.open(info) as handle:
+            arrays[key] = np.lib.format.read_array(handle, allow_pickle=False)
+    return arrays
+
+
+def _read_header(path: str, name: str, handle: IO[bytes]) -> tuple[np.dtype, tuple[int, ...]]:
+    """The dtype and shape of a ``.npy`` member, read from its header alone."""
+    try:
+        version = np.lib.format.read_magic(handle)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(handle)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(handle)
+        else:
+            raise ValueError(f"unsupported .npy format version {version}")
+    except (ValueError, EOFError, SyntaxError, RecursionError, MemoryError, OverflowError) as error:
+        raise _Refused(f"{path}: not a readable .npz file: {name} has a malformed .npy header ({error})") from None
+    if dtype.hasobject:
+        raise _Refused(f"{path}: not a readable .npz file: {name} has dtype object, which only pickle could read "
+                       "(refused)")
+    if any(size < 0 for size in shape):
+        raise _Refused(f"{path}: not a readable .npz file: {name} has a negative shape {shape}")
+    return dtype, tuple(int(size) for size in shape)
+
+
+def _parse_meta(path: str, array: np.ndarray) -> Any:
+    """The JSON of a file's ``__meta__`` array, refusing an oversized or deeply nested one."""
+    if array.dtype.kind != "U" or array.shape != ():
+        raise ValueError(f"{path}: corrupt metadata (expected a JSON string, got an array of dtype {array.dtype} "
+                         f"and shape {array.shape})")
+    text = str(array)
+    if len(text) > MAX_META_CHARS:
+        raise ValueError(f"{path}: metadata too large: {len(text)} characters, more than the limit of "
+                         f"{MAX_META_CHARS}")
+    try:
+        meta = json.loads(text)
+    except RecursionError:
+        raise ValueError(f"{path}: corrupt metadata (JSON nested too deeply; the limit is {MAX_META_DEPTH} "
+                         "levels)") from None
+    except ValueError as error:  # JSONDecodeError, and integers of more digits than Python converts
+        raise ValueError(f"{path}: corrupt metadata ({error})") from error
+    if _json_depth(meta) > MAX_META_DEPTH:
+        raise ValueError(f"{path}: corrupt metadata (JSON nested more than {MAX_META_DEPTH} levels deep)")
+    return meta
+
+
+def _json_depth(value: Any) -> int:
+    """Deepest nesting of lists and dicts in parsed JSON (without recursion)."""
+    deepest = 0
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else None
+        if children is None:
+            continue
+        deepest = max(deepest, depth)
+        if depth <= MAX_META_DEPTH:  # deeper than the limit is enough to know
+            stack.extend((child, depth + 1) for child in children)
+    return deepest
 
 
 # ------------------------------------------------------------------ collect
@@ -300,10 +456,22 @@ def collect_uniform(n_samples: int, random_state: RandomState = None,
     -------
     Transitions
         With ``object_types`` and the domain's config.
+
+    Raises
+    ------
+    ValueError, TypeError
+        For a bad ``n_samples`` or ``random_state``, and before any work
+        when the transitions would not fit in the machine's memory.
     """
     n_samples = check_int(n_samples, "n_samples", minimum=1)
     rng = check_random_state(random_state)
     domain = resolve_domain(domain, CollectingDomain)
+    n_factors, factor_dim = int(domain.n_factors), int(domain.factor_dim)
+    max_length = int(getattr(domain, "max_dependencies", 3))
+    # states and next states (float64), the actions and the dependency tuples (int64) the step computes
+    n_bytes = 8 * n_samples * (2 * n_factors * factor_dim + 1 + n_factors * max_length)
+    check_memory(n_bytes, f"collect_uniform: n_samples={n_samples} ({n_factors} factors of dimension {factor_dim})",
+                 "collect fewer samples, or in parts (Transitions.concatenate)")
     states = domain.sample_uniform(rng, (n_samples,))
     actions = domain.sample_actions(rng, (n_samples,))
     next_states = domain.step(states, actions, rng)
@@ -330,11 +498,22 @@ def collect_episodes(env: gymnasium.Env, policy: Callable[[Any, np.random.Genera
     Returns
     -------
     Transitions
+
+    Raises
+    ------
+    ValueError, TypeError
+        For a bad argument, and before any episode when even one step per
+        episode would not fit in the machine's memory.
     """
     n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
     if policy is not None and not callable(policy):
         raise TypeError(f"policy must be callable(observation, rng) -> action, got {type(policy).__name__}")
     rng = check_random_state(random_state)
+    shape = getattr(getattr(env, "observation_space", None), "shape", None)
+    if shape:  # every episode has at least one step: its observation and the next one
+        check_memory(16 * n_episodes * math.prod(int(size) for size in shape),
+                     f"collect_episodes: n_episodes={n_episodes} (observations of shape {tuple(shape)})",
+                     "collect fewer episodes, or in parts (Transitions.concatenate)")
     states, actions, next_states = [], [], []
     object_types = None
     for _ in range(n_episodes):

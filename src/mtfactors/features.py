@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_float_array
+from ._validation import as_float_array, check_int
 
 if TYPE_CHECKING:
     from .domain import FactoredDomain
@@ -71,7 +71,7 @@ class FeatureMap:
         if action_table.ndim != 2 or action_table.shape[0] < 1:
             raise ValueError(f"action_table must have shape (n_actions, action_dim), got {action_table.shape}")
         self.action_table = action_table
-        self.factor_dim = int(factor_dim)
+        self.factor_dim = check_int(factor_dim, "factor_dim", minimum=1)
         self.action_dim = action_table.shape[1]
         self.state_scale = _scale(state_scale, self.factor_dim, "state_scale")
         self.action_scale = _scale(action_scale, self.action_dim, "action_scale")

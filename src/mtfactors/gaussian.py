@@ -34,6 +34,10 @@ from numpy.typing import ArrayLike
 from . import _kernels
 
 DEFAULT_COVARIANCE_FLOOR = 1e-6
+#: Largest weight and variance of a usable model (:meth:`GaussianParameters.problems`): far beyond any fit of
+#: data whose features do not overflow, far below where a mean or a draw would overflow float64.
+MAX_WEIGHT = 1e100
+MAX_VARIANCE = 1e200
 
 
 @dataclasses.dataclass
@@ -184,6 +188,21 @@ class GaussianParameters:
     @property
     def n_models(self) -> int:
         return self.weights.shape[0]
+
+    def problems(self) -> list[str]:
+        """What makes these parameters unusable (empty for usable ones): an
+        array with a NaN or an infinity, weights beyond :data:`MAX_WEIGHT` or
+        variances beyond :data:`MAX_VARIANCE` (whose products with features
+        or noise would overflow float64)."""
+        out = [f"{field.name} not finite" for field in dataclasses.fields(self)
+               if not np.all(np.isfinite(getattr(self, field.name)))]
+        if not out:
+            if self.weights.size and np.abs(self.weights).max() > MAX_WEIGHT:
+                out.append(f"weights up to {np.abs(self.weights).max():.3g} (more than {MAX_WEIGHT:g})")
+            variances = np.diagonal(self.covariance, axis1=-2, axis2=-1)
+            if variances.size and variances.max() > MAX_VARIANCE:
+                out.append(f"variances up to {variances.max():.3g} (more than {MAX_VARIANCE:g})")
+        return out
 
     @classmethod
     def concatenate(cls, parts: Sequence[GaussianParameters]) -> GaussianParameters:

@@ -3,7 +3,9 @@
 Each sub-command lives in its own module of this package and provides
 ``add_parser(subparsers)``, which registers the sub-command with a ``run(args)``
 function as its default. User errors (``ValueError``, ``TypeError``,
-``OSError``) become one line on stderr and exit code 2.
+``OSError``) become one line on stderr and exit code 2; a failed job of
+``reproduce`` (a worker died, or a bug) one line and exit code 1. Every
+command checks all its options and input files before any expensive work.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
+from ..experiments.backends import JobError
 from . import collect, evaluate, fit, render, reproduce, types
 
 COMMANDS = (collect, render, fit, types, reproduce, evaluate)
@@ -43,6 +46,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = str(error).splitlines()[0] if str(error) else type(error).__name__
         print(f"mtfactors {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except JobError as error:  # a job of reproduce failed: not the user's input, but one line too
+        print(f"mtfactors {args.command}: error: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"mtfactors {args.command}: interrupted", file=sys.stderr)
         return 130

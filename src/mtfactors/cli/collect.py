@@ -24,10 +24,16 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    from .._validation import check_int, check_random_state
     from ..data import collect_uniform
 
     start = time.perf_counter()
-    data = collect_uniform(args.samples, random_state=args.seed)
+    # Every option before the (possibly long) collection.
+    samples = check_int(args.samples, "--samples", minimum=1)
+    rng = check_random_state(args.seed, "--seed")
+    if not str(args.out).endswith(".npz"):
+        raise ValueError(f"--out must end with .npz, got {args.out!r}")
+    data = collect_uniform(samples, random_state=rng)
     data.save(args.out)
     print(json.dumps({"out": args.out, "samples": data.n_samples, "seed": args.seed,
                       "seconds": round(time.perf_counter() - start, 3)}))

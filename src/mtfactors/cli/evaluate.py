@@ -69,6 +69,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from .._validation import check_memory
     from ..envs.lake import LakeCrossing
     from ..planning import (
         FittedQ,
@@ -81,25 +82,38 @@ def run(args: argparse.Namespace) -> int:
 
     if args.policy == "random" and args.model is not None:
         raise ValueError("--model is not used by --policy random")
-    if args.model is None and args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}")
-    if args.episodes < 1:
-        raise ValueError(f"n_episodes must be >= 1, got {args.episodes}")
-    # The lookahead's options before the (possibly minutes-long) fits.
-    for option, value, minimum in (("--seed", args.seed, 0), ("--depth", args.depth, 0),
-                                   ("--rollouts", args.rollouts, 1), ("--max-steps", args.max_steps, 1)):
+    # Every option and the model file before the (possibly minutes-long) fits.
+    minimums = (("--samples", args.samples, 1), ("--episodes", args.episodes, 1), ("--seed", args.seed, 0),
+                ("--depth", args.depth, 0), ("--rollouts", args.rollouts, 1), ("--max-steps", args.max_steps, 1),
+                ("--fqi-samples", args.fqi_samples, 2), ("--fqi-iterations", args.fqi_iterations, 1),
+                ("--fqi-frozen", args.fqi_frozen, 0), ("--fqi-trees", args.fqi_trees, 1))
+    for option, value, minimum in minimums:
         if value < minimum:
             raise ValueError(f"{option} must be >= {minimum}, got {value}")
+    for leaf in args.fqi_leaf or ():
+        if leaf < 1:
+            raise ValueError(f"--fqi-leaf must be >= 1, got {leaf}")
     if not args.noise_scale >= 0:  # also refuses nan
         raise ValueError(f"--noise-scale must be a number >= 0, got {args.noise_scale}")
+    domain = LakeCrossing()
+    check_memory(8 * args.episodes * (args.max_steps + 2) * domain.n_factors * domain.factor_dim,
+                 f"--episodes {args.episodes} x --max-steps {args.max_steps}", "evaluate fewer episodes")
+    loaded = None
+    if args.model is not None:
+        from ..models import MTFactors, STFactors, load_model
+
+        loaded = load_model(args.model, domain=domain)
+        kind = {MTFactors: "mt", STFactors: "st"}[type(loaded)]
+        if args.policy in ("mt", "st") and kind != args.policy:
+            raise ValueError(f"--policy {args.policy} needs a {args.policy.upper()}-factors model; {args.model} "
+                             f"holds {kind.upper()}-factors")
     start = time.perf_counter()
     data_rng, st_rng, mt_rng, q_rng, eval_rng = np.random.default_rng(args.seed).spawn(5)
-    domain = LakeCrossing()
     info = {"policy": args.policy, "seed": args.seed}
     if args.policy == "random":
         policy: Policy = RandomPolicy(domain)
     else:
-        model, agent_model = _models(args, domain, data_rng, st_rng, mt_rng, info)
+        model, agent_model = _models(args, loaded, domain, data_rng, st_rng, mt_rng, info)
         fqi_kwargs = dict(n_samples=args.fqi_samples, n_iterations=args.fqi_iterations,
                           n_estimators=args.fqi_trees, n_frozen_iterations=args.fqi_frozen,
                           backend=args.fqi_backend)
@@ -129,14 +143,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _models(args, domain, data_rng, st_rng, mt_rng, info):
-    """(lookahead model or None, agent model behind the Q-function)."""
-    from ..models import load_model, select_model
+def _models(args, loaded, domain, data_rng, st_rng, mt_rng, info):
+    """(lookahead model or None, agent model behind the Q-function); ``loaded``: the model of --model."""
+    from ..models import select_model
 
-    if args.model is not None:
-        model = load_model(args.model, domain=domain)
+    if loaded is not None:
         info["model"] = args.model
-        return model, model
+        return loaded, loaded
     from ..data import collect_uniform
 
     data = collect_uniform(args.samples, random_state=data_rng, domain=domain)

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> None:
     import numpy as np
     from sklearn.exceptions import ConvergenceWarning
 
-    from .._validation import check_random_state
+    from .._validation import check_float, check_int, check_random_state
     from ..data import Transitions
     from ..domain import domain_from_config, resolve_domain
     from ..models import MTFactors, STFactors, select_model
@@ -63,6 +63,12 @@ def run(args: argparse.Namespace) -> None:
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out must end with .npz, got {args.out!r}")
     rng = check_random_state(args.seed, "--seed")
+    check_int(args.gibbs_samples, "--gibbs-samples", minimum=1)
+    check_int(args.max_iter, "--max-iter", minimum=1)
+    if args.components is not None:
+        check_int(args.components, "--components", minimum=1)
+    if args.ridge is not None:
+        check_float(args.ridge, "--ridge", minimum=0.0)
     data = Transitions.load(args.data)
     if data.domain is not None and data.domain.get("domain") != "lake":
         raise ValueError(f"{args.data}: the command line fits lake data only; got domain "

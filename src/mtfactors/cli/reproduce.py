@@ -25,11 +25,14 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
         help="reproduce the paper's experiment (Figures 3-5) into a directory",
         description="Run the paper's experiment (Sec. 5.4): MT-factors, ST-factors, Plain Fitted-Q, Random and "
         "True-Model over training sizes and trials, and the co-assignment of Figure 5; write runs.csv, "
-        "summary.csv, the figures and report.md into --out. Running the same command again resumes.",
+        "summary.csv, the figures and report.md into --out. Running the same command again resumes: each "
+        "finished job is saved atomically, and a run stopped by a kill, a full disk or a failed write keeps the "
+        "jobs finished before it. One run at a time writes an --out (a lock): a second one refuses.",
     )
     parser.add_argument("--preset", default="quick",
                         help=f"one of {', '.join(PRESETS)} or a path to a .toml preset (default quick)")
-    parser.add_argument("--out", required=True, help="output directory (created; the same one resumes a run)")
+    parser.add_argument("--out", required=True,
+                        help="output directory (created; the same one resumes a run; locked while a run writes it)")
     parser.add_argument("--sizes", type=_sizes, help="override the training sizes, e.g. 1000,2000")
     parser.add_argument("--trials", type=int, help="override the number of trials per size")
     parser.add_argument("--episodes", type=int, help="override the evaluation episodes per policy")

@@ -2,7 +2,9 @@
 
 Workers only compute and return results; the launching process writes them
 (see :mod:`mtfactors.experiments.store`), so a remote cluster needs no shared
-file system.
+file system, and a worker that dies leaves no file behind. On Dask such a job
+runs again on another worker (see :func:`execute`); jobs are deterministic, so
+the results are those of a run without the fault.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from .config import config_digest
@@ -20,32 +22,34 @@ from .jobs import run_job
 if TYPE_CHECKING:
     from distributed import Client
 
+#: times :func:`execute` resubmits a Dask job after the scheduler gave up on it (``KilledWorker``)
+KILLED_RETRIES = 2
+
 
 def execute(jobs: Iterable[dict[str, Any]], config: dict[str, Any], workers: int | None,
-            scheduler: str | Client | None) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+            scheduler: str | Client | None, *, killed_retries: int = KILLED_RETRIES,
+            log: Callable[[str], object] | None = None) -> Generator[tuple[dict[str, Any], dict[str, Any]], None, None]:
     """Run ``jobs``; yield ``(job, result)`` as each finishes.
 
     ``scheduler`` (an address or a ``distributed.Client``) runs them on Dask;
     else ``workers`` local processes (1: in this process; None: one per CPU).
     A failing job raises :class:`JobError`.
+
+    On Dask, a job whose worker dies (killed, out of memory) is run again on
+    another worker: by the scheduler itself up to its
+    ``distributed.scheduler.allowed-failures`` (3 by default), then, when the
+    scheduler gives up (``KilledWorker``), resubmitted here up to
+    ``killed_retries`` more times, each announced through ``log``. Jobs are
+    deterministic, so a job run again gives the same result.
     """
     if scheduler is None and workers is None:
         workers = os.cpu_count() or 1
     if scheduler is not None:
-        from distributed import Client, as_completed
+        from distributed import Client
 
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler, timeout="30s")
         try:
-            digest = config_digest(config)
-            futures = {
-                client.submit(run_job, job, config, 1, key=f"mtfactors-{job_name(job)}-{digest}", pure=False): job
-                for job in jobs
-            }
-            try:
-                for future in as_completed(futures):
-                    yield futures[future], _result(futures[future], future.result)
-            finally:
-                client.cancel(list(futures))
+            yield from _on_dask(client, jobs, config, killed_retries, log)
         finally:
             if client is not scheduler:
                 client.close()
@@ -77,9 +81,52 @@ class JobError(RuntimeError):
     """A job of the experiment failed (a bug, not a user error)."""
 
 
+def _on_dask(client: Client, jobs: Iterable[dict[str, Any]], config: dict[str, Any], killed_retries: int,
+             log: Callable[[str], object] | None) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+    from distributed import KilledWorker, as_completed
+
+    digest = config_digest(config)
+
+    def submit(job, attempt):
+        retry = f"-retry{attempt}" if attempt else ""
+        return client.submit(run_job, job, config, 1, key=f"mtfactors-{job_name(job)}-{digest}{retry}", pure=False)
+
+    running = {submit(job, 0): (job, 0) for job in jobs}
+    submitted = list(running)
+    try:
+        finished = as_completed(list(running))
+        for future in finished:
+            job, attempt = running.pop(future)
+            try:
+                result = future.result()
+            except KilledWorker as error:
+                if attempt >= killed_retries:
+                    raise JobError(
+                        f"job {job_name(job)} failed: the workers running it died {attempt + 1} times "
+                        f"(killed, or out of memory: see the workers' logs); {error}") from error
+                if log is not None:
+                    log(f"job {job_name(job)}: its worker died (killed, or out of memory); "
+                        f"running it again ({attempt + 1} of {killed_retries})")
+                again = submit(job, attempt + 1)
+                running[again] = (job, attempt + 1)
+                submitted.append(again)
+                finished.add(again)
+                continue
+            except Exception as error:
+                raise JobError(f"job {job_name(job)} failed: {type(error).__name__}: {error}") from error
+            yield job, result
+    finally:
+        client.cancel(submitted)
+
+
 def _result(job, get):
+    from concurrent.futures.process import BrokenProcessPool
+
     try:
         return get()
+    except BrokenProcessPool as error:
+        raise JobError(f"job {job_name(job)} failed: a worker process died (killed, or out of memory); the jobs "
+                       "finished before are kept: run the same command again to resume") from error
     except Exception as error:
         raise JobError(f"job {job_name(job)} failed: {type(error).__name__}: {error}") from error
 

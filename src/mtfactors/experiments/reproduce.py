@@ -25,6 +25,7 @@ identical whatever the backend and the number of workers),
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -34,7 +35,7 @@ from .._validation import StrPath, check_int
 from .backends import execute
 from .grid import job_name, make_jobs
 from .report import write_report
-from .store import RunDirectory
+from .store import RunDirectory, write_error
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -66,6 +67,24 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
     -------
     dict
         ``{"out", "jobs", "skipped", "ran", "seconds", "files"}``.
+
+    Raises
+    ------
+    RunLockedError
+        (a ``ValueError``) When another run holds the lock of ``out``: one run
+        at a time writes a directory, re-rendering a finished one included.
+    OSError
+        When a job's file or the report cannot be written (a full disk): one
+        line naming the file; the jobs saved before are kept, and the same
+        call again resumes.
+    JobError
+        When a job fails (a bug), or its Dask workers died too many times.
+
+    Notes
+    -----
+    Each finished job is saved atomically (complete, or not at all) as soon
+    as it finishes; a run stopped by a kill, a failed write or an error loses
+    only the jobs in flight. See :mod:`~mtfactors.experiments.store`.
     """
     from tqdm.auto import tqdm
 
@@ -75,36 +94,46 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
         workers = check_int(workers, "workers", minimum=1)
     stream = sys.stderr if stream is None else stream
     start = time.perf_counter()
-    directory = RunDirectory(out, config)
-    jobs = make_jobs(config)
-    results = {}
-    for job in jobs:
-        stored = directory.load(job)
-        if stored is not None:
-            results[job_name(job)] = stored
-    pending = [job for job in jobs if job_name(job) not in results]
-    if workers is None and scheduler is None:
-        workers = max(1, min(os.cpu_count() or 1, len(pending)))
-    if not quiet:
-        address = (scheduler if isinstance(scheduler, str)
-                   else getattr(getattr(scheduler, "scheduler", None), "address", ""))
-        where = f"the Dask scheduler {address}" if scheduler is not None else (
-            "this process" if workers == 1 else f"{workers} local processes")
-        print(f"reproduce {config['name']} into {directory.path}: {len(jobs)} jobs, "
-              f"{len(results)} already done, {len(pending)} to run on {where}", file=stream)
-    bar = tqdm(total=len(jobs), initial=len(results), unit="job", desc="reproduce", file=stream,
-               disable=quiet, dynamic_ncols=True)
-    try:
-        for job, result in execute(pending, config, workers, scheduler):
-            directory.save(job, result)
-            results[job_name(job)] = result
-            bar.update(1)
-            if not quiet:
-                bar.write(f"done {job_name(job)} in {result['seconds']:.1f} s: {_describe(result['rows'])}",
-                          file=stream)
-    finally:
-        bar.close()
-    files = write_report(directory.path, config, [(job, results[job_name(job)]) for job in jobs])
+    with RunDirectory(out, config, lock=True) as directory:  # one writer at a time; released on any exit
+        jobs = make_jobs(config)
+        results = {}
+        for job in jobs:
+            stored = directory.load(job)
+            if stored is not None:
+                results[job_name(job)] = stored
+        for aside in directory.set_aside:
+            print(f"reproduce: a damaged (unreadable) job file moved aside to {aside}; its job runs again",
+                  file=stream)
+        pending = [job for job in jobs if job_name(job) not in results]
+        if workers is None and scheduler is None:
+            workers = max(1, min(os.cpu_count() or 1, len(pending)))
+        if not quiet:
+            address = (scheduler if isinstance(scheduler, str)
+                       else getattr(getattr(scheduler, "scheduler", None), "address", ""))
+            where = f"the Dask scheduler {address}" if scheduler is not None else (
+                "this process" if workers == 1 else f"{workers} local processes")
+            print(f"reproduce {config['name']} into {directory.path}: {len(jobs)} jobs, "
+                  f"{len(results)} already done, {len(pending)} to run on {where}", file=stream)
+        bar = tqdm(total=len(jobs), initial=len(results), unit="job", desc="reproduce", file=stream,
+                   disable=quiet, dynamic_ncols=True)
+        try:
+            # closing: the jobs still in flight stop before the lock is released, whatever ends the loop
+            with contextlib.closing(execute(pending, config, workers, scheduler,
+                                            log=lambda line: bar.write(line, file=stream))) as finished:
+                for job, result in finished:
+                    directory.save(job, result)
+                    results[job_name(job)] = result
+                    bar.update(1)
+                    if not quiet:
+                        bar.write(f"done {job_name(job)} in {result['seconds']:.1f} s: {_describe(result['rows'])}",
+                                  file=stream)
+        finally:
+            bar.close()
+        try:
+            files = write_report(directory.path, config, [(job, results[job_name(job)]) for job in jobs])
+        except OSError as error:
+            raise write_error(error, f"{directory.path}: could not write the report",
+                              "every job is saved; run the same command again to write it") from error
     seconds = time.perf_counter() - start
     if not quiet:
         print(f"reproduce {config['name']}: finished in {seconds:.1f} s; report in {directory.path / 'report.md'}",

@@ -21,6 +21,8 @@ import contextlib
 import functools
 import inspect
 import json
+import math
+import numbers
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -30,7 +32,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 
-from .._validation import RandomState, StrPath, check_actions, check_float, check_random_state, check_states
+from .._validation import (
+    RandomState,
+    StrPath,
+    check_actions,
+    check_float,
+    check_memory,
+    check_random_state,
+    check_states,
+)
 from ..data import Transitions, atomic_savez
 from ..domain import FactoredDomain, resolve_domain
 from ..features import FeatureMap
@@ -47,6 +57,10 @@ from ..gaussian import (
 
 MODEL_FORMAT = "mtfactors.model"
 MODEL_VERSION = 1
+
+#: Largest bound on a sum of squared features or changes that :meth:`FactoredGaussianModel.fit` accepts: the
+#: statistics, their products in the ridge fit and the log-densities then stay far from float64's 1.8e308.
+OVERFLOW_BOUND = 1e250
 
 _T = TypeVar("_T")
 _Model = TypeVar("_Model", bound="FactoredGaussianModel")
@@ -301,15 +315,85 @@ class FactoredGaussianModel:
 
     def fit(self: _Model, transitions: Transitions) -> _Model:
         """Validate, fit the models (:meth:`_fit_models` of the subclass) on
-        single-threaded BLAS, record ``fit_seconds_``. Returns self."""
+        single-threaded BLAS, record ``fit_seconds_``. Returns self.
+
+        Raises
+        ------
+        ValueError, TypeError
+            For bad hyperparameters or data, before any work: data of
+            another domain, states whose features would overflow float64,
+            work beyond the machine's memory, data in which no factor is ever
+            alone; and when the fit gives non-finite or overflowing
+            parameters (no such model is returned: the model is then not
+            fitted).
+        """
         start = time.perf_counter()
-        self._check_hyperparameters()
-        transitions = self._check_transitions(transitions)
-        self._prepare()
-        with single_threaded_blas():
-            self._fit_models(transitions)
+        transitions = self._check_fit_input(transitions)
+        try:
+            with single_threaded_blas():
+                self._fit_models(transitions)
+            for length, params in self.parameters_.items():
+                bad = params.problems()
+                if bad:
+                    raise ValueError(
+                        f"transitions: the fit gave unusable parameters ({'; '.join(bad)}, models of tuple length "
+                        f"{length}): the data are too extreme for float64; rescale the domain's state_scale or the "
+                        "data"
+                    )
+        except np.linalg.LinAlgError as error:
+            self.__dict__.pop("parameters_", None)
+            raise ValueError(f"transitions: the fit failed numerically ({error}): the data are too extreme or "
+                             "degenerate for float64; rescale the domain's state_scale or the data") from error
+        except BaseException:
+            self.__dict__.pop("parameters_", None)  # a fit that failed leaves no model: "not fitted yet"
+            raise
         self.fit_seconds_ = time.perf_counter() - start
         return self
+
+    def _check_fit_input(self, transitions, name="transitions"):
+        """Everything :meth:`fit` checks before it starts (also used by ``select_model``
+        for every grid point before the first fit); returns the transitions."""
+        self._check_hyperparameters()
+        transitions = self._check_transitions(transitions, name)
+        self._prepare()
+        self._check_scale(transitions, name)
+        self._check_resources(transitions, name)
+        return transitions
+
+    def _check_scale(self, transitions, name="transitions"):
+        """Refuse data whose features or state changes would overflow float64.
+
+        Bounds, without forming them, the statistics of the fit: a feature is
+        at most ``z_max^2`` with ``z_max`` the largest entry of
+        ``z = (1, x / state_scale, a / action_scale)``, a change ``dx`` at most
+        ``|x| + |x'|``, and a sum runs over ``n_samples * n_factors`` rows.
+        """
+        n_rows = transitions.n_samples * transitions.n_factors
+        with np.errstate(over="ignore", invalid="ignore"):
+            largest_state = np.abs(transitions.states).max(axis=(0, 1))
+            z_max = float(max(1.0, (largest_state / self.features_.state_scale).max(),
+                              np.abs(self.features_.scaled_actions).max()))
+            dx_max = float((largest_state + np.abs(transitions.next_states).max(axis=(0, 1))).max())
+        log_bound = math.log(OVERFLOW_BOUND)
+        if not np.isfinite(z_max) or math.log(n_rows) + 4 * math.log(z_max) > log_bound:
+            raise ValueError(
+                f"{name}: states too large: their features overflow float64 (the largest |state / state_scale| "
+                f"is {z_max:.3g}, over {n_rows} rows); rescale the domain's state_scale or the data"
+            )
+        if not np.isfinite(dx_max) or (dx_max > 0 and math.log(n_rows) + 2 * math.log(dx_max) > log_bound):
+            raise ValueError(
+                f"{name}: state changes too large: their squares overflow float64 (|next_state - state| up to "
+                f"{dx_max:.3g}, over {n_rows} rows); rescale the data"
+            )
+
+    def _check_resources(self, transitions, name="transitions"):
+        """Refuse a fit whose memory is surely beyond the machine: the rows'
+        factors and changes (float64) and the dependency tuples (int64)."""
+        n_rows = transitions.n_samples * transitions.n_factors
+        d = transitions.factor_dim
+        check_memory(8 * n_rows * (2 * d + self.max_length_),
+                     f"{type(self).__name__}.fit: {name} of {transitions.n_samples} samples of {transitions.n_factors} "
+                     f"factors", "fit on fewer samples")
 
     def _fit_models(self, transitions):
         raise NotImplementedError
@@ -480,6 +564,7 @@ class FactoredGaussianModel:
         """
         self._check_fitted()
         transitions = self._check_transitions(transitions)
+        self._check_scale(transitions)
         with single_threaded_blas():
             return self._log_likelihood(transitions)
 
@@ -528,17 +613,43 @@ class FactoredGaussianModel:
         return arrays
 
     def _restore(self, arrays, meta):
+        """Rebuild the fitted state from a file's arrays and metadata, checking
+        every field against the others (the subclasses check theirs).
+
+        Raises ``ValueError`` naming the field, so that a loaded model either
+        works or is refused at load.
+        """
+        self._check_hyperparameters()
         self._prepare()
+        d = self.features_.factor_dim
         self.parameters_ = {}
-        for length in meta["lengths"]:
-            if not (np.all(np.isfinite(arrays[f"weights_{length}"]))
-                    and np.all(np.isfinite(arrays[f"covariance_{length}"]))):
-                raise ValueError(f"weights_{length} or covariance_{length} are not finite")
-            # A saved covariance is positive definite: refuse (LinAlgError) rather than repair a corrupt one.
-            np.linalg.cholesky(arrays[f"covariance_{length}"])
-            self.parameters_[length] = GaussianParameters.from_weights_and_covariance(
-                arrays[f"weights_{length}"], arrays[f"covariance_{length}"]
-            )
+        for length in stored_lengths(meta, self.max_length_):
+            b = self.features_.n_features(length)
+            weights = stored_array(arrays, f"weights_{length}", "float", ("n_models", b, d))
+            n_models = weights.shape[0]
+            if n_models < 1:
+                raise ValueError(f"weights_{length} must hold at least one model, got shape {weights.shape}")
+            covariance = stored_array(arrays, f"covariance_{length}", "float", (n_models, d, d))
+            for name, array in ((f"weights_{length}", weights), (f"covariance_{length}", covariance)):
+                if not np.all(np.isfinite(array)):
+                    raise ValueError(f"{name} must be finite, got {int(np.sum(~np.isfinite(array)))} NaN/inf entries")
+            asymmetry = np.abs(covariance - np.swapaxes(covariance, -1, -2)).max(axis=(-2, -1))
+            scale = np.abs(covariance).max(axis=(-2, -1))
+            asymmetric = asymmetry > 1e-6 * scale
+            if np.any(asymmetric):
+                raise ValueError(f"covariance_{length} must be symmetric, model {int(np.argmax(asymmetric))} is not")
+            # A saved covariance is positive definite: refuse rather than repair a corrupt one.
+            try:
+                np.linalg.cholesky(covariance)
+            except np.linalg.LinAlgError:
+                raise ValueError(f"covariance_{length} must be positive definite, model "
+                                 f"{_first_not_positive_definite(covariance)} is not") from None
+            with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # an extreme one is refused below
+                params = GaussianParameters.from_weights_and_covariance(weights, covariance)
+            bad = params.problems()
+            if bad:
+                raise ValueError(f"weights_{length} / covariance_{length} are not usable: {'; '.join(bad)}")
+            self.parameters_[length] = params
 
     def _hyperparameters(self):
         raise NotImplementedError
@@ -562,6 +673,79 @@ class FactoredGaussianModel:
 
     def _summary(self):
         return {}
+
+
+_KINDS = {"float": ("fiu", "real numbers"), "int": ("iu", "integers"), "bool": ("b", "booleans")}
+
+
+def stored_array(arrays: dict[str, np.ndarray], name: str, kind: str,
+                 shape: tuple[int | str, ...] | None = None) -> np.ndarray:
+    """The array ``name`` of a model file, checked: present, of ``kind``
+    ("float", "int" or "bool") and of ``shape`` (an int is an exact size, a
+    str names a free size). Floats come back as float64, integers as int64.
+
+    Raises
+    ------
+    ValueError
+        Naming the array, what was expected and what was found.
+    """
+    if name not in arrays:
+        raise ValueError(f"missing array {name!r}")
+    array = arrays[name]
+    kinds, described = _KINDS[kind]
+    if array.dtype.kind not in kinds:
+        raise ValueError(f"{name} must hold {described}, got dtype {array.dtype}")
+    if shape is not None and (array.ndim != len(shape) or any(
+            isinstance(size, int) and array.shape[axis] != size for axis, size in enumerate(shape))):
+        shown = "(" + ", ".join(str(size) for size in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise ValueError(f"{name} must have shape {shown}, got {array.shape}")
+    if kind == "float":
+        return np.asarray(array, dtype=np.float64)
+    return array.astype(np.int64) if kind == "int" else array
+
+
+def stored_lengths(meta: dict[str, Any], max_length: int) -> list[int]:
+    """The ``lengths`` table of a model file: distinct tuple lengths in
+    ``[1, max_length]``, 1 among them (the factors alone and the pooled fallback).
+
+    Raises
+    ------
+    ValueError
+        Naming the field and what was found.
+    """
+    lengths = meta.get("lengths")
+    shown = repr(lengths)[:80]
+    if not isinstance(lengths, list) or not lengths:
+        raise ValueError(f"lengths must be a non-empty list of tuple lengths, got {shown}")
+    for length in lengths:
+        if isinstance(length, bool) or not isinstance(length, numbers.Integral) or not 1 <= int(length) <= max_length:
+            raise ValueError(f"lengths must be ints in [1, {max_length}] (the domain's longest tuple), got {shown}")
+    if len(set(lengths)) != len(lengths):
+        raise ValueError(f"lengths must be distinct, got {shown}")
+    if 1 not in lengths:
+        raise ValueError(f"lengths must include 1 (the factors alone and the pooled fallback), got {shown}")
+    return [int(length) for length in lengths]
+
+
+def _first_not_positive_definite(covariance: np.ndarray) -> int:
+    """Index of the first matrix of a stack that has no Cholesky factor."""
+    for index, matrix in enumerate(covariance):
+        try:
+            np.linalg.cholesky(matrix)
+        except np.linalg.LinAlgError:
+            return index
+    return -1  # pragma: no cover  (called when one of them failed)
+
+
+def require_rows_alone(blocks: dict[int, RowBlock], name: str = "transitions") -> None:
+    """Refuse data without a row in which a factor is alone: the pooled
+    fallback model is fitted on those rows."""
+    if 1 not in blocks:
+        raise ValueError(
+            f"{name}: no factor is ever alone (every factor has a dependency in every transition), so the pooled "
+            "fallback model of the factors alone cannot be fitted; use data in which factors are sometimes alone "
+            "(a smaller interaction radius or more spread states)"
+        )
 
 
 def encode_keys(keys: ArrayLike, base: int) -> np.ndarray:

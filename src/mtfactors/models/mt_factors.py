@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 from sklearn.exceptions import ConvergenceWarning
 
-from .._validation import RandomState, check_float, check_int, check_random_state
+from .._validation import RandomState, check_float, check_int, check_memory, check_random_state
 from ..domain import FactoredDomain
 from ..gaussian import (
     GaussianParameters,
@@ -48,7 +48,7 @@ from ..gaussian import (
     log_likelihood_from_statistics,
     log_likelihood_paired,
 )
-from .base import FactoredGaussianModel, encode_keys, reuse
+from .base import FactoredGaussianModel, encode_keys, require_rows_alone, reuse, stored_array
 
 
 class _GroupBlock:
@@ -237,6 +237,17 @@ class MTFactors(FactoredGaussianModel):
         check_int(self.n_init, "n_init", minimum=1)
         check_float(self.tol, "tol", minimum=0.0)
 
+    def _check_resources(self, transitions, name="transitions"):
+        """Also refuse a number of models whose parameters (``(C+1)^L`` per
+        tuple length ``L``, made by every M-step) are beyond the machine's memory."""
+        super()._check_resources(transitions, name)
+        base, d = int(self.n_components) + 1, self.features_.factor_dim
+        lengths = range(1, self.max_length_ + 1)
+        n_bytes = 8 * sum(base**length * (self.features_.n_features(length) * d + d * d) for length in lengths)
+        check_memory(n_bytes, f"MTFactors: n_components={self.n_components} on tuples of up to {self.max_length_} "
+                     f"factors ({sum(base**length for length in lengths)} models, (C+1)^L per length L)",
+                     "use fewer components")
+
     def _fit_models(self, transitions):
         """The two-phase EM (called by ``fit``)."""
         rng = check_random_state(self.random_state)
@@ -249,6 +260,7 @@ class MTFactors(FactoredGaussianModel):
             return {length: _GroupBlock(block, n_factors, self.features_) for length, block in row_blocks.items()}
 
         blocks = reuse(transitions, domain, self._tag("mt-groups"), group_blocks)
+        require_rows_alone(blocks)
         self._strides = {length: self._base ** np.arange(length - 1, -1, -1) for length in blocks}
         # The pooled fallback: every row of a factor alone.
         alone = blocks[1]
@@ -603,27 +615,38 @@ class MTFactors(FactoredGaussianModel):
         return arrays
 
     def _restore(self, arrays, meta):
-        super()._restore(arrays, meta)
-        self._check_hyperparameters()
+        super()._restore(arrays, meta)  # checks the hyperparameters too
         self._base = self.n_components + 1
-        self.fitted_ = {length: arrays[f"fitted_{length}"].astype(bool) for length in meta["lengths"]}
-        for length, mask in self.fitted_.items():
+        self.fitted_ = {}
+        for length, params in self.parameters_.items():
+            mask = stored_array(arrays, f"fitted_{length}", "bool")
             extra = 1 if length == 1 else 0
-            if mask.shape != (self._base**length,) or self.parameters_[length].n_models != mask.size + extra:
-                raise ValueError(f"fitted_{length} does not match the parameters")
-        assignments = np.asarray(arrays["assignments"])
+            if mask.shape != (self._base**length,) or params.n_models != mask.size + extra:
+                raise ValueError(
+                    f"fitted_{length} does not match the parameters: expected {self._base**length} flags "
+                    f"((n_components + 1)^{length}) for the {self._base**length + extra} models of weights_{length}, "
+                    f"got {mask.shape[0] if mask.ndim == 1 else mask.shape} flags and {params.n_models} models"
+                )
+            self.fitted_[length] = mask
+        assignments = stored_array(arrays, "assignments", "int")
         n_objects = self._domain().n_factors - 1
-        if (assignments.ndim != 2 or assignments.shape[1] != n_objects or assignments.min() < 1
-                or assignments.max() > self.n_components):
-            raise ValueError(f"assignments must be (K, {n_objects}) types in 1..{self.n_components}")
-        self.assignments_ = assignments.astype(np.int64)
+        if (assignments.ndim != 2 or assignments.shape[0] < 1 or assignments.shape[1] != n_objects
+                or assignments.min() < 1 or assignments.max() > self.n_components):
+            raise ValueError(f"assignments must be (K, {n_objects}) types in 1..{self.n_components} with K >= 1, "
+                             f"got shape {assignments.shape}"
+                             + (f" and values {assignments.min()}..{assignments.max()}" if assignments.size else ""))
+        self.assignments_ = assignments
         self._type_vectors = np.concatenate([np.zeros((assignments.shape[0], 1), dtype=np.int64), self.assignments_], 1)
         self.coassignment_ = (self.assignments_[:, :, None] == self.assignments_[:, None, :]).mean(axis=0)
-        self.log_likelihood_ = list(map(float, arrays["log_likelihood"]))
-        self.analytic_log_likelihood_ = list(map(float, arrays["analytic_log_likelihood"]))
+        self.log_likelihood_ = list(map(float, stored_array(arrays, "log_likelihood", "float", ("n_iter",))))
+        self.analytic_log_likelihood_ = list(map(float, stored_array(arrays, "analytic_log_likelihood", "float",
+                                                                     ("analytic_n_iter",))))
         self.n_iter_ = len(self.log_likelihood_)
         self.analytic_n_iter_ = len(self.analytic_log_likelihood_)
-        self.converged_ = bool(meta.get("summary", {}).get("converged", False))
+        summary = meta.get("summary", {})
+        if not isinstance(summary, dict) or not isinstance(summary.get("converged", False), bool):
+            raise ValueError(f"summary must be a dict with converged true or false, got {repr(summary)[:80]}")
+        self.converged_ = summary.get("converged", False)
         self._pooled = self.parameters_[1][np.array([self.parameters_[1].n_models - 1])]
 
     def _summary(self):

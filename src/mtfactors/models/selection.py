@@ -56,7 +56,9 @@ def select_model(transitions: Transitions, method: str, random_state: RandomStat
     Raises
     ------
     ValueError, TypeError
-        For an unknown method, an empty or unknown grid entry, or bad data.
+        For an unknown method, an empty or unknown grid entry, or bad data
+        (checked for every grid point before the first fit: hyperparameters,
+        data whose features would overflow float64, memory).
     """
     if method not in _METHODS:
         raise ValueError(f"method must be one of {sorted(_METHODS)}, got {method!r}")
@@ -72,12 +74,15 @@ def select_model(transitions: Transitions, method: str, random_state: RandomStat
             raise ValueError(f"grid: {name!r} is not a hyperparameter of {cls.__name__} (one of {sorted(allowed)})")
         if isinstance(values, (str, bytes)) or len(values) == 0:
             raise ValueError(f"grid[{name!r}] must be a non-empty sequence, got {values!r}")
+    names = list(grid)
+    # Every grid point's hyperparameters, the data's scale and the memory, before the first fit.
+    for values in itertools.product(*(grid[name] for name in names)):
+        cls(domain, **fixed, **dict(zip(names, values, strict=True)))._check_fit_input(transitions)
     rng = check_random_state(random_state)
     train, validation = transitions.split(train_fraction, rng)
     seeds = rng.integers(2**31, size=2)
     if method == "mt":
         fixed = dict(fixed, random_state=int(seeds[0]))
-    names = list(grid)
     records = []
     with shared_preprocessing():  # every fit and score reuses the rows of train, validation and all
         for values in itertools.product(*(grid[name] for name in names)):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..gaussian import GaussianParameters
-from .base import FactoredGaussianModel, encode_keys, reuse
+from .base import FactoredGaussianModel, encode_keys, require_rows_alone, reuse, stored_array
 
 
 class STFactors(FactoredGaussianModel):
@@ -65,6 +65,7 @@ class STFactors(FactoredGaussianModel):
         def grouped():
             """Per length: the distinct tuples and their statistics (independent of the ridge)."""
             _, blocks = self._rows(transitions)
+            require_rows_alone(blocks)
             out = {}
             for length in sorted(blocks):
                 block = blocks[length]
@@ -112,15 +113,25 @@ class STFactors(FactoredGaussianModel):
     def _restore(self, arrays, meta):
         super()._restore(arrays, meta)
         n = self._domain().n_factors
-        self.keys_ = {length: arrays[f"keys_{length}"].astype(np.int64) for length in meta["lengths"]}
-        self.n_rows_ = {length: arrays[f"n_rows_{length}"].astype(np.int64) for length in meta["lengths"]}
-        for length, keys in self.keys_.items():
-            extra = 1 if length == 1 else 0
-            if keys.shape != (self.parameters_[length].n_models - extra, length) or keys.min() < 0 or keys.max() >= n:
-                raise ValueError(f"keys_{length} do not match the parameters")
+        self.keys_, self.n_rows_ = {}, {}
+        for length, params in self.parameters_.items():
+            n_keys = params.n_models - (1 if length == 1 else 0)  # at length 1 the last model is the pooled one
+            if n_keys < 0:
+                raise ValueError("weights_1 must hold the pooled fallback model after the models of the tuples")
+            keys = stored_array(arrays, f"keys_{length}", "int")
+            if keys.shape != (n_keys, length):
+                raise ValueError(f"keys_{length} do not match the parameters: expected shape ({n_keys}, {length}) "
+                                 f"(one tuple per model of weights_{length}), got {keys.shape}")
+            if keys.size and (keys.min() < 0 or keys.max() >= n):
+                raise ValueError(f"keys_{length} must be factors in [0, {n - 1}], got {keys.min()}..{keys.max()}")
+            n_rows = stored_array(arrays, f"n_rows_{length}", "int", (n_keys,))
+            if n_rows.size and n_rows.min() < 0:
+                raise ValueError(f"n_rows_{length} must be >= 0, got {n_rows.min()}")
+            self.keys_[length], self.n_rows_[length] = keys, n_rows
         self._codes = {length: encode_keys(keys, n) for length, keys in self.keys_.items()}
-        if any(np.any(np.diff(codes) <= 0) for codes in self._codes.values()):
-            raise ValueError("keys are not sorted and unique")
+        for length, codes in self._codes.items():
+            if np.any(np.diff(codes) <= 0):
+                raise ValueError(f"keys_{length} are not sorted and unique")
 
     def _summary(self):
         return {"n_models": {str(k): int(v.shape[0]) for k, v in self.keys_.items()}}

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import RandomState, check_int, check_random_state
+from .._validation import RandomState, check_int, check_memory, check_random_state
 from ..domain import EvaluationDomain, resolve_domain
 from ._util import progress_bar
 from .policies import Policy
@@ -62,6 +62,9 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
     n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
     max_steps = check_int(max_steps, "max_steps", minimum=1)
     domain = resolve_domain(domain if domain is not None else getattr(policy, "domain", None), EvaluationDomain)
+    # The noise of every episode is drawn up front: refuse before allocating what cannot fit.
+    check_memory(8 * n_episodes * (max_steps + 2) * int(domain.n_factors) * int(domain.factor_dim),
+                 f"evaluate: n_episodes={n_episodes} x max_steps={max_steps}", "evaluate fewer episodes at a time")
     rng = check_random_state(random_state)
     start_time = time.perf_counter()
     streams = [episode.spawn(3) for episode in rng.spawn(n_episodes)]

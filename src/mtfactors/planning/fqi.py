@@ -49,7 +49,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._validation import RandomState, as_float_array, check_float, check_int, check_random_state
+from .._validation import RandomState, as_float_array, check_float, check_int, check_memory, check_random_state
 from ..domain import AgentDomain, AgentModel, check_provides, domain_of, resolve_domain
 from ._util import progress_bar
 from .trees import Forests, build_sorted, float_keys, locality_order
@@ -398,6 +398,9 @@ def agent_alone_transitions(model: AgentModel, domain: AgentDomain, n_samples: i
     n_samples = check_int(n_samples, "n_samples", minimum=1)
     rng = check_random_state(random_state)
     low = np.asarray(domain.state_low, dtype=float)
+    # states, next states, actions, rewards, flags; Fitted-Q then keeps float32 copies and targets
+    check_memory(n_samples * (8 * (4 * low.size + 6)), f"FittedQ: n_samples={n_samples}",
+                 "use fewer agent-alone samples")
     high = np.asarray(domain.state_high, dtype=float)
     states = low + rng.random((n_samples, low.size)) * (high - low)
     actions = rng.integers(0, domain.n_actions, size=n_samples)
