@@ -577,3 +577,10 @@ def test_usable_parameters_have_no_problems():
     assert params.problems() == []
     params.weights[0, 0, 0] = np.nan
     assert params.problems() == ["weights not finite"]
+
+
+def test_a_lake_built_in_python_is_limited_like_one_read_from_a_file():
+    from mtfactors import LakeParams
+
+    with pytest.raises(ValueError, match="claims 1000000000 objects of 1 types, more than the limit of 10000"):
+        LakeParams(n_objects_per_type=(10**9,), inertia=(0.05, 0.01), rho=((1, 1), (1, 1)))

@@ -29,7 +29,7 @@ from typing import Any, overload
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._validation import RandomState, check_actions, check_int, check_random_state, check_states
+from .._validation import MAX_FACTORS, RandomState, check_actions, check_int, check_random_state, check_states
 from . import _kernels
 
 _OBJECT_SHORE_RULES = ("none", "reflect")
@@ -141,6 +141,9 @@ class LakeParams:
                 "LakeParams.n_objects_per_type must be non-negative ints, one per type, "
                 f"got {self.n_objects_per_type!r}"
             )
+        if 1 + int(counts.sum()) > MAX_FACTORS or counts.size >= MAX_FACTORS:
+            raise ValueError(f"LakeParams.n_objects_per_type claims {int(counts.sum())} objects of {counts.size} "
+                             f"types, more than the limit of {MAX_FACTORS} factors")
         n_types = counts.size + 1
         object.__setattr__(self, "n_objects_per_type", tuple(int(c) for c in counts))
         inertia = as_tuple("inertia", self.inertia, n_types)
