@@ -39,15 +39,21 @@ def save_figure(figure: Figure, path: StrPath, dpi: float = 110) -> None:
 
 
 def plot_curves(summary: Sequence[Mapping[str, Any]], column: str, ylabel: str, title: str, path: StrPath) -> None:
-    """Mean and standard deviation against sample size, as Figures 3 and 4;
-    Random and True-Model (not in the paper's figures) as dashed levels."""
+    """Mean and standard deviation over trials against sample size, as Figures 3 and 4.
+
+    Random and True-Model (not in the paper's figures) are horizontal levels
+    in their own colours, drawn above the curves so that a level on a curve
+    stays visible; the legend sits beside the axes and says what the error
+    bars are.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(figsize=(5.2, 3.6))
+    figure, axes = plt.subplots(figsize=(6.8, 3.6))
     markers = {"mt": "o", "st": "s", "plain-fqi": "^"}
+    trials = sorted({int(r["trials"]) for r in summary if r["method"] in markers and "trials" in r})
     for method in ("mt", "st", "plain-fqi"):
         rows = [r for r in summary if r["method"] == method]
         if rows:
@@ -55,16 +61,18 @@ def plot_curves(summary: Sequence[Mapping[str, Any]], column: str, ylabel: str, 
             means = [r[f"{column}_mean"] for r in rows]
             stds = [0.0 if math.isnan(r[f"{column}_std"]) else r[f"{column}_std"] for r in rows]
             axes.errorbar(sizes, means, yerr=stds, marker=markers[method], capsize=3, label=LABELS[method])
-    for method, style in (("true-model", "--"), ("random", ":")):
+    for method, style, colour in (("true-model", "--", "black"), ("random", ":", "tab:red")):
         rows = [r for r in summary if r["method"] == method]
         if rows:
-            axes.axhline(rows[0][f"{column}_mean"], color="grey", linestyle=style, linewidth=1,
+            axes.axhline(rows[0][f"{column}_mean"], color=colour, linestyle=style, linewidth=1.4, zorder=5,
                          label=f"{LABELS[method]} ({rows[0][f'{column}_mean']:.2f})")
     axes.set_xlabel("training samples")
     axes.set_ylabel(ylabel)
     axes.set_title(title)
     axes.grid(alpha=0.3)
-    axes.legend(fontsize=8)
+    over = f"{trials[0]} trials" if len(trials) == 1 else "the trials"
+    axes.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                title=f"mean ± std over {over}", title_fontsize=8)
     try:
         save_figure(figure, path)
     finally:
@@ -120,6 +128,13 @@ def plot_coassignment(coassignment: ArrayLike, path: StrPath, *, true_types: Arr
             for edge in np.flatnonzero(true_types[1:] != true_types[:-1]):
                 ax.axhline(edge + 1.5, color="0.7", linewidth=0.6)
                 ax.axvline(edge + 1.5, color="0.7", linewidth=0.6)
+            import matplotlib.patches as mpatches
+
+            keys: list[Any] = [mpatches.Patch(color=colours((int(t) - 1) % 10), label=f"true type {int(t)}")
+                               for t in np.unique(true_types)]
+            keys.append(plt.Line2D([], [], color="0.7", linewidth=0.6, label="between true types"))
+            ax.legend(handles=keys, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=len(keys),
+                      frameon=False)
             ax.set_xlabel("object (bar: true type)")
             ax.set_ylabel("object (bar: true type)")
         else:
