@@ -95,10 +95,17 @@ def test_type_blocks_and_claims_of_figure_5():
     runs = report.collect_runs(_results([0.0, 0.1, 0.2, 0.3], [2.5, 2.6, 2.7, 2.8], [0.0, 0.1, 0.2, 0.4]))
     lines = report._claims(config, report.summarize(runs), _blocks_matrix(types, merged=((1, 4),)), types)
     st_claim = [line for line in lines if "better than ST-factors at 2000" in line][0]
-    assert st_claim.endswith("| no |")
-    assert [line for line in lines if "Types 1 and 4" in line][0].endswith("| no |")
-    merged = [line for line in lines if "Which types merged" in line][0]
+    verdict = st_claim.split("|")[-2].strip()
+    assert verdict.startswith("no (") and "(the paper: 10)" in verdict and "see the note above the table" in verdict
+    # with the paper's settings a claim that does not hold is a plain "no", without a reason of size
+    paper_lines = report._claims(resolve_config("paper"), report.summarize(runs),
+                                 _blocks_matrix(types, merged=((1, 4),)), types)
+    assert [line for line in paper_lines if "better than ST-factors at 2000" in line][0].endswith("| no |")
+    assert [line for line in paper_lines if "Types 1 and 4" in line][0].endswith("| no |")
+    merged = [line for line in paper_lines if "Which types merged" in line][0]
     assert merged.endswith("{1, 4}, {2}, {3} (frequency >= 0.5) | no |")
+    assert [line for line in lines if "Types 1 and 4" in line][0].endswith("(the paper: 100): see the note above "
+                                                                            "the table) |")
 
 
 def test_write_report_files_and_csv_round_trip(tmp_path):
@@ -120,7 +127,7 @@ def test_write_report_files_and_csv_round_trip(tmp_path):
     assert matrix.shape == (40, 40) and np.array_equal(matrix, _blocks_matrix(types[1:]))
     text = (tmp_path / "report.md").read_text()
     assert "Components chosen: C=3: 2 runs" in text and "| MT-factors | 2000 | 3 |" in text
-    assert "Compute: 23 s wall and 15 s CPU summed over the 11 jobs" in text
+    assert "Compute: the 11 jobs took 23 s of wall time and 15 s of CPU time" in text
     for figure in ("fig3_value.png", "fig4_success.png", "fig5_coassignment.png"):
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

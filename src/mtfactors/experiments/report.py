@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike
 from .._validation import StrPath
 from ..data import atomic_write_text
 from ..domain import domain_from_config
+from .config import resolve_config
 from .figures import LABELS, plot_coassignment, plot_curves
 
 METHOD_ORDER = ("mt", "st", "plain-fqi", "true-model", "random")
@@ -166,6 +167,15 @@ def type_block_table(types: np.ndarray, blocks: np.ndarray) -> list[str]:
 
 def _claims(config, summary, matrix, object_types):
     lines = ["| Paper (Sec. 5.4) | This run | Agrees |", "|---|---|---|"]
+    smaller = _smaller_than_paper(config)
+    def because(*keys):
+        return "; ".join(smaller[key] for key in keys if key in smaller)
+
+    why = {  # what of this run is smaller than the paper's grid, by kind of claim
+        "test": because("trials", "episodes", "fitted_q"),
+        "level": because("baseline_trials", "episodes", "fitted_q"),
+        "types": because("types"),
+    }
     significance, from_size = PAPER["significance"], PAPER["from_size"]
     sizes = [s for s in config["grid"]["sizes"] if s >= from_size]
     for other, label, column in (("st", "ST-factors", "p_mt_vs_st"), ("plain-fqi", "Plain Fitted-Q", "p_mt_vs_plain")):
@@ -177,7 +187,7 @@ def _claims(config, summary, matrix, object_types):
             better = mt["value_mean"] > them["value_mean"] and p is not None and not math.isnan(p) and p < significance
             lines.append(
                 f"| MT-factors better than {label} at {size} samples (t-test, 1%) | value {_fmt(mt['value_mean'])} vs "
-                f"{_fmt(them['value_mean'])}, paired p = {_fmt(p, '.2g')} | {'yes' if better else 'no'} |"
+                f"{_fmt(them['value_mean'])}, paired p = {_fmt(p, '.2g')} | {_verdict(better, why['test'])} |"
             )
     for method in ("random", "true-model"):
         row = _entry(summary, method)
@@ -187,7 +197,7 @@ def _claims(config, summary, matrix, object_types):
         close = abs(row["value_mean"] - value) <= 0.3 and abs(row["success_mean"] - success) <= 0.1
         lines.append(
             f"| {LABELS[method]}: value {value}, success {success:.0%} | value {_fmt(row['value_mean'])}, "
-            f"success {row['success_mean']:.0%} ({row['trials']} trials) | {'yes' if close else 'no'} "
+            f"success {row['success_mean']:.0%} ({row['trials']} trials) | {_verdict(close, why['level'])} "
             f"(criterion: value within 0.3, success within 10 points) |"
         )
     true_model = _entry(summary, "true-model")
@@ -197,28 +207,54 @@ def _claims(config, summary, matrix, object_types):
         below = best["success_mean"] < true_model["success_mean"]
         lines.append(
             f"| No learned method reaches the True-Model's success | best: {LABELS[best['method']]} at {best['size']} "
-            f"samples, {best['success_mean']:.0%} vs {true_model['success_mean']:.0%} | {'yes' if below else 'no'} |"
+            f"samples, {best['success_mean']:.0%} vs {true_model['success_mean']:.0%} | "
+            f"{_verdict(below, why['level'])} |"
         )
     if matrix is not None:
         types, blocks = type_blocks(matrix, object_types)
         within = min(blocks[i, i] for i in range(types.size))
         lines.append(
             f"| Figure 5: objects of the same type always share a type (frequency 1.0) | lowest within-type "
-            f"frequency {within:.2f} | {'yes' if within >= 0.99 else 'no'} |"
+            f"frequency {within:.2f} | {_verdict(within >= 0.99, why['types'])} |"
         )
         if types.size >= 4:
             lines.append(f"| Types 3 and 4 almost always merged | frequency {blocks[2, 3]:.2f} | "
-                         f"{'yes' if blocks[2, 3] >= 0.8 else 'no'} |")
+                         f"{_verdict(blocks[2, 3] >= 0.8, why['types'])} |")
             lines.append(f"| Types 1 and 4 never merged | frequency {blocks[0, 3]:.2f} | "
-                         f"{'yes' if blocks[0, 3] == 0 else 'no'} |")
+                         f"{_verdict(blocks[0, 3] == 0, why['types'])} |")
         groups = merged_types(types, blocks)
         paper_groups = [[1], [2], [3, 4]]
         lines.append(
             "| Which types merged: {1}, {2}, {3, 4} | "
             + ", ".join("{" + ", ".join(str(t) for t in group) + "}" for group in groups)
-            + f" (frequency >= 0.5) | {'yes' if groups == paper_groups else 'no'} |"
+            + f" (frequency >= 0.5) | {_verdict(groups == paper_groups, why['types'])} |"
         )
     return lines
+
+
+def _verdict(agrees, smaller):
+    """``yes``, or ``no`` with what of this run is smaller than the paper's grid when it is."""
+    if agrees:
+        return "yes"
+    return f"no ({smaller}: see the note above the table)" if smaller else "no"
+
+
+def _smaller_than_paper(config):
+    """What of a run's configuration is smaller than the paper's grid, by kind, as text."""
+    paper = resolve_config("paper")
+    grid, evaluation, fitted_q, types = config["grid"], config["evaluation"], config["fitted_q"], config["types"]
+    out = {}
+    if grid["trials"] < paper["grid"]["trials"]:
+        out["trials"] = f"{grid['trials']} trials (the paper: {paper['grid']['trials']})"
+        out["baseline_trials"] = out["trials"]
+    if evaluation["episodes"] < paper["evaluation"]["episodes"]:
+        out["episodes"] = f"{evaluation['episodes']} episodes (the paper: {paper['evaluation']['episodes']})"
+    if fitted_q["n_samples"] < paper["fitted_q"]["n_samples"]:
+        out["fitted_q"] = (f"Fitted-Q on {fitted_q['n_samples']} samples (the paper: "
+                           f"{paper['fitted_q']['n_samples']})")
+    if types["runs"] < paper["types"]["runs"]:
+        out["types"] = f"{types['runs']} runs (the paper: {paper['types']['runs']})"
+    return out
 
 
 def merged_types(types: np.ndarray, blocks: np.ndarray, threshold: float = 0.5) -> list[list[int]]:
@@ -280,9 +316,10 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
         f"{look['n_rollouts']} rollouts. True-Model: Q-function from {grid['true_model_size']} samples.",
         "",
         *_caveat(config),
-        f"Compute: {compute[1]:.0f} s wall and {compute[2]:.0f} s CPU summed over the {compute[0]} jobs "
-        "(`runs.csv`: `seconds` per method, `shared_seconds` for the data, agent model and Q-function of its "
-        "trial, `fqi_seconds` for the Q-function alone).",
+        f"Compute: the {compute[0]} jobs took {compute[1]:.0f} s of wall time and {compute[2]:.0f} s of CPU time, "
+        "each summed over the jobs (with several workers the run itself took less wall time; `runs.csv`: "
+        "`seconds` per method, `shared_seconds` for the data, agent model and Q-function of its trial, "
+        "`fqi_seconds` for the Q-function alone).",
         "",
         "## The paper's claims and this run",
         "",
@@ -338,9 +375,17 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
 
 
 def _caveat(config):
-    if config["name"] == "paper":
+    smaller = _smaller_than_paper(config)
+    grid, paper = config["grid"], resolve_config("paper")["grid"]
+    if not smaller and set(paper["sizes"]) <= set(grid["sizes"]):
         return []
-    return [f"Preset `{config['name']}` is smaller than the paper's grid (`--preset paper`): its numbers check that "
-            "the pipeline runs, they do not test the paper's claims.", ""]
+    parts = list(dict.fromkeys(smaller.values()))
+    if not set(paper["sizes"]) <= set(grid["sizes"]):
+        parts.insert(0, f"sizes {grid['sizes']} (the paper: {paper['sizes']})")
+    return [f"Preset `{config['name']}` is smaller than the paper's grid (`--preset paper`): "
+            f"{'; '.join(parts)}. A claim it does not reproduce may hold on the full grid: fewer trials cannot reach "
+            "the paper's 1% level, a smaller Fitted-Q makes every lookahead weaker (the True-Model's value "
+            "first), fewer runs make Figure 5 coarser. The full grid was run and committed: `docs/results.md` and "
+            "`results/paper/` in the repository give the real comparison, claim by claim.", ""]
 
 
