@@ -96,6 +96,6 @@ def test_the_cli_holds_no_library_code():
     for path in (PACKAGE / "cli").glob("*.py"):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         functions = [node.name for node in tree.body if isinstance(node, ast.FunctionDef)]
-        public = [name for name in functions if not name.startswith("_") and name not in ("add_parser", "run", "main",
-                                                                                           "build_parser")]
+        public = [name for name in functions if not name.startswith(("_", "add_"))  # add_*: argparse builders
+                  and name not in ("run", "main", "build_parser")]
         assert public == [], f"{path.name}: library functions {public} belong in the package, not the CLI"

@@ -28,7 +28,9 @@ also steps from given noise (for common random numbers and a noise scale);
 :class:`FittedModel` what a learned model is: all of these and the held-out
 log-likelihood of the model selection. The simulator, ST-factors and
 MT-factors are noise-driven agent models (the simulator is the True-Model);
-ST- and MT-factors are fitted models.
+ST- and MT-factors are fitted models and (beyond the paper) an
+:class:`UncertainModel`, whose ``uncertainty`` drives the lookahead's
+exploration bonus.
 
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when
@@ -53,8 +55,8 @@ from .envs.lake import LakeCrossing
 
 __all__ = [
     "AgentDomain", "AgentModel", "CollectingDomain", "Domain", "EvaluationDomain", "FactoredDomain", "FittedModel",
-    "KNOWN_DOMAINS", "NoiseDrivenModel", "PlanningDomain", "TransitionModel", "check_provides", "domain_from_config",
-    "domain_of", "protocol_members", "resolve_domain",
+    "KNOWN_DOMAINS", "NoiseDrivenModel", "PlanningDomain", "TransitionModel", "UncertainModel", "check_provides",
+    "domain_from_config", "domain_of", "protocol_members", "resolve_domain",
 ]
 
 
@@ -197,6 +199,20 @@ class NoiseDrivenModel(TransitionModel, Protocol):
     def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
                               type_sample: Any = None) -> np.ndarray:
         """The model's step from pre-drawn standard-normal ``noise`` of the shape of ``states``."""
+        ...
+
+
+class UncertainModel(TransitionModel, Protocol):
+    """A model that says how uncertain it is about the rows of a transition (optional, beyond the paper).
+
+    What the lookahead's exploration bonus needs (``LookaheadPolicy(..., bonus=...)``);
+    ST- and MT-factors are one, the simulator is not.
+    """
+
+    def uncertainty(self, states: ArrayLike, actions: ArrayLike, *, kind: str = "count",
+                    type_sample: Any = None) -> np.ndarray:
+        """Non-negative uncertainty of every factor's row of each transition, shape
+        ``states.shape[:-2] + (n_factors,)``; ``kind`` "count" or "variance"."""
         ...
 
 

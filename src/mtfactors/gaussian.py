@@ -236,12 +236,8 @@ def fit_ridge(stats: Statistics, ridge: float, covariance_floor: float = DEFAULT
     -------
     GaussianParameters with M models.
     """
-    b = stats.xtx.shape[-1]
     d = stats.xty.shape[-1]
-    lhs = stats.xtx + ridge * _eye(b)
-    if ridge == 0:
-        # A tiny jitter keeps ridge = 0 solvable when Phi^T Phi is singular.
-        lhs = lhs + 1e-10 * np.maximum(np.trace(stats.xtx, axis1=-2, axis2=-1), 1.0)[..., None, None] * _eye(b)
+    lhs = regularised_gram(stats.xtx, ridge)
     rhs = stats.xty if prior_weights is None else stats.xty + ridge * prior_weights
     weights = np.linalg.solve(lhs, rhs)
     cross = np.swapaxes(stats.xty, -1, -2) @ weights
@@ -252,6 +248,74 @@ def fit_ridge(stats: Statistics, ridge: float, covariance_floor: float = DEFAULT
     covariance = rss / np.maximum(stats.count + prior_count, 1e-300)[..., None, None]
     covariance = covariance + covariance_floor * _eye(d)
     return GaussianParameters.from_weights_and_covariance(weights, covariance)
+
+
+def regularised_gram(xtx: np.ndarray, ridge: float) -> np.ndarray:
+    """``Phi^T Phi + lambda' I``, the matrix :func:`fit_ridge` solves with.
+
+    ``lambda' = lambda``, except for ``lambda = 0``, where a jitter
+    ``1e-10 max(tr(Phi^T Phi), 1)`` keeps a singular ``Phi^T Phi`` solvable.
+    xtx : (..., B, B) -> (..., B, B).
+    """
+    b = xtx.shape[-1]
+    lhs = xtx + ridge * _eye(b)
+    if ridge == 0:
+        # A tiny jitter keeps ridge = 0 solvable when Phi^T Phi is singular.
+        lhs = lhs + 1e-10 * np.maximum(np.trace(xtx, axis1=-2, axis2=-1), 1.0)[..., None, None] * _eye(b)
+    return lhs
+
+
+def empty_regulariser(ridge: float) -> float:
+    """``lambda'`` of :func:`regularised_gram` for a model without rows (``Phi^T Phi = 0``)."""
+    return float(ridge) if ridge != 0 else 1e-10
+
+
+def variance_factors(xtx: np.ndarray, ridge: float) -> np.ndarray:
+    """``G_m = L_m^{-T}`` of every model, ``L_m`` the lower Cholesky factor of
+    :func:`regularised_gram` ``A_m = Phi_m^T Phi_m + lambda' I``, so that
+    ``phi^T A_m^{-1} phi = |phi^T G_m|^2`` (what :func:`predictive_variance`
+    needs). Computed from the sufficient statistics' ``Phi^T Phi`` alone.
+
+    xtx : (M, B, B) -> (M, B, B), C-contiguous, upper triangular (up to round-off).
+    """
+    cholesky = np.linalg.cholesky(regularised_gram(xtx, ridge))
+    return np.ascontiguousarray(np.swapaxes(np.linalg.inv(cholesky), -1, -2))
+
+
+def predictive_variance(phi: np.ndarray, model: np.ndarray, factors: np.ndarray, ridge: float) -> np.ndarray:
+    """The ridge regression's predictive variance of each row under its model.
+
+    ``v_i = phi_i^T (Phi_m^T Phi_m + lambda' I)^{-1} phi_i = |phi_i^T G_m|^2``
+    with ``m = model[i]`` and ``G_m`` its factor of :func:`variance_factors`
+    (the variance of ``w^T phi_i`` under the Gaussian posterior of each
+    output's weights, in units of that output's noise variance). A row with
+    ``model[i] < 0`` has a model without rows (``Phi^T Phi = 0``):
+    ``|phi_i|^2 / lambda'`` with ``lambda'`` of :func:`empty_regulariser`.
+
+    Parameters
+    ----------
+    phi : ndarray of shape (n, B)
+    model : int array of shape (n,), values in [-1, M)
+    factors : ndarray of shape (M, B, B)
+    ridge : float
+        ``lambda`` of the fit.
+
+    Returns
+    -------
+    ndarray of shape (n,), >= 0
+    """
+    out = np.empty(phi.shape[0])
+    empty = model < 0
+    if empty.any():
+        out[empty] = np.einsum("nb,nb->n", phi[empty], phi[empty]) / empty_regulariser(ridge)
+    if not empty.any():
+        z = grouped_matmul(phi, model, factors)
+        out[:] = np.einsum("nb,nb->n", z, z)
+    elif not empty.all():
+        rows = np.flatnonzero(~empty)
+        z = grouped_matmul(phi[rows], model[rows], factors)
+        out[rows] = np.einsum("nb,nb->n", z, z)
+    return out
 
 
 @functools.lru_cache(maxsize=16)

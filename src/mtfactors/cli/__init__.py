@@ -16,9 +16,9 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from ..experiments.backends import JobError
-from . import collect, evaluate, fit, render, reproduce, types
+from . import collect, evaluate, fit, learn, render, reproduce, types
 
-COMMANDS = (collect, render, fit, types, reproduce, evaluate)
+COMMANDS = (collect, render, fit, types, reproduce, evaluate, learn)
 
 
 class _Parser(argparse.ArgumentParser):

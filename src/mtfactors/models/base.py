@@ -51,12 +51,17 @@ from ..gaussian import (
     fit_ridge,
     grouped_statistics,
     log_density_assigned,
+    predictive_variance,
     sample_assigned,
     sample_factors,
+    variance_factors,
 )
 
 MODEL_FORMAT = "mtfactors.model"
 MODEL_VERSION = 1
+
+#: The forms of :meth:`FactoredGaussianModel.uncertainty` (the lookahead's exploration bonus).
+UNCERTAINTY_KINDS = ("count", "variance")
 
 #: Largest bound on a sum of squared features or changes that :meth:`FactoredGaussianModel.fit` accepts: the
 #: statistics, their products in the ridge fit and the log-densities then stay far from float64's 1.8e308.
@@ -192,6 +197,16 @@ def single_threaded_blas() -> contextlib.AbstractContextManager[Any]:
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=1, user_api="blas")
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_controller() -> Any:
+    """A threadpoolctl controller made once (:func:`single_threaded_blas` finds the BLAS libraries
+    anew at every call, about 1 ms: too slow for the lookahead's every step)."""
+    import scipy.linalg  # noqa: F401  (its BLAS is loaded before the controller looks for libraries)
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 class FactoredGaussianModel:
@@ -553,6 +568,145 @@ class FactoredGaussianModel:
         noise = rng.standard_normal((flat.shape[0], domain.factor_dim))
         out = flat[:, 0] + sample_assigned(phi, self.parameters_[1], model, noise)
         return out.reshape(batch_shape + (domain.factor_dim,))
+
+    # ----------------------------------------- uncertainty (beyond the paper)
+    def uncertainty(self, states: ArrayLike, actions: ArrayLike, *, kind: str = "count",
+                    type_sample: ArrayLike | None = None) -> np.ndarray:
+        """How uncertain the model is about each row of the transitions
+        ``(states, actions)``: the exploration bonus of the lookahead (Sec. 6.2,
+        beyond the paper; ``docs/models.md``, "Uncertainty").
+
+        Row ``(n, f)`` is scored at its own dependency tuple ``h = g_f(s_n)``
+        (not the prefix it may fall back to), under the model of ``h``: ST's
+        model of the factor's tuple, MT's model of the type tuple ``c_h``
+        under the type sample.
+
+        * ``kind="count"``: ``1 / sqrt(n + 1)``, ``n`` the training rows
+          behind that model (MT: rows per type sample, i.e. the statistics'
+          weight ``1/K`` per row of each of the ``K`` samples of the last
+          M-step). In (0, 1].
+        * ``kind="variance"``: the ridge regression's predictive variance
+          ``phi^T (Phi^T Phi + lambda' I)^{-1} phi``, ``phi = phi(x_h, a)``,
+          ``Phi^T Phi`` the model's training Gram matrix (MT: averaged over
+          the ``K`` samples, the matrix ``fit_ridge`` solves with, which is
+          App. B's ``Phi^T Phi + K lambda I`` over all samples divided by
+          ``K``) and ``lambda'`` the fit's regulariser (``ridge``; its tiny
+          jitter when ``ridge = 0``). In units of the noise variance.
+
+        A tuple without a model of its own (never in the data, for MT a type
+        tuple without rows, for ST also a factor never seen alone, which is
+        predicted by the pooled model) counts as ``n = 0``,
+        ``Phi^T Phi = 0``: the count form gives 1, the variance
+        ``|phi|^2 / lambda'``. Its interaction has no data, whatever its
+        prediction falls back to.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, D)
+        actions : int array of shape (...)
+        kind : {"count", "variance"}, default "count"
+        type_sample : int array broadcastable to (...), optional
+            The stored type sample ``zeta_k`` of each batch element; when
+            omitted, the mean over the stored samples (each distinct one
+            weighted by how often it was drawn). Models with one sample: 0.
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors), >= 0
+
+        Raises
+        ------
+        ValueError
+            For a model that is not fitted, a bad ``kind``, or a model read
+            from a file (the file holds neither the Gram matrices nor MT's row
+            counts: refit it; ST-factors keeps its counts, so
+            ``kind="count"`` works).
+        """
+        self._check_fitted()
+        if not isinstance(kind, str) or kind not in UNCERTAINTY_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(map(repr, UNCERTAINTY_KINDS))}, got {kind!r}")
+        needed = "row_counts_" if kind == "count" else "gram_"
+        if not hasattr(self, needed):
+            raise ValueError(
+                f"{type(self).__name__}.uncertainty(kind={kind!r}) needs {needed}, computed by fit from the "
+                "sufficient statistics, which a model read from a file does not hold: refit it on its data"
+            )
+        domain = self._domain()
+        states = check_states(states, domain.n_factors, domain.factor_dim)
+        batch_shape = states.shape[:-2]
+        actions = check_actions(actions, domain.n_actions, batch_shape)
+        given = None if type_sample is None else self._draw_type_sample(type_sample, batch_shape, None).reshape(-1)
+        flat = states.reshape((-1,) + states.shape[-2:])
+        out = np.zeros(flat.shape[:2])
+        if flat.shape[0]:
+            with _blas_controller().limit(limits=1, user_api="blas"):  # many small solves: see single_threaded_blas
+                self._uncertainty(flat, actions.reshape(-1), kind, given, out)
+        return out.reshape(batch_shape + (domain.n_factors,))
+
+    def _uncertainty(self, flat, flat_actions, kind, given, out):
+        """:meth:`uncertainty` of a flat batch (N, F, D) into ``out`` (N, F)."""
+        domain = self._domain()
+        dependency = domain.dependency(flat)
+        lengths = (dependency >= 0).sum(-1)
+        distinct, counts = self._distinct_type_samples()
+        share = counts / counts.sum()
+        for length in np.unique(lengths).tolist():
+            factor, sample = np.nonzero((lengths == length).T)  # factor-major: ST's models of factors alone in order
+            keys = dependency[sample, factor, :length]
+            phi = None
+            if kind == "variance":
+                phi = self.features_.transform(flat[sample[:, None], keys], flat_actions[sample])
+            if given is not None:
+                value = self._row_uncertainty(kind, length, self._model_index(keys, given[sample], length), phi)
+            else:  # the mean over the stored type samples
+                value = np.zeros(sample.size)
+                for k, weight in zip(distinct.tolist(), share.tolist(), strict=True):
+                    model = self._model_index(keys, np.full(sample.size, k, dtype=np.int64), length)
+                    value += weight * self._row_uncertainty(kind, length, model, phi)
+            out[sample, factor] = value
+
+    def _row_uncertainty(self, kind, length, model, phi):
+        """:meth:`uncertainty` of rows of one tuple length whose models are ``model`` (-1: none)."""
+        if kind == "count":
+            counts = self.row_counts_.get(length)
+            n = np.zeros(model.shape) if counts is None or counts.size == 0 else np.where(
+                model >= 0, counts[np.maximum(model, 0)], 0.0)
+            return 1.0 / np.sqrt(n + 1.0)
+        gram = self.gram_.get(length)
+        if gram is None or gram.shape[0] == 0:
+            return predictive_variance(phi, np.full_like(model, -1), np.zeros((0, 0, 0)), self._uncertainty_ridge)
+        return predictive_variance(phi, model, self._variance_factors(length, model), self._uncertainty_ridge)
+
+    def _variance_factors(self, length, model):
+        """:func:`~mtfactors.gaussian.variance_factors` of the models of ``length``,
+        each computed from ``gram_`` when a row first needs it (most fits
+        never need them, and a lookahead meets few of ST's thousands of
+        tuples), then kept. Returns the (M, B, B) array, valid at ``model``."""
+        gram = self.gram_[length]
+        cache = self.__dict__.setdefault("_variance_cache", {})
+        if length not in cache:
+            cache[length] = (np.empty(gram.shape), np.zeros(gram.shape[0], dtype=bool))  # pages used when written
+        factors, ready = cache[length]
+        needed = np.unique(model[model >= 0])
+        missing = needed[~ready[needed]]
+        if missing.size:  # under uncertainty's single-threaded BLAS; each model's factor alone, in any batch
+            factors[missing] = variance_factors(gram[missing], self._uncertainty_ridge)
+            ready[missing] = True
+        return factors
+
+    def _set_uncertainty_statistics(self, counts, grams):
+        """Record what :meth:`uncertainty` needs of the final fit (called by the
+        subclasses' fits): ``row_counts_`` and ``gram_``.
+
+        counts : {length: (M,) rows behind each model}; grams : {length: (M, B, B)
+        the models' ``Phi^T Phi``}, both indexed as :meth:`_model_index` (the
+        pooled fallback excluded), from the statistics the fit solved with
+        (kept, not copied).
+        """
+        self.row_counts_ = {length: np.array(count, dtype=float) for length, count in counts.items()}
+        self.gram_ = dict(grams)
+        self._uncertainty_ridge = float(self.ridge)  # the fit's, even if set_params changes it later
+        self._variance_cache = {}
 
     def log_likelihood(self, transitions: Transitions) -> np.ndarray:
         """Log-density of each transition under the model: shape (n_samples,).

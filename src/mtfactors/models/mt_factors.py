@@ -193,6 +193,15 @@ class MTFactors(FactoredGaussianModel):
         whether it had rows; at length 1 the extra last model is the pooled
         fallback.
     fitted_ : dict {length: bool ndarray}
+    row_counts_ : dict {length: ndarray of shape ((C+1)^length,)}
+        Training rows behind each type tuple's model in the last M-step, per
+        type sample (the statistics' weight ``1/K`` per row and sample; 0
+        without rows): the ``n`` of :meth:`uncertainty` (``kind="count"``).
+    gram_ : dict {length: ndarray of shape ((C+1)^length, B, B)}
+        Each type tuple's ``Phi^T Phi`` in the last M-step, averaged over the
+        K samples (0 without rows): with ``lambda I`` added, the matrix of its
+        ridge fit. For :meth:`uncertainty` (``kind="variance"``). Set by
+        ``fit`` (as ``row_counts_``); a model read from a file has neither.
     fit_seconds_ : float
     """
 
@@ -297,8 +306,12 @@ class MTFactors(FactoredGaussianModel):
 
         pairs : {length: (group, model, weight)} with weights summing to one
         per group and sample (the ``1/K`` of eq. 10).
+
+        Returns ``(parameters, fitted, grams)``; ``grams`` {length: (count (M,),
+        Phi^T Phi (M, B, B))} of every model, as fitted (0 without rows), or
+        None for a length without rows: what :meth:`uncertainty` keeps of the last M-step.
         """
-        parameters, fitted = {}, {}
+        parameters, fitted, grams = {}, {}, {}
         for length, block in blocks.items():
             n_models = self._base**length
             b = self.features_.n_features(length)
@@ -306,10 +319,12 @@ class MTFactors(FactoredGaussianModel):
             weights = np.zeros((n_models, b, d))
             covariance = np.broadcast_to(np.eye(d), (n_models, d, d)).copy()
             has_rows = np.zeros(n_models, dtype=bool)
+            grams[length] = None
             if length in pairs and pairs[length][0].size:
                 group, model, weight = pairs[length]
                 stats = block.model_statistics(group, model, weight, n_models)
                 has_rows = stats.count > 1e-12
+                grams[length] = (np.where(has_rows, stats.count, 0.0), stats.xtx)
                 if has_rows.any():
                     fit = self._fit(stats[has_rows])
                     weights[has_rows], covariance[has_rows] = fit.weights, fit.covariance
@@ -324,7 +339,8 @@ class MTFactors(FactoredGaussianModel):
                 parameters[length] = GaussianParameters.from_weights_and_covariance(
                     np.zeros((n_models, b, d)), np.broadcast_to(np.eye(d), (n_models, d, d)).copy())
                 fitted[length] = np.zeros(n_models, dtype=bool)
-        return parameters, fitted
+                grams[length] = None
+        return parameters, fitted, grams
 
     def _pairs_from_samples(self, blocks, samples):
         """(group, model, weight) of every block for type samples (K, F+1)."""
@@ -560,13 +576,13 @@ class MTFactors(FactoredGaussianModel):
     # --------------------------------------------------------- Gibbs phase
     def _gibbs_phase(self, blocks, types, rng):
         samples = types[None, :]
-        parameters, fitted = self._m_step(blocks, self._pairs_from_samples(blocks, samples))
+        parameters, fitted, grams = self._m_step(blocks, self._pairs_from_samples(blocks, samples))
         self.log_likelihood_ = []
         self.converged_ = False
         for iteration in range(1, self.max_iter + 1):
             tables = self._tables(blocks, parameters, fitted)
             samples, mean_ll = self._gibbs_e_step(blocks, tables, samples[-1], rng)
-            parameters_new, fitted_new = self._m_step(blocks, self._pairs_from_samples(blocks, samples))
+            parameters_new, fitted_new, grams = self._m_step(blocks, self._pairs_from_samples(blocks, samples))
             self.log_likelihood_.append(mean_ll)
             change = _parameter_change(parameters, fitted, parameters_new, fitted_new)
             parameters, fitted = parameters_new, fitted_new
@@ -583,8 +599,20 @@ class MTFactors(FactoredGaussianModel):
                 "increase max_iter or tol", ConvergenceWarning, stacklevel=3,
             )
         self.parameters_, self.fitted_ = parameters, fitted
+        self._set_uncertainty_grams(grams)
         self._type_vectors = samples
         self.assignments_ = samples[:, 1:].copy()
+
+    def _set_uncertainty_grams(self, grams):
+        """``row_counts_`` and ``gram_`` of the last M-step's statistics (a
+        length without rows: every model of it has none)."""
+        counts, xtx = {}, {}
+        for length, gram in grams.items():
+            if gram is None:  # no model of this length has rows: uncertainty treats them as without a model
+                b = self.features_.n_features(length)
+                gram = (np.zeros(self._base**length), np.zeros((0, b, b)))
+            counts[length], xtx[length] = gram
+        self._set_uncertainty_statistics(counts, xtx)
 
     # ------------------------------------------------------ model assignment
     def _model_index(self, keys, type_sample, length):

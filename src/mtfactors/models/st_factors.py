@@ -53,6 +53,13 @@ class STFactors(FactoredGaussianModel):
         The tuples that have a model, sorted by their code.
     n_rows_ : dict {length: ndarray of shape (n_tuples,)}
         Number of training rows behind each model.
+    row_counts_ : dict {length: ndarray of shape (n_tuples,)}
+        ``n_rows_`` as floats: the ``n`` of :meth:`uncertainty` (``kind="count"``).
+    gram_ : dict {length: ndarray of shape (n_tuples, B, B)}
+        Each model's ``Phi^T Phi`` (its sufficient statistics' Gram matrix,
+        kept from the fit), for :meth:`uncertainty` (``kind="variance"``,
+        which factors ``Phi^T Phi + lambda I`` on first use). Set by ``fit``;
+        a model read from a file has none.
     fit_seconds_ : float
     """
 
@@ -75,6 +82,7 @@ class STFactors(FactoredGaussianModel):
             return out
 
         self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
+        grams = {}
         pooled = None
         groups = reuse(transitions, domain, self._tag("st-groups"), grouped)
         self._set_prior_weights({length: stats.combine(np.ones((1, keys.shape[0])))
@@ -85,7 +93,9 @@ class STFactors(FactoredGaussianModel):
             self.parameters_[length] = self._fit(stats)
             self.keys_[length] = keys
             self.n_rows_[length] = stats.count.astype(np.int64)
+            grams[length] = stats.xtx
         self.parameters_[1] = GaussianParameters.concatenate([self.parameters_[1], pooled])
+        self._set_uncertainty_statistics(self.n_rows_, grams)  # the statistics' own arrays, not copies
         self._codes = {length: encode_keys(keys, domain.n_factors) for length, keys in self.keys_.items()}
 
     def _model_index(self, keys, type_sample, length):
@@ -132,6 +142,8 @@ class STFactors(FactoredGaussianModel):
         for length, codes in self._codes.items():
             if np.any(np.diff(codes) <= 0):
                 raise ValueError(f"keys_{length} are not sorted and unique")
+        # The row counts come back (the uncertainty's count form); the Gram matrices are not in the file.
+        self.row_counts_ = {length: n_rows.astype(float) for length, n_rows in self.n_rows_.items()}
 
     def _summary(self):
         return {"n_models": {str(k): int(v.shape[0]) for k, v in self.keys_.items()}}

@@ -26,7 +26,8 @@ from .policies import Policy
 
 
 def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random_state: RandomState = None,
-             domain: EvaluationDomain | None = None, progress: bool = False) -> dict[str, Any]:
+             domain: EvaluationDomain | None = None, progress: bool = False,
+             keep_transitions: bool = False) -> dict[str, Any]:
     """Run ``n_episodes`` episodes of ``policy`` from the paper's initial state.
 
     Each episode starts at ``domain.sample_initial`` (the boat at its start,
@@ -47,6 +48,13 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
         policy of :mod:`mtfactors.planning` has one), else the paper's lake.
     progress : bool
         Show a tqdm progress bar over the steps.
+    keep_transitions : bool, default False
+        Also return every transition of every episode (the online agent's
+        data, :func:`mtfactors.agent.run_episodes`): ``transitions``
+        (:class:`~mtfactors.data.Transitions`, episode after episode, each in
+        time order, the terminal step included and nothing after it) and
+        ``episode`` (the episode of each transition). The episodes are the
+        same either way.
 
     Returns
     -------
@@ -62,8 +70,10 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
     n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
     max_steps = check_int(max_steps, "max_steps", minimum=1)
     domain = resolve_domain(domain if domain is not None else getattr(policy, "domain", None), EvaluationDomain)
-    # The noise of every episode is drawn up front: refuse before allocating what cannot fit.
-    check_memory(8 * n_episodes * (max_steps + 2) * int(domain.n_factors) * int(domain.factor_dim),
+    # The noise of every episode is drawn up front (and the kept states and next states, if asked):
+    # refuse before allocating what cannot fit.
+    per_step = 3 if keep_transitions else 1
+    check_memory(8 * n_episodes * (per_step * max_steps + 2) * int(domain.n_factors) * int(domain.factor_dim),
                  f"evaluate: n_episodes={n_episodes} x max_steps={max_steps}", "evaluate fewer episodes at a time")
     rng = check_random_state(random_state)
     start_time = time.perf_counter()
@@ -77,6 +87,7 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
     success = np.zeros(n_episodes, dtype=bool)
     lengths = np.zeros(n_episodes, dtype=np.int64)
     running = np.ones(n_episodes, dtype=bool)
+    kept: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     discount = 1.0
     bar = progress_bar(max_steps, progress, "episodes", "step")
     try:
@@ -93,6 +104,8 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
             returns[index] += discount * domain.reward(current, actions, following)
             success[index] |= domain.at_goal(following)
             lengths[index] += 1
+            if keep_transitions:
+                kept.append((index, current, actions.astype(np.int64), np.asarray(following, dtype=float)))
             states[index] = following
             running[index] = ~domain.terminal(following)
             discount *= domain.gamma
@@ -102,7 +115,9 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
                 break
     finally:
         bar.close()
+    out: dict[str, Any] = {} if not keep_transitions else _kept_transitions(kept, domain)
     return {
+        **out,
         "returns": returns,
         "success": success,
         "lengths": lengths,
@@ -113,6 +128,21 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
         "max_steps": max_steps,
         "seconds": time.perf_counter() - start_time,
     }
+
+
+def _kept_transitions(kept, domain):
+    """``transitions`` and ``episode`` of the kept steps, episode after episode, each in time order."""
+    from ..data import Transitions
+
+    episode = np.concatenate([index for index, _, _, _ in kept])
+    order = np.argsort(episode, kind="stable")
+    config = getattr(domain, "to_config", None)
+    transitions = Transitions(
+        np.concatenate([s for _, s, _, _ in kept])[order], np.concatenate([a for _, _, a, _ in kept])[order],
+        np.concatenate([n for _, _, _, n in kept])[order], getattr(domain, "object_types", None),
+        n_actions=int(domain.n_actions), domain=config() if callable(config) else None,
+    )
+    return {"transitions": transitions, "episode": episode[order]}
 
 
 def summary(result: Mapping[str, Any]) -> dict[str, Any]:

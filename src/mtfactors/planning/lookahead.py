@@ -24,6 +24,21 @@ Inside a rollout:
 * with ``type_sample`` models (MT-factors) every rollout draws one stored
   type sample ``k`` and keeps it for all its steps (end of Sec. 4.3).
 
+Beyond the paper (off by default): an *exploration bonus* (Sec. 6.2: "an
+exploration bonus for factor interactions whose parameters are not yet
+accurately estimated; the fewer data points, the bigger the bonus"). With
+``bonus`` set and ``bonus_beta > 0`` every simulated step earns, besides its
+reward, ``bonus_beta * sum_f u_f(x_t, a_t)``, the model's
+:meth:`~mtfactors.models.base.FactoredGaussianModel.uncertainty` about the
+rows of that step (every factor's row: every row of a real transition
+becomes training data, the objects' interactions among themselves too),
+discounted like the reward and only while the rollout is alive (the step into
+a terminal state earns it, the leaf's ``max_a' Q`` does not). It changes the
+scores, hence the chosen actions, and nothing else: the later actions of a
+rollout stay greedy on ``Q`` and :func:`~mtfactors.planning.evaluate` reports
+the true return. ``bonus=None`` or ``bonus_beta=0`` is the lookahead without
+it, bit for bit.
+
 Everything is one batch of shape ``(B, n_actions, n_rollouts, n_factors, D)``:
 no Python loop over episodes, actions or rollouts; a loop over the ``depth``
 steps only.
@@ -49,6 +64,9 @@ from numpy.typing import ArrayLike
 from .._validation import check_float, check_int
 from ..domain import PlanningDomain, TransitionModel, check_provides, domain_of, resolve_domain
 from .policies import QFunction, Rngs, _check_batch, check_q_function, per_episode_rngs
+
+#: The forms of the exploration bonus (``LookaheadPolicy(bonus=...)``; None is off).
+BONUS_KINDS = ("count", "variance")
 
 
 class LookaheadPolicy:
@@ -81,13 +99,29 @@ class LookaheadPolicy:
         rollouts; 0 simulates the model's mean (deterministic rollouts
         but for the type samples). 1 is the paper.
 
-    Both options need a model driven by pre-drawn noise
-    (``transition_with_noise``, or the simulator).
+    bonus : {None, "count", "variance"}, default None
+        Beyond the paper: the exploration bonus of the rollouts (module
+        docstring), the model's ``uncertainty(..., kind=bonus)`` summed over
+        the factors of each simulated step. ``"count"``: ``1 / sqrt(n + 1)``
+        per row, ``n`` the training rows of the model of its tuple (MT: of its
+        type tuple ``c_h``); ``"variance"``: the ridge predictive variance
+        ``phi^T (Phi^T Phi + lambda I)^{-1} phi`` (``docs/models.md``,
+        "Uncertainty"). None is the paper: no bonus. Needs a model with
+        ``uncertainty`` (:class:`mtfactors.domain.UncertainModel`: ST- and
+        MT-factors; not the simulator), else ``ValueError``. A model read
+        from a file has no Gram matrices (nor, MT, row counts): its
+        ``uncertainty`` raises at the first :meth:`scores`.
+    bonus_beta : float, default 1.0
+        The bonus's weight ``beta >= 0`` per unit of uncertainty, in reward
+        units; 0 turns it off.
+
+    ``common_random_numbers`` and ``noise_scale`` need a model driven by
+    pre-drawn noise (``transition_with_noise``, or the simulator).
     """
 
     def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
                  domain: PlanningDomain | None = None, *, common_random_numbers: bool = False,
-                 noise_scale: float = 1.0) -> None:
+                 noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float = 1.0) -> None:
         self.model = check_provides(model, TransitionModel, "model")
         self.q_function = check_q_function(q_function)
         self.depth = check_int(depth, "depth", minimum=0)
@@ -102,10 +136,24 @@ class LookaheadPolicy:
                 "common_random_numbers and noise_scale need a model with transition_with_noise(states, actions, "
                 f"noise, type_sample=...) (mtfactors.domain.NoiseDrivenModel); {type(model).__name__} has none"
             )
+        if bonus is not None and (not isinstance(bonus, str) or bonus not in BONUS_KINDS):
+            raise ValueError(f"bonus must be None, 'count' or 'variance', got {bonus!r}")
+        self.bonus = bonus
+        self.bonus_beta = check_float(bonus_beta, "bonus_beta", minimum=0.0)
+        if self._bonus_on and not callable(getattr(model, "uncertainty", None)):
+            raise ValueError(
+                f"bonus={bonus!r} needs a model with uncertainty(states, actions, kind=..., type_sample=...) "
+                f"(mtfactors.domain.UncertainModel: STFactors, MTFactors); {type(model).__name__} has none"
+            )
+
+    @property
+    def _bonus_on(self) -> bool:
+        return self.bonus is not None and self.bonus_beta > 0
 
     def __repr__(self) -> str:
         extra = "".join([", common_random_numbers=True" if self.common_random_numbers else "",
-                         f", noise_scale={self.noise_scale:g}" if self.noise_scale != 1.0 else ""])
+                         f", noise_scale={self.noise_scale:g}" if self.noise_scale != 1.0 else "",
+                         f", bonus={self.bonus!r}, bonus_beta={self.bonus_beta:g}" if self._bonus_on else ""])
         return (f"LookaheadPolicy(model={type(self.model).__name__}, depth={self.depth}, "
                 f"n_rollouts={self.n_rollouts}{extra})")
 
@@ -139,13 +187,22 @@ class LookaheadPolicy:
         total = np.zeros(shape)
         alive = np.ones(shape, dtype=bool)
         discount = 1.0
+        bonus_on = self._bonus_on
         for t in range(depth):
+            if bonus_on:  # the rows of this step's transition (current, actions)
+                if t == 0 and type_sample is None:  # every rollout of an action starts alike: score one
+                    uncertainty = self.model.uncertainty(current[:, :, :1], actions[:, :, :1], kind=self.bonus)
+                else:
+                    uncertainty = self.model.uncertainty(current, actions, kind=self.bonus, type_sample=type_sample)
+                bonus = self.bonus_beta * np.asarray(uncertainty, dtype=float).sum(axis=-1)
             if transition is not None:
                 following = transition(current, actions, np.ascontiguousarray(noise[:, t]), type_sample=type_sample)
             else:
                 following = self.model.sample_next(current, actions, batch_rng, type_sample=type_sample)
             following = np.asarray(following, dtype=float)
             reward = np.asarray(domain.reward(current, actions, following), dtype=float)
+            if bonus_on:
+                reward = reward + bonus
             total += np.where(alive, discount * reward, 0.0)
             alive &= ~np.asarray(domain.terminal(following), dtype=bool)
             discount *= domain.gamma
