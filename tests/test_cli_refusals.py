@@ -60,3 +60,28 @@ def test_refused_at_once_with_one_line_naming_the_option(files, capsys, argv, me
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert re.search(message, err), err
     assert seconds < 5, f"refused only after {seconds:.1f} s: the check must come before the work"
+
+
+def test_a_bare_mtfactors_lists_every_command_with_one_line(capsys):
+    from mtfactors.cli import COMMANDS
+
+    assert main([]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: mtfactors")
+    for command in COMMANDS:
+        name = command.__name__.rsplit(".", 1)[1]
+        assert f"\n    {name}" in err, name
+
+
+def test_every_option_has_help_and_says_its_default():
+    from mtfactors.cli import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, __import__("argparse")._SubParsersAction))
+    for name, sub in commands.choices.items():
+        for action in sub._actions:
+            if action.dest == "help":
+                continue
+            assert action.help, f"{name} {action.option_strings}: no help text"
+            if action.default not in (None, False) and not action.required:
+                assert "default" in action.help, f"{name} {action.option_strings}: help does not give the default"

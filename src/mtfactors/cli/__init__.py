@@ -27,11 +27,18 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="mtfactors", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="mtfactors",
+        description="Multi-task learning of factored-state transition models (MT-factors, Simm, Hachiya and "
+        "Sugiyama 2012) and model-based RL on the lake crossing task. A typical session: collect data, fit a "
+        "model, look at its types, evaluate a policy with it; or reproduce the paper's experiment in one "
+        "command (`mtfactors reproduce --preset quick --out runs/quick`; presets quick, paper, beyond, tiny).",
+        epilog="`mtfactors COMMAND --help` gives the options of a command, each with its default.",
+    )
     from .. import __version__
 
     parser.add_argument("--version", action="version", version=f"mtfactors {__version__}")
-    subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    subparsers = parser.add_subparsers(dest="command", title="commands", metavar="COMMAND", parser_class=_Parser)
     for command in COMMANDS:
         command.add_parser(subparsers)
     return parser
@@ -40,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command is None:  # a bare `mtfactors`: the usage with every command and what it does
+        parser.print_help(sys.stderr)
+        return 2
     try:
         return args.run(args) or 0
     except (ValueError, TypeError, OSError) as error:

@@ -40,7 +40,9 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
         description="Learn what the policy needs (model, Fitted-Q on the agent alone), then run it for "
         "--episodes episodes from the paper's initial state (Sec. 5.4).",
     )
-    parser.add_argument("--policy", choices=POLICIES, required=True)
+    parser.add_argument("--policy", choices=POLICIES, required=True,
+                        help="mt / st: the lookahead with MT- or ST-factors; plain-fqi: greedy on the Q-function; "
+                        "true-model: the lookahead on the simulator; random")
     parser.add_argument("--model", help="a fitted model (.npz from `mtfactors fit`): the lookahead model and "
                         "the agent model behind the Q-function")
     parser.add_argument("--samples", type=int, default=12000,
