@@ -1,8 +1,68 @@
-"""Command-line options shared by the commands that plan: the lookahead's and Fitted-Q's."""
+"""Command-line options shared by several commands: the task (``--domain``), the lookahead's and Fitted-Q's."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+from typing import Any
+
+DOMAIN_HELP = ("the task: lake (the paper's), beads (docs/own-domain.md), or package.module:factory, a function "
+               "of no arguments that returns your own domain (the protocols of mtfactors.domain)")
+
+
+def add_domain_option(parser: argparse.ArgumentParser, *, default: str | None = "lake", where: str = "") -> None:
+    """Add ``--domain`` to ``parser`` (default ``default``; None: the domain recorded in the input file)."""
+    shown = f"default {default}" if default is not None else f"default: the one recorded in {where}"
+    parser.add_argument("--domain", default=default, help=f"{DOMAIN_HELP} ({shown})")
+
+
+def domain_from_option(spec: str, protocol: type) -> Any:
+    """The domain of ``--domain spec``: a known domain by name, or ``package.module:factory()``.
+
+    Raises
+    ------
+    ValueError
+        If ``spec`` names no known domain and cannot be imported.
+    TypeError
+        If the factory's domain lacks a member of ``protocol``.
+    """
+    from ..domain import KNOWN_DOMAINS, check_provides
+
+    if spec in KNOWN_DOMAINS:
+        return KNOWN_DOMAINS[spec]()
+    module, colon, name = spec.partition(":")
+    if not colon or not module or not name:
+        raise ValueError(f"--domain must be one of {', '.join(sorted(KNOWN_DOMAINS))} or package.module:factory, "
+                         f"got {spec!r}")
+    try:
+        factory = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as error:
+        raise ValueError(f"--domain {spec}: cannot import {name!r} from {module!r} ({error})") from error
+    if not callable(factory):
+        raise TypeError(f"--domain {spec}: {name} is not callable")
+    return check_provides(factory(), protocol, f"--domain {spec}")
+
+
+def domain_of_data(data: Any, given: Any, path: Any) -> Any:
+    """The domain of a data file: ``given`` (``--domain``), checked against the file's recorded config;
+    else the recorded one rebuilt (a known domain); the lake for a file that records none."""
+    import json
+
+    from ..domain import KNOWN_DOMAINS, domain_from_config, resolve_domain
+
+    recorded = data.domain
+    if given is not None:
+        config = getattr(given, "to_config", None)
+        if recorded is not None and callable(config) and json.loads(json.dumps(config())) != recorded:
+            raise ValueError(f"{path}: its transitions come from another domain than --domain gives "
+                             f"({recorded.get('domain')!r} with other settings); pass the domain they come from")
+        return given
+    if recorded is None:
+        return resolve_domain(None)
+    if recorded.get("domain") not in KNOWN_DOMAINS:
+        raise ValueError(f"{path}: its domain {recorded.get('domain')!r} is not one of {sorted(KNOWN_DOMAINS)}; "
+                         "pass --domain package.module:factory")
+    return domain_from_config(recorded, source=str(path))
 
 
 def add_planning_options(parser: argparse.ArgumentParser, *, fqi_samples_help: str) -> None:

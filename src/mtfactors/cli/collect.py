@@ -6,6 +6,8 @@ import json
 import time
 from typing import TYPE_CHECKING, Any
 
+from ._options import add_domain_option, domain_from_option
+
 if TYPE_CHECKING:
     import argparse
 
@@ -13,19 +15,21 @@ if TYPE_CHECKING:
 def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser = subparsers.add_parser(
         "collect",
-        help="draw uniform transitions of the lake (the paper's training data)",
+        help="draw uniform transitions of the lake or another --domain (the paper's training data)",
         description="Draw transitions from states uniform over the lake's state space and uniform actions "
         "(non-episodic, Sec. 5.4) and save them as .npz.",
     )
     parser.add_argument("--samples", type=int, required=True, help="number of transitions")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", required=True, help="output file (.npz)")
+    add_domain_option(parser)
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> None:
     from .._validation import check_int, check_random_state
     from ..data import collect_uniform
+    from ..domain import CollectingDomain
 
     start = time.perf_counter()
     # Every option before the (possibly long) collection.
@@ -33,7 +37,8 @@ def run(args: argparse.Namespace) -> None:
     rng = check_random_state(args.seed, "--seed")
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out must end with .npz, got {args.out!r}")
-    data = collect_uniform(samples, random_state=rng)
+    domain = domain_from_option(args.domain, CollectingDomain)
+    data = collect_uniform(samples, random_state=rng, domain=domain)
     data.save(args.out)
-    print(json.dumps({"out": args.out, "samples": data.n_samples, "seed": args.seed,
+    print(json.dumps({"out": args.out, "domain": args.domain, "samples": data.n_samples, "seed": args.seed,
                       "seconds": round(time.perf_counter() - start, 3)}))

@@ -23,7 +23,7 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_planning_options
+from ._options import add_domain_option, add_planning_options, domain_from_option
 
 if TYPE_CHECKING:
     import argparse
@@ -52,6 +52,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     add_planning_options(parser, fqi_samples_help="Fitted-Q transitions of the agent alone (default 500000, "
                          "footnote 5)")
+    add_domain_option(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     parser.set_defaults(run=run)
 
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .._validation import check_memory
-    from ..envs.lake import LakeCrossing
+    from ..domain import Domain
     from ..planning import (
         FittedQ,
         GreedyQPolicy,
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--fqi-leaf must be >= 1, got {leaf}")
     if not args.noise_scale >= 0:  # also refuses nan
         raise ValueError(f"--noise-scale must be a number >= 0, got {args.noise_scale}")
-    domain = LakeCrossing()
+    domain = domain_from_option(args.domain, Domain)
     check_memory(8 * args.episodes * (args.max_steps + 2) * domain.n_factors * domain.factor_dim,
                  f"--episodes {args.episodes} x --max-steps {args.max_steps}", "evaluate fewer episodes")
     loaded = None
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
                              f"holds {kind.upper()}-factors")
     start = time.perf_counter()
     data_rng, st_rng, mt_rng, q_rng, eval_rng = np.random.default_rng(args.seed).spawn(5)
-    info = {"policy": args.policy, "seed": args.seed}
+    info = {"policy": args.policy, "domain": args.domain, "seed": args.seed}
     if args.policy == "random":
         policy: Policy = RandomPolicy(domain)
     else:
@@ -111,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
             fqi_kwargs["min_samples_leaf"] = tuple(args.fqi_leaf)
         q_function = FittedQ(**fqi_kwargs, random_state=q_rng).fit(agent_model, domain=domain, progress=True)
         info["fqi"] = {**fqi_kwargs, "min_samples_leaf": q_function.min_samples_leaf_,
-                       "q_start": q_function.q_values(np.asarray(domain.params.boat_start)).tolist()}
+                       "q_start": q_function.q_values(_agent_start(domain)).tolist()}
         if args.policy == "plain-fqi":
             policy = GreedyQPolicy(q_function, domain=domain)
         else:
@@ -131,6 +132,16 @@ def run(args: argparse.Namespace) -> int:
               f"over {out['n_episodes']} episodes (mean length {out['mean_length']:.1f}), "
               f"{out['seconds']:.1f} s", file=sys.stdout)
     return 0
+
+
+def _agent_start(domain):
+    """The agent's initial state (the lake's boat start; else the agent factor of an initial state)."""
+    import numpy as np
+
+    params = getattr(domain, "params", None)
+    if params is not None and hasattr(params, "boat_start"):
+        return np.asarray(params.boat_start)
+    return np.asarray(domain.sample_initial(np.random.default_rng(0)))[0]
 
 
 def _models(args, loaded, domain, data_rng, st_rng, mt_rng, info):

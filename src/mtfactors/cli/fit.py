@@ -17,6 +17,8 @@ import time
 import warnings
 from typing import TYPE_CHECKING, Any
 
+from ._options import add_domain_option, domain_from_option, domain_of_data
+
 if TYPE_CHECKING:
     import argparse
 
@@ -43,6 +45,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
                         help="beyond the paper: add the domain's per-factor extra features to the quadratic ones")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--out", required=True, help="output model file (.npz)")
+    add_domain_option(parser, default=None, where="the data file")
     parser.set_defaults(run=run)
 
 
@@ -52,7 +55,7 @@ def run(args: argparse.Namespace) -> None:
 
     from .._validation import check_float, check_int, check_random_state
     from ..data import Transitions
-    from ..domain import domain_from_config, resolve_domain
+    from ..domain import FactoredDomain
     from ..models import MTFactors, STFactors, select_model
 
     start = time.perf_counter()
@@ -69,11 +72,9 @@ def run(args: argparse.Namespace) -> None:
         check_int(args.components, "--components", minimum=1)
     if args.ridge is not None:
         check_float(args.ridge, "--ridge", minimum=0.0)
+    given = domain_from_option(args.domain, FactoredDomain) if args.domain is not None else None
     data = Transitions.load(args.data)
-    if data.domain is not None and data.domain.get("domain") != "lake":
-        raise ValueError(f"{args.data}: the command line fits lake data only; got domain "
-                         f"{data.domain.get('domain')!r} (use mtfactors.models from Python for other domains)")
-    domain = resolve_domain(None) if data.domain is None else domain_from_config(data.domain, source=str(args.data))
+    domain = domain_of_data(data, given, args.data)
     fixed: dict[str, Any] = {"extra_features": True} if args.extra_features else {}
     if args.method == "mt":
         fixed.update({"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter})

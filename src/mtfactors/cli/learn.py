@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_planning_options
+from ._options import add_domain_option, add_planning_options, domain_from_option
 
 if TYPE_CHECKING:
     import argparse
@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser = subparsers.add_parser(
         "learn",
-        help="an online agent on the lake: gather episodes, fit MT/ST-factors and Fitted-Q, plan, repeat",
+        help="an online agent on the lake (or --domain): gather episodes, fit MT/ST-factors and Fitted-Q, plan, repeat",
         description="Beyond the paper: the agent gathers its own data. Round 0 runs --initial-episodes episodes of "
         "the random policy; every later round fits the transition model (--method) on all the transitions so far, "
         "Fitted-Q on its agent-alone model, runs --eval-episodes evaluation episodes of the lookahead policy (not "
@@ -56,6 +56,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser.add_argument("--n-init", type=int, default=3, help="random starts of MT-factors' EM (mt; default 3)")
     add_planning_options(parser, fqi_samples_help="Fitted-Q transitions of the agent alone per round (default "
                          "500000, footnote 5; 5000 makes a small run small)")
+    add_domain_option(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
@@ -64,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     import math
 
     from ..agent import OnlineAgent
+    from ..domain import Domain
 
     # Every option before any work, named as on the command line.
     minimums = (("--rounds", args.rounds, 0), ("--episodes-per-round", args.episodes_per_round, 1),
@@ -92,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     if bonus is not None and not args.beta > 0:
         raise ValueError(f"--bonus {bonus} needs --beta > 0, got {args.beta:g}")
     agent = OnlineAgent(
-        method=args.method, rounds=args.rounds, episodes_per_round=args.episodes_per_round,
+        domain_from_option(args.domain, Domain), method=args.method, rounds=args.rounds,
+        episodes_per_round=args.episodes_per_round,
         initial_random_episodes=args.initial_episodes, eval_episodes=args.eval_episodes, max_steps=args.max_steps,
         bonus=bonus, bonus_beta=args.beta, n_components=args.components, ridge=args.ridge,
         n_gibbs_samples=args.gibbs_samples, max_iter=args.max_iter, n_init=args.n_init,

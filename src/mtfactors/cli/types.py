@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ._options import add_domain_option, domain_from_option
+
 if TYPE_CHECKING:
     import argparse
 
@@ -36,18 +38,21 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser.add_argument("model", help="an MT-factors model (.npz from `mtfactors fit --method mt`)")
     parser.add_argument("--out", required=True, help="output figure (.png)")
     parser.add_argument("--data", help="transitions (.npz) whose object_types are the true types")
+    add_domain_option(parser, default=None, where="the model file")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> None:
     from ..data import Transitions
+    from ..domain import FactoredDomain
     from ..experiments.figures import plot_coassignment
     from ..models import MTFactors, load_model, most_frequent_assignment
 
     start = time.perf_counter()
     if not str(args.out).lower().endswith(".png"):
         raise ValueError(f"--out must end with .png, got {args.out!r}")
-    model = load_model(args.model)
+    domain = domain_from_option(args.domain, FactoredDomain) if args.domain is not None else None
+    model = load_model(args.model, domain=domain)
     if not isinstance(model, MTFactors):
         raise ValueError(f"{args.model}: an ST-factors model has no object types; give an MT-factors model")
     n_objects = model.assignments_.shape[1]

@@ -46,6 +46,9 @@ def load_model(path: StrPath, domain: FactoredDomain | None = None) -> STFactors
         domain = domain_from_config(stored, source=str(path))
     elif isinstance(stored, dict) and callable(getattr(domain, "to_config", None)) and _as_json(domain) != stored:
         given = _as_json(domain)
+        if stored.get("domain") != given.get("domain"):
+            raise ValueError(f"{path}: the model was fitted on domain {stored.get('domain')!r}, not on the "
+                             f"{given.get('domain')!r} given; pass the domain it was fitted on")
         differ = sorted(key for key in set(stored) | set(given) if stored.get(key) != given.get(key))
         raise ValueError(f"{path}: the model was fitted on another domain than the one given (they differ in "
                          f"{', '.join(differ)}); pass the domain it was fitted on")

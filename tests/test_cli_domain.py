@@ -1,0 +1,54 @@
+"""The command line on another domain than the lake: ``--domain beads`` and ``--domain package.module:factory``."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mtfactors.cli import main
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_collect_fit_types_and_evaluate_on_the_beads(tmp_path, capsys):
+    data, model = tmp_path / "b.npz", tmp_path / "mt.npz"
+    code, out, _ = run(capsys, "collect", "--samples", 2000, "--domain", "beads", "--out", data)
+    assert code == 0 and json.loads(out)["domain"] == "beads"
+    # fit and types rebuild the beads from the files' recorded domain: no --domain needed
+    code, out, _ = run(capsys, "fit", data, "--method", "mt", "--components", 2, "--out", model)
+    assert code == 0 and json.loads(out)["components"] == 2
+    code, out, _ = run(capsys, "types", model, "--data", data, "--out", tmp_path / "t.png")
+    assert code == 0 and json.loads(out)["adjusted_rand_index"] == 1.0
+    code, out, _ = run(capsys, "evaluate", "--policy", "mt", "--model", model, "--domain", "beads", "--episodes", 4,
+                       "--max-steps", 30, "--fqi-samples", 3000, "--fqi-iterations", 5, "--fqi-trees", 2, "--json")
+    assert code == 0 and json.loads(out)["domain"] == "beads"
+    # the lake (the default of evaluate) is not the domain the model was fitted on
+    code, _, err = run(capsys, "evaluate", "--policy", "mt", "--model", model, "--episodes", 1)
+    assert code == 2 and "was fitted on domain 'beads', not on the 'lake' given" in err
+
+
+def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
+    data = tmp_path / "c.npz"
+    code, out, _ = run(capsys, "collect", "--samples", 50, "--domain", "mtfactors.envs.beads:BeadsOnAWire",
+                       "--out", data)
+    assert code == 0
+    code, out, _ = run(capsys, "fit", data, "--method", "st", "--domain", "mtfactors.envs.beads:BeadsOnAWire",
+                       "--out", tmp_path / "st.npz")
+    assert code == 0
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("pond", "--domain must be one of beads, lake or package.module:factory, got 'pond'"),
+    ("no_such_module:make", "--domain no_such_module:make: cannot import 'make' from 'no_such_module'"),
+    ("mtfactors.envs.beads:nothing", "cannot import 'nothing' from 'mtfactors.envs.beads'"),
+    ("mtfactors.envs.beads:__doc__", "is not callable"),
+    ("mtfactors.data:Transitions", ""),  # a callable that needs arguments or is no domain: refused, one line
+])
+def test_a_bad_domain_is_refused_in_one_line(tmp_path, capsys, spec, message):
+    code, _, err = run(capsys, "collect", "--samples", 10, "--domain", spec, "--out", tmp_path / "x.npz")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and message in err
