@@ -52,3 +52,16 @@ def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
 def test_a_bad_domain_is_refused_in_one_line(tmp_path, capsys, spec, message):
     code, _, err = run(capsys, "collect", "--samples", 10, "--domain", spec, "--out", tmp_path / "x.npz")
     assert code == 2 and len(err.strip().splitlines()) == 1 and message in err
+
+
+def test_reproduce_on_the_beads_runs_and_does_not_check_the_lake_s_claims(tmp_path, capsys):
+    code, _, _ = run(capsys, "reproduce", "--preset", "tiny", "--domain", "beads", "--out", tmp_path / "r",
+                     "--workers", 1, "--quiet")
+    assert code == 0
+    text = (tmp_path / "r" / "report.md").read_text()
+    assert "this run is on the `beads` domain, so they are not checked here" in text
+    config = json.loads((tmp_path / "r" / "config.json").read_text())["config"]
+    assert config["domain"]["domain"] == "beads"
+    code, _, err = run(capsys, "reproduce", "--preset", "tiny", "--domain", "mtfactors.envs.beads:BeadsOnAWire",
+                       "--out", tmp_path / "r2")
+    assert code == 2 and "reproduce runs a domain its jobs can rebuild by name" in err

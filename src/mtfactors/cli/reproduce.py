@@ -42,15 +42,24 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
                        help="local worker processes (default: the number of CPUs; 1 runs in this process)")
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="run the jobs on a running Dask cluster, e.g. tcp://host:8786")
+    parser.add_argument("--domain", default="lake",
+                        help="the task: lake (the paper's, default) or beads (docs/own-domain.md); the paper's "
+                        "claims in report.md are about the lake")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no line per finished job")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> None:
+    from ..domain import KNOWN_DOMAINS
     from ..experiments.config import resolve_config
     from ..experiments.reproduce import reproduce
 
-    config = resolve_config(args.preset, sizes=args.sizes, trials=args.trials, episodes=args.episodes, seed=args.seed)
+    if args.domain not in KNOWN_DOMAINS:  # every job rebuilds the domain from the config by its name
+        raise ValueError(f"--domain: reproduce runs a domain its jobs can rebuild by name, one of "
+                         f"{', '.join(sorted(KNOWN_DOMAINS))}; got {args.domain!r}")
+    domain = KNOWN_DOMAINS[args.domain]()
+    config = resolve_config(args.preset, sizes=args.sizes, trials=args.trials, episodes=args.episodes, seed=args.seed,
+                            domain=domain)
     summary = reproduce(config, args.out, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
     if args.quiet:
         print(f"{summary['out']}: {summary['jobs']} jobs ({summary['ran']} run, {summary['skipped']} already done) "

@@ -323,7 +323,9 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
         "",
         "## The paper's claims and this run",
         "",
-        *_claims(config, summary, matrix, object_types),
+        *(_claims(config, summary, matrix, object_types) if config["domain"].get("domain") == "lake" else
+          [f"The paper's claims are about the lake crossing task; this run is on the "
+           f"`{config['domain'].get('domain')}` domain, so they are not checked here."]),
         "",
         "Tests: two-sided paired t-tests over trials (the methods of a trial share its data); "
         "\"better\" means a higher mean value and p < 0.01.",
