@@ -11,6 +11,7 @@ from PIL import Image
 
 from mtfactors import Transitions
 from mtfactors.cli import main
+from mtfactors.envs.render import LEGEND_HEIGHT
 
 
 def run_cli(capsys, *argv):
@@ -41,7 +42,7 @@ def test_render_writes_an_animated_gif(tmp_path, capsys):
     summary = json.loads(stdout)
     assert summary["outcome"] in {"goal", "shore", "truncated"}
     with Image.open(out) as gif:
-        assert gif.size == (96, 96)
+        assert gif.size == (96, 96 + LEGEND_HEIGHT)  # (width, height): the lake and the colour key below it
         assert gif.n_frames == summary["steps"] + 1
         first = np.asarray(gif.convert("RGB"))
         gif.seek(gif.n_frames - 1)
@@ -131,3 +132,19 @@ def test_save_gif_rejects_bad_frames(tmp_path):
     with Image.open(tmp_path / "noisy.gif") as gif:
         assert gif.n_frames == 2
     assert sorted(os.listdir(tmp_path)) == ["noisy.gif"]
+
+
+def test_the_legend_strip_keys_every_type_and_keeps_the_gif_palette():
+    from mtfactors.envs import LakeCrossing
+    from mtfactors.envs.render import TYPE_COLOURS, _to_palette, render_frame
+
+    lake = LakeCrossing()
+    state = lake.sample_initial(0)
+    plain = render_frame(lake, state, pixels=200)
+    keyed = render_frame(lake, state, pixels=200, legend=True)
+    assert keyed.shape == (200 + LEGEND_HEIGHT, 200, 3)
+    np.testing.assert_array_equal(keyed[:200], plain)  # the lake itself is unchanged
+    strip = keyed[200:].reshape(-1, 3)
+    for colour in TYPE_COLOURS:  # a swatch of the boat and of each of the 4 types
+        assert np.any(np.all(strip == colour, axis=1))
+    assert _to_palette([keyed])[0].mode == "P"  # only the module's colours: the fixed palette still serves

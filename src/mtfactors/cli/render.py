@@ -45,13 +45,13 @@ def run(args: argparse.Namespace) -> None:
     rng = check_random_state(args.seed, "--seed")
     env = LakeCrossingEnv()
     observation, _ = env.reset(seed=int(rng.integers(2**31)))
-    frames = [render_frame(env.domain, observation, step=0, pixels=args.pixels)]
+    frames = [render_frame(env.domain, observation, step=0, pixels=args.pixels, legend=True)]
     discounted, reward, terminated, truncated = 0.0, 0.0, False, False
     while not (terminated or truncated):
         action = int(rng.integers(env.action_space.n))
         observation, reward, terminated, truncated, _ = env.step(action)
         discounted += env.domain.gamma ** (env.steps - 1) * reward
-        frames.append(render_frame(env.domain, observation, step=env.steps, pixels=args.pixels))
+        frames.append(render_frame(env.domain, observation, step=env.steps, pixels=args.pixels, legend=True))
     outcome = "goal" if terminated and reward > 0 else "shore" if terminated else "truncated"
     save_gif(frames, args.out, fps=args.fps)
     print(json.dumps({"out": args.out, "seed": args.seed, "steps": env.steps, "outcome": outcome,

@@ -53,7 +53,7 @@ def _type_colour(types):
 
 
 def render_frame(domain: LakeCrossing, state: ArrayLike, *, step: int | None = None, pixels: int = 400,
-                 margin: float = 10.0) -> np.ndarray:
+                 margin: float = 10.0, legend: bool = False) -> np.ndarray:
     """Draw one state of the lake.
 
     Parameters
@@ -67,10 +67,13 @@ def render_frame(domain: LakeCrossing, state: ArrayLike, *, step: int | None = N
     margin : float, default 10
         Shore drawn around the lake, in lake units (the boat can be just
         outside the lake on its last step).
+    legend : bool, default False
+        Add a strip below the lake with the colour key: the boat, each
+        object type (with its inertia) and the interaction lines.
 
     Returns
     -------
-    ndarray of uint8, shape (pixels, pixels, 3)
+    ndarray of uint8, shape (pixels, pixels, 3), or (pixels + LEGEND_HEIGHT, pixels, 3) with ``legend``
     """
     state = check_states(state, domain.n_factors, domain.factor_dim, "state")
     if state.ndim != 2:
@@ -104,7 +107,40 @@ def render_frame(domain: LakeCrossing, state: ArrayLike, *, step: int | None = N
         step = check_int(step, "step", minimum=0)
         filled = int(round(pixels * min(step / domain.max_steps, 1.0)))
         image[-4:, :filled] = colours[0]
+    if legend:
+        image = np.concatenate([image, _legend(domain, pixels)], axis=0)
     return image
+
+
+#: Height in pixels of the colour key that ``render_frame(..., legend=True)`` adds below the lake.
+LEGEND_HEIGHT = 16
+
+
+def _legend(domain, pixels):
+    """The colour key strip: a swatch and a label per kind of disc, and the interaction line."""
+    from PIL import Image, ImageDraw
+
+    strip = np.empty((LEGEND_HEIGHT, pixels, 3), dtype=np.uint8)
+    strip[:] = _SHORE
+    canvas = Image.fromarray(strip)
+    draw = ImageDraw.Draw(canvas)
+    inertia = domain.params.inertia
+    types = range(1, domain.n_types + 1)
+    colours = [TYPE_COLOURS[0], *(_type_colour(np.array([t]))[0] for t in types), _LINK]
+    # the longest labels that fit the width: with the inertia, "type k", or the type's number alone
+    for labels in (["boat", *(f"type {t} ({inertia[t]:g})" for t in types), "link"],
+                   ["boat", *(f"type {t}" for t in types), "link"],
+                   ["boat", *(str(t) for t in types), "link"]):
+        if sum(14 + draw.textlength(label) for label in labels) <= pixels - 3:
+            break
+    x = 3
+    for label, colour in zip(labels, colours, strict=True):
+        if x > pixels - 10:
+            break
+        draw.rectangle([x, 4, x + 7, 11], fill=tuple(int(c) for c in colour))
+        draw.text((x + 10, 2), label, fill=tuple(int(c) for c in TYPE_COLOURS[0]))  # bitmap font: no new colours
+        x += 14 + int(draw.textlength(label))
+    return np.asarray(canvas, dtype=np.uint8)
 
 
 @functools.lru_cache(maxsize=8)
