@@ -25,3 +25,14 @@ def test_ci_runs_exactly_the_readme_test_command():
     lines = [line for line in (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
              if line.strip() and not line.startswith("#") and not line.startswith(("set ", "cd "))]
     assert lines == [readme_commands()[1]]
+
+
+def test_the_docs_cite_only_what_is_in_the_repository():
+    # relative links and paths in the docs point inside the repository (the paper is cited by its reference)
+    import re as _re
+
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        text = path.read_text(encoding="utf-8")
+        assert "../shared" not in text, f"{path.name} cites a file outside the repository"
+        for target in _re.findall(r"\]\((?!https?:|#)([^)\s]+)\)", text):
+            assert (path.parent / target.split("#")[0]).exists(), f"{path.name}: broken link {target}"
