@@ -16,8 +16,12 @@ def add_domain_option(parser: argparse.ArgumentParser, *, default: str | None = 
     parser.add_argument("--domain", default=default, help=f"{DOMAIN_HELP} ({shown})")
 
 
-def domain_from_option(spec: str, protocol: type) -> Any:
+def domain_from_option(spec: str | None, protocol: type, *, data: Any = None, path: Any = None) -> Any:
     """The domain of ``--domain spec``: a known domain by name, or ``package.module:factory()``.
+
+    With ``data`` (transitions read from ``path``): ``spec`` None means the
+    domain the file records (rebuilt by name; the lake for a file that
+    records none), and a given domain must be the one the file records.
 
     Raises
     ------
@@ -26,8 +30,27 @@ def domain_from_option(spec: str, protocol: type) -> Any:
     TypeError
         If the factory's domain lacks a member of ``protocol``.
     """
-    from ..domain import KNOWN_DOMAINS, check_provides
+    import json
 
+    from ..domain import KNOWN_DOMAINS, check_provides, domain_from_config, resolve_domain
+
+    if data is not None:
+        recorded = data.domain
+        if spec is None:
+            if recorded is None:
+                return resolve_domain(None)
+            if recorded.get("domain") not in KNOWN_DOMAINS:
+                raise ValueError(f"{path}: its domain {recorded.get('domain')!r} is not one of "
+                                 f"{sorted(KNOWN_DOMAINS)}; pass --domain package.module:factory")
+            return domain_from_config(recorded, source=str(path))
+        given = domain_from_option(spec, protocol)
+        config = getattr(given, "to_config", None)
+        if recorded is not None and callable(config) and json.loads(json.dumps(config())) != recorded:
+            raise ValueError(f"{path}: its transitions come from another domain than --domain gives "
+                             f"({recorded.get('domain')!r} with other settings); pass the domain they come from")
+        return given
+    if spec is None:
+        raise ValueError("--domain: expected a domain, got none")
     if spec in KNOWN_DOMAINS:
         return KNOWN_DOMAINS[spec]()
     module, colon, name = spec.partition(":")
@@ -41,28 +64,6 @@ def domain_from_option(spec: str, protocol: type) -> Any:
     if not callable(factory):
         raise TypeError(f"--domain {spec}: {name} is not callable")
     return check_provides(factory(), protocol, f"--domain {spec}")
-
-
-def domain_of_data(data: Any, given: Any, path: Any) -> Any:
-    """The domain of a data file: ``given`` (``--domain``), checked against the file's recorded config;
-    else the recorded one rebuilt (a known domain); the lake for a file that records none."""
-    import json
-
-    from ..domain import KNOWN_DOMAINS, domain_from_config, resolve_domain
-
-    recorded = data.domain
-    if given is not None:
-        config = getattr(given, "to_config", None)
-        if recorded is not None and callable(config) and json.loads(json.dumps(config())) != recorded:
-            raise ValueError(f"{path}: its transitions come from another domain than --domain gives "
-                             f"({recorded.get('domain')!r} with other settings); pass the domain they come from")
-        return given
-    if recorded is None:
-        return resolve_domain(None)
-    if recorded.get("domain") not in KNOWN_DOMAINS:
-        raise ValueError(f"{path}: its domain {recorded.get('domain')!r} is not one of {sorted(KNOWN_DOMAINS)}; "
-                         "pass --domain package.module:factory")
-    return domain_from_config(recorded, source=str(path))
 
 
 def add_planning_options(parser: argparse.ArgumentParser, *, fqi_samples_help: str) -> None:

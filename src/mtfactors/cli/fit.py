@@ -17,7 +17,7 @@ import time
 import warnings
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, domain_from_option, domain_of_data
+from ._options import add_domain_option, domain_from_option
 
 if TYPE_CHECKING:
     import argparse
@@ -72,9 +72,10 @@ def run(args: argparse.Namespace) -> None:
         check_int(args.components, "--components", minimum=1)
     if args.ridge is not None:
         check_float(args.ridge, "--ridge", minimum=0.0)
-    given = domain_from_option(args.domain, FactoredDomain) if args.domain is not None else None
+    if args.domain is not None:
+        domain_from_option(args.domain, FactoredDomain)  # a bad --domain before reading the data
     data = Transitions.load(args.data)
-    domain = domain_of_data(data, given, args.data)
+    domain = domain_from_option(args.domain, FactoredDomain, data=data, path=args.data)
     fixed: dict[str, Any] = {"extra_features": True} if args.extra_features else {}
     if args.method == "mt":
         fixed.update({"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter})
