@@ -5,7 +5,6 @@ uninterrupted run's curve without redoing finished rounds, refusals before any w
 from __future__ import annotations
 
 import csv
-import inspect
 import os
 import shutil
 import signal
@@ -22,10 +21,9 @@ from mtfactors.cli import main
 from mtfactors.data import load_npz
 from mtfactors.envs import BeadsOnAWire
 from mtfactors.experiments import store
-from mtfactors.planning import LookaheadPolicy, RandomPolicy, evaluate
+from mtfactors.planning import RandomPolicy, evaluate
 
 ROUND = "mtfactors.online-round"
-BONUS = "bonus" in inspect.signature(LookaheadPolicy).parameters
 BEADS = BeadsOnAWire()
 #: Tiny settings: about a second per learning round on 2 busy cores.
 TINY = dict(rounds=2, episodes_per_round=3, initial_random_episodes=3, eval_episodes=3, max_steps=25,
@@ -216,13 +214,6 @@ def test_bad_parameters_are_refused_before_any_work(tmp_path, params, error, mes
     assert not (tmp_path / "run").exists()
 
 
-def test_a_bonus_is_refused_until_the_lookahead_has_one(tmp_path):
-    if BONUS:
-        pytest.skip("LookaheadPolicy has an exploration bonus")
-    with pytest.raises(ValueError, match="needs a LookaheadPolicy with an exploration bonus"):
-        learn(BEADS, out=tmp_path / "run", bonus="count", bonus_beta=0.5, **TINY)
-
-
 def test_directories_of_another_run_or_kind_and_a_second_writer_are_refused(clean, tmp_path):
     clean_out, _ = clean
     with pytest.raises(ValueError, match="holds a run with another configuration .*episodes_per_round: 3 there, 4"):
@@ -255,7 +246,6 @@ def test_get_params_and_plot_curves_of_several_runs(clean, tmp_path):
         plot_curves({}, tmp_path / "none.png")
 
 
-@pytest.mark.skipif(not BONUS, reason="LookaheadPolicy has no exploration bonus yet")
 @pytest.mark.parametrize("bonus", ["count", "variance"])
 def test_the_bonus_goes_to_the_gathering_and_leaves_the_evaluation_alone(clean, bonus):
     _, plain = clean

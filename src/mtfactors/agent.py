@@ -301,9 +301,6 @@ class OnlineAgent:
         beta = check_float(self.bonus_beta, "bonus_beta", minimum=0.0)
         if self.bonus is None and beta != 0.0:
             raise ValueError(f"bonus_beta={beta:g} needs a bonus ('count' or 'variance'); without one it must be 0")
-        if self.bonus is not None and not bonus_supported():
-            raise ValueError(f"bonus={self.bonus!r} needs a LookaheadPolicy with an exploration bonus "
-                             "(LookaheadPolicy(..., bonus=, bonus_beta=)); this mtfactors has none yet")
         model = self._model_configuration(domain, MTFactors, STFactors)
         fitted_q: dict[str, Any] = {
             "n_samples": check_int(self.fqi_samples, "fqi_samples", minimum=2),
@@ -539,12 +536,6 @@ def learn(domain: Domain | None = None, *, out: StrPath | None = None, progress:
     """
     return OnlineAgent(domain, **params).run(out, progress=progress, callback=callback)
 
-
-def bonus_supported() -> bool:
-    """Whether this mtfactors' ``LookaheadPolicy`` takes an exploration bonus (``bonus=``, ``bonus_beta=``)."""
-    from .planning import LookaheadPolicy
-
-    return "bonus" in inspect.signature(LookaheadPolicy).parameters
 
 
 def _fit_model(config, data, domain, rng):
