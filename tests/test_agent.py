@@ -326,3 +326,11 @@ def test_a_killed_cli_run_resumes_and_gives_the_uninterrupted_curve(tmp_path):
     assert {name: after[name] for name in finished} == finished
     assert _csv(out) == _csv(tmp_path / "clean")
     assert not list((out / "rounds").glob("tmp*"))
+
+
+def test_mt_with_a_fixed_number_of_types_starts_each_round_from_the_previous_types():
+    agent = OnlineAgent(BEADS, **MT, **TINY)
+    agent.run()
+    first, second = agent.curve_[1], agent.curve_[2]
+    assert first["types"] is not None and first["round"] == 1 and second["round"] == 2
+    np.testing.assert_array_equal(agent.model_.initial_types, first["types"])  # round 2 warm-started from round 1

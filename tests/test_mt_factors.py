@@ -241,3 +241,23 @@ def test_bad_data(beads_data, beads_mt, lake_data):
     agent_only = LakeCrossing(LakeParams(n_objects_per_type=(0,), inertia=(0.05, 0.1), rho=((1.0, 1.0), (1.0, 1.0))))
     with pytest.raises(ValueError, match="needs at least one object"):
         MTFactors(agent_only, n_components=1).fit(collect_uniform(10, random_state=0, domain=agent_only))
+
+
+def test_initial_types_start_the_em_from_them_and_are_checked():
+    from sklearn.metrics import adjusted_rand_score
+
+    from mtfactors.models import most_frequent_assignment
+
+    beads = BeadsOnAWire()
+    data = collect_uniform(1500, random_state=0, domain=beads)
+    truth = beads.object_types[1:]
+    # with no analytic iterations the analytic phase returns its start: the given types
+    model = MTFactors(beads, n_components=2, analytic_max_iter=0, max_iter=1, n_gibbs_samples=1,
+                      initial_types=truth, random_state=0).fit(data)
+    assert model.analytic_n_iter_ == 0
+    warm = MTFactors(beads, n_components=2, initial_types=truth, random_state=0).fit(data)
+    assert adjusted_rand_score(truth, most_frequent_assignment(warm.assignments_)) == 1.0
+    for bad, message in (([1, 2], "initial_types must be 12 ints in 1..2"), (truth + 1, "in 1..2"),
+                         (truth.astype(float), "dtype float64")):
+        with pytest.raises(ValueError, match=message):
+            MTFactors(beads, n_components=2, initial_types=bad).fit(data)

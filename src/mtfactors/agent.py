@@ -36,12 +36,13 @@ Randomness: every stream of a round is its own ``SeedSequence`` keyed by
 by what ran before in the process, so a run resumed after a kill gives the
 same curve as an uninterrupted one, and the same seed the same curve.
 
-Warm starts: none. :class:`~mtfactors.models.MTFactors` has no way to start
-its EM from given type assignments (the round's fit starts afresh; the types
-of every round are kept in its file), and :class:`~mtfactors.planning.FittedQ`
-none to start from a previous Q-function; the agent-alone model changes with
-every round's data, so the previous round's Q-function cannot be reused as it
-is. Both are refitted every round.
+Warm starts: MT-factors with a fixed number of types (``n_components``)
+starts each round's EM from the previous round's most frequent type
+assignment (``MTFactors(initial_types=...)``); under selection over the
+grid every grid point starts afresh (the previous types may have another C).
+:class:`~mtfactors.planning.FittedQ` has no way to start from a previous
+Q-function, and the agent-alone model changes with every round's data, so the
+Q-function is refitted every round.
 
 With ``out``, the run is a resumable directory (like ``mtfactors reproduce``'s):
 
@@ -422,7 +423,8 @@ class OnlineAgent:
             bar = _progress(int(self.rounds) + 1, len(records), progress, f"learn {config['method']}")
             try:
                 for round_index in range(len(records), int(self.rounds) + 1):
-                    record, part, arrays = self._round(round_index, config, domain, parts, bar)
+                    previous = records[-1] if records else None
+                    record, part, arrays = self._round(round_index, config, domain, parts, bar, previous)
                     if directory is not None:
                         directory.save_round(round_index, record, part, arrays)
                     records.append(record)
@@ -446,8 +448,9 @@ class OnlineAgent:
         self.seconds_ = time.perf_counter() - start
         return self
 
-    def _round(self, round_index, config, domain, parts, bar):
-        """One round: (record, its gathered Transitions, its arrays for the round file)."""
+    def _round(self, round_index, config, domain, parts, bar, previous=None):
+        """One round: (record, its gathered Transitions, its arrays for the round file); ``previous``: the
+        record of the round before (its types warm-start MT-factors with a fixed number of types)."""
         from .models import most_frequent_assignment
         from .planning import FittedQ, LookaheadPolicy, RandomPolicy, evaluate
 
@@ -469,7 +472,8 @@ class OnlineAgent:
         else:
             bar.set_postfix(round=round_index, phase="model")
             data = Transitions.concatenate(parts)
-            model = _fit_model(config, data, domain, rng("model"))
+            warm = previous.get("types") if previous is not None else None
+            model = _fit_model(config, data, domain, rng("model"), initial_types=warm)
             record["fit_seconds"] = time.perf_counter() - start
             selection = getattr(model, "selection_", None)  # the holdout scores of the grid (timing left out)
             record.update(model=config["method"], ridge=float(model.ridge), selection=None if selection is None else
@@ -538,8 +542,10 @@ def learn(domain: Domain | None = None, *, out: StrPath | None = None, progress:
 
 
 
-def _fit_model(config, data, domain, rng):
-    """The round's model: selected over the configuration's grid by holdout, or fitted with fixed values."""
+def _fit_model(config, data, domain, rng, initial_types=None):
+    """The round's model: selected over the configuration's grid by holdout, or fitted with fixed values;
+    MT-factors with a fixed number of types starts its EM from ``initial_types`` (the previous round's) when
+    given (under selection every grid point starts afresh: the previous types may have another C)."""
     from sklearn.exceptions import ConvergenceWarning
 
     from .models import MTFactors, STFactors, select_model
@@ -552,7 +558,8 @@ def _fit_model(config, data, domain, rng):
             return select_model(data, config["method"], random_state=rng, grid=settings["grid"], domain=domain,
                                 **fixed)
         if config["method"] == "mt":
-            return MTFactors(domain, **fixed, random_state=rng).fit(data)
+            warm = {} if initial_types is None else {"initial_types": np.asarray(initial_types, dtype=np.int64)}
+            return MTFactors(domain, **fixed, **warm, random_state=rng).fit(data)
         return STFactors(domain, **fixed).fit(data)
 
 

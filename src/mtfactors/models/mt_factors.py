@@ -155,6 +155,10 @@ class MTFactors(FactoredGaussianModel):
     n_init : int, default 3
         Random starts of the analytic phase; the one with the highest
         log-likelihood is kept.
+    initial_types : int array of shape (n_objects,), optional
+        Beyond the paper (a warm start, e.g. from the previous round of the
+        online agent): the analytic phase starts from these types (values in
+        ``1..n_components``) instead of ``n_init`` random starts.
     covariance_prior : float or None, default None
         Pseudo-rows of the prior on every covariance (see STFactors);
         None means ``D + 2``, 0 the paper's estimator.
@@ -211,7 +215,7 @@ class MTFactors(FactoredGaussianModel):
                  n_gibbs_samples: int = 10, max_iter: int = 30, analytic_max_iter: int = 100, tol: float = 1e-4,
                  n_init: int = 3, covariance_prior: float | None = None, covariance_floor: float = 1e-6,
                  extra_features: bool = False, shrink_to_pooled: bool = False,
-                 random_state: RandomState = None) -> None:
+                 random_state: RandomState = None, initial_types: ArrayLike | None = None) -> None:
         super().__init__(domain, ridge=ridge, covariance_prior=covariance_prior, covariance_floor=covariance_floor,
                          extra_features=extra_features, shrink_to_pooled=shrink_to_pooled)
         self.n_components = n_components
@@ -221,6 +225,7 @@ class MTFactors(FactoredGaussianModel):
         self.tol = tol
         self.n_init = n_init
         self.random_state = random_state
+        self.initial_types = initial_types
 
     @property
     def n_type_samples(self) -> int:
@@ -245,6 +250,17 @@ class MTFactors(FactoredGaussianModel):
         check_int(self.analytic_max_iter, "analytic_max_iter", minimum=0)
         check_int(self.n_init, "n_init", minimum=1)
         check_float(self.tol, "tol", minimum=0.0)
+        if self.initial_types is not None:
+            self._initial_types(n_objects)
+
+    def _initial_types(self, n_objects):
+        """``initial_types`` checked, 0-based: int array of shape (n_objects,)."""
+        types = np.asarray(self.initial_types)
+        if (types.shape != (n_objects,) or not np.issubdtype(types.dtype, np.integer)
+                or np.any(types < 1) or np.any(types > self.n_components)):
+            raise ValueError(f"initial_types must be {n_objects} ints in 1..{self.n_components} (n_components), "
+                             f"got shape {types.shape}, dtype {types.dtype}")
+        return types.astype(np.int64) - 1
 
     def _check_resources(self, transitions, name="transitions"):
         """Also refuse a number of models whose parameters (``(C+1)^L`` per
@@ -546,8 +562,11 @@ class MTFactors(FactoredGaussianModel):
         n_objects = n_factors - 1
         c = self.n_components
         roles, agent = self._role_statistics(blocks)
-        starts = [self._hartigan(roles, n_objects, rng) for _ in range(self.n_init)]
-        types = max(starts, key=lambda start: start[1])[0]
+        if self.initial_types is not None:  # a warm start (beyond the paper)
+            types = self._initial_types(n_objects)
+        else:
+            starts = [self._hartigan(roles, n_objects, rng) for _ in range(self.n_init)]
+            types = max(starts, key=lambda start: start[1])[0]
         agent_ll = 0.0
         if agent is not None:
             agent_params = self._fit(agent)
