@@ -252,8 +252,9 @@ def test_initial_types_start_the_em_from_them_and_are_checked():
     data = collect_uniform(1500, random_state=0, domain=beads)
     truth = beads.object_types[1:]
     # with no analytic iterations the analytic phase returns its start: the given types
-    model = MTFactors(beads, n_components=2, analytic_max_iter=0, max_iter=1, n_gibbs_samples=1,
-                      initial_types=truth, random_state=0).fit(data)
+    with pytest.warns(ConvergenceWarning):  # one Gibbs iteration: not converged, as asked
+        model = MTFactors(beads, n_components=2, analytic_max_iter=0, max_iter=1, n_gibbs_samples=1,
+                          initial_types=truth, random_state=0).fit(data)
     assert model.analytic_n_iter_ == 0
     warm = MTFactors(beads, n_components=2, initial_types=truth, random_state=0).fit(data)
     assert adjusted_rand_score(truth, most_frequent_assignment(warm.assignments_)) == 1.0
