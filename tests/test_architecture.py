@@ -96,7 +96,7 @@ def test_the_cli_holds_no_library_code():
     for path in (PACKAGE / "cli").glob("*.py"):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         functions = [node.name for node in tree.body if isinstance(node, ast.FunctionDef)]
-        public = [name for name in functions  # add_*: argparse builders; *_option: what an option gives
-                  if not name.startswith(("_", "add_")) and not name.endswith("_option")
+        public = [name for name in functions  # add_* / check_*: argparse builders and their checks;
+                  if not name.startswith(("_", "add_", "check_")) and not name.endswith("_option")  # *_option: a value
                   and name not in ("run", "main", "build_parser")]
         assert public == [], f"{path.name}: library functions {public} belong in the package, not the CLI"

@@ -66,6 +66,20 @@ def domain_from_option(spec: str | None, protocol: type, *, data: Any = None, pa
     return check_provides(factory(), protocol, f"--domain {spec}")
 
 
+def check_planning_options(args: argparse.Namespace) -> None:
+    """The options of :func:`add_planning_options`, checked before any work and named as on the command line."""
+    import math
+
+    minimums = (("--depth", args.depth, 0), ("--rollouts", args.rollouts, 1), ("--fqi-samples", args.fqi_samples, 2),
+                ("--fqi-iterations", args.fqi_iterations, 1), ("--fqi-frozen", args.fqi_frozen, 0),
+                ("--fqi-trees", args.fqi_trees, 1), *(("--fqi-leaf", leaf, 1) for leaf in args.fqi_leaf or ()))
+    for option, value, minimum in minimums:
+        if value < minimum:
+            raise ValueError(f"{option} must be >= {minimum}, got {value}")
+    if not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):  # also refuses nan
+        raise ValueError(f"--noise-scale must be a number >= 0 (finite), got {args.noise_scale}")
+
+
 def add_planning_options(parser: argparse.ArgumentParser, *, fqi_samples_help: str) -> None:
     """Add ``--depth``, ``--rollouts``, ``--crn``, ``--noise-scale`` and the ``--fqi-*`` options to ``parser``."""
     parser.add_argument("--depth", type=int, default=5, help="lookahead depth (default 5)")

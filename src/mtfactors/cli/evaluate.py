@@ -23,7 +23,7 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, add_planning_options, domain_from_option
+from ._options import add_domain_option, add_planning_options, check_planning_options, domain_from_option
 
 if TYPE_CHECKING:
     import argparse
@@ -75,17 +75,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--model is not used by --policy random")
     # Every option and the model file before the (possibly minutes-long) fits.
     minimums = (("--samples", args.samples, 1), ("--episodes", args.episodes, 1), ("--seed", args.seed, 0),
-                ("--depth", args.depth, 0), ("--rollouts", args.rollouts, 1), ("--max-steps", args.max_steps, 1),
-                ("--fqi-samples", args.fqi_samples, 2), ("--fqi-iterations", args.fqi_iterations, 1),
-                ("--fqi-frozen", args.fqi_frozen, 0), ("--fqi-trees", args.fqi_trees, 1))
+                ("--max-steps", args.max_steps, 1))
     for option, value, minimum in minimums:
         if value < minimum:
             raise ValueError(f"{option} must be >= {minimum}, got {value}")
-    for leaf in args.fqi_leaf or ():
-        if leaf < 1:
-            raise ValueError(f"--fqi-leaf must be >= 1, got {leaf}")
-    if not args.noise_scale >= 0:  # also refuses nan
-        raise ValueError(f"--noise-scale must be a number >= 0, got {args.noise_scale}")
+    check_planning_options(args)
     domain = domain_from_option(args.domain, Domain)
     check_memory(8 * args.episodes * (args.max_steps + 2) * domain.n_factors * domain.factor_dim,
                  f"--episodes {args.episodes} x --max-steps {args.max_steps}", "evaluate fewer episodes")

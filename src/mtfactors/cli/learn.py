@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, add_planning_options, domain_from_option
+from ._options import add_domain_option, add_planning_options, check_planning_options, domain_from_option
 
 if TYPE_CHECKING:
     import argparse
@@ -72,9 +72,7 @@ def run(args: argparse.Namespace) -> int:
                 ("--initial-episodes", args.initial_episodes, 1), ("--eval-episodes", args.eval_episodes, 1),
                 ("--max-steps", args.max_steps, 1), ("--seed", args.seed, 0),
                 ("--gibbs-samples", args.gibbs_samples, 1), ("--max-iter", args.max_iter, 1),
-                ("--n-init", args.n_init, 1), ("--depth", args.depth, 0), ("--rollouts", args.rollouts, 1),
-                ("--fqi-samples", args.fqi_samples, 2), ("--fqi-iterations", args.fqi_iterations, 1),
-                ("--fqi-frozen", args.fqi_frozen, 0), ("--fqi-trees", args.fqi_trees, 1))
+                ("--n-init", args.n_init, 1))
     for option, value, minimum in minimums:
         if value < minimum:
             raise ValueError(f"{option} must be >= {minimum}, got {value}")
@@ -82,10 +80,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--components must be >= 1, got {args.components}")
     if args.method == "st" and args.components is not None:
         raise ValueError("--components is for --method mt only")
-    for leaf in args.fqi_leaf or ():
-        if leaf < 1:
-            raise ValueError(f"--fqi-leaf must be >= 1, got {leaf}")
-    for option, value in (("--beta", args.beta), ("--noise-scale", args.noise_scale), ("--ridge", args.ridge)):
+    check_planning_options(args)
+    for option, value in (("--beta", args.beta), ("--ridge", args.ridge)):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{option} must be a finite number >= 0, got {value}")
     bonus = None if args.bonus == "none" else args.bonus
