@@ -1,0 +1,272 @@
+"""The online agent's experiment (issue 14; ``docs/online.md``, "The experiment").
+
+Learning curves of ``mtfactors.agent.learn`` on the lake: MT- and
+ST-factors, exploration bonus none / count / variance, seeds 0..N-1, each
+run to ``ROUNDS`` learning rounds (past 12,000 environment steps), and beside
+them the *uniform-data* agent with the very same settings: the same model
+(fixed C and lambda), Fitted-Q, lookahead and the same evaluation episodes
+(``round_seed(seed, 0, "evaluate")``), but learnt from ``size`` transitions
+of ``collect_uniform`` (the paper's data) instead of the agent's own.
+
+Every online run is a ``learn`` run directory ``benchmarks/online/runs/<method>-<bonus>-seed<k>``
+(resumable round by round); every uniform point one JSON file
+``benchmarks/online/uniform/<method>-s<size>-seed<k>.json``, written
+atomically; a rerun skips what is finished. ``--summary`` writes
+``benchmarks/online/summary.csv``, ``benchmarks/online/curves.png`` and
+prints the tables of ``docs/online.md``.
+
+The bonus weights are fixed before any run by one rule, not by the
+results: ``beta`` makes the mean summed bonus per step of MT-factors
+(C = 4, lambda = 0.1) fitted on 20 random episodes of seed 100 (no seed
+of the experiment) about 0.1 reward units (1% of the goal's reward):
+measured 0.89 (count) and 5.7 (variance) per unit of beta, hence
+``beta = 0.1`` (count) and ``0.02`` (variance). The same beta serves ST.
+
+Usage::
+
+    python benchmarks/online.py [--seeds 5] [--workers 2]      # the runs and the uniform points
+    python benchmarks/online.py --summary                       # tables and figure
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "online"
+sys.path.insert(0, str(HERE))
+from _report import machine  # noqa: E402
+
+METHODS = ("mt", "st")
+BONUSES = {"none": 0.0, "count": 0.1, "variance": 0.02}
+ROUNDS = 5
+UNIFORM_SIZES = (2000, 6000, 12000)
+#: Every setting of the experiment but the method, the bonus and the seed (``learn``'s parameters).
+SETTINGS = {
+    "rounds": ROUNDS, "episodes_per_round": 25, "initial_random_episodes": 20, "eval_episodes": 50,
+    "fqi_samples": 20000, "fqi_min_samples_leaf": 2,
+}
+MODEL = {"mt": {"n_components": 4, "ridge": 0.1}, "st": {"ridge": 1.0}}
+
+
+def run_name(method, bonus, seed):
+    return f"{method}-{bonus}-seed{seed}"
+
+
+def online_unit(method, bonus, seed):
+    from mtfactors.agent import learn
+
+    out = OUT / "runs" / run_name(method, bonus, seed)
+    params = dict(SETTINGS, **MODEL[method], method=method, random_state=seed)
+    if bonus != "none":
+        params.update(bonus=bonus, bonus_beta=BONUSES[bonus])
+    agent = learn(out=out, **params)
+    return f"{out.name}: {agent.curve_[-1]['steps']} steps, success {agent.curve_[-1]['success']:.0%}"
+
+
+def uniform_unit(method, size, seed):
+    """The agent's round with ``size`` uniform transitions as its data (same model, Fitted-Q, lookahead,
+    evaluation episodes)."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+
+    from mtfactors import collect_uniform
+    from mtfactors.agent import round_seed
+    from mtfactors.envs import LakeCrossing
+    from mtfactors.models import MTFactors, STFactors
+    from mtfactors.planning import FittedQ, LookaheadPolicy, evaluate
+
+    path = OUT / "uniform" / f"{method}-s{size:05d}-seed{seed}.json"
+    if path.exists():
+        return f"{path.name}: done"
+    start = time.perf_counter()
+    lake = LakeCrossing()
+    streams = np.random.SeedSequence([seed, size, 14]).spawn(3)  # data, model, Fitted-Q: apart from the agent's
+    data = collect_uniform(size, random_state=np.random.default_rng(streams[0]), domain=lake)
+    model_rng = np.random.default_rng(streams[1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model = (MTFactors(**MODEL["mt"], domain=lake, random_state=model_rng) if method == "mt"
+                 else STFactors(**MODEL["st"], domain=lake)).fit(data)
+    q_function = FittedQ(n_samples=SETTINGS["fqi_samples"], min_samples_leaf=(SETTINGS["fqi_min_samples_leaf"],),
+                         random_state=np.random.default_rng(streams[2])).fit(model, domain=lake)
+    policy = LookaheadPolicy(model, q_function, domain=lake)
+    evaluation = evaluate(policy, n_episodes=SETTINGS["eval_episodes"], max_steps=200,
+                          random_state=np.random.default_rng(round_seed(seed, 0, "evaluate")), domain=lake)
+    record = {"method": method, "size": size, "seed": seed, "value": float(evaluation["value"]),
+              "success": float(evaluation["success_rate"]), "mean_length": float(evaluation["mean_length"]),
+              "seconds": time.perf_counter() - start, "machine": machine()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_suffix(".tmp")
+    temporary.write_text(json.dumps(record, indent=1))
+    os.replace(temporary, path)
+    return f"{path.name}: success {record['success']:.0%}"
+
+
+def _unit(job, out=None):
+    global OUT
+    OUT = out or OUT
+    kind, *args = job
+    return online_unit(*args) if kind == "online" else uniform_unit(*args)
+
+
+def jobs(n_seeds):
+    out = []
+    for seed in range(n_seeds):  # seed-major: a stopped experiment has whole seeds
+        out += [("online", method, bonus, seed) for method in METHODS for bonus in BONUSES]
+        out += [("uniform", method, size, seed) for method in METHODS for size in UNIFORM_SIZES]
+    return out
+
+
+# ----------------------------------------------------------------- summary
+def _runs():
+    from mtfactors.agent import load_run
+
+    runs = {}
+    for directory in sorted((OUT / "runs").glob("*-seed*")):
+        method, bonus, seed = directory.name.split("-")
+        records = load_run(directory)["records"]
+        runs[(method, bonus, int(seed[4:]))] = records
+    return runs
+
+
+def _uniform():
+    return [json.loads(path.read_text()) for path in sorted((OUT / "uniform").glob("*.json"))]
+
+
+def summary():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy import stats
+
+    runs, uniform = _runs(), _uniform()
+    rows = [{"method": m, "bonus": b, "seed": s, "round": r["round"], "steps": r["steps"], "value": r["value"],
+             "success": r["success"], "gather_success": r["gather_success"], "types_ari": r["types_ari"],
+             "seconds": r["seconds"]} for (m, b, s), records in sorted(runs.items()) for r in records]
+    with open(OUT / "summary.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print("| method | bonus | seeds | " + " | ".join(f"round {r}" for r in range(ROUNDS + 1)) + " |")
+    print("|---|---|---:|" + "---:|" * (ROUNDS + 1))
+    curves = {}
+    for method in METHODS:
+        for bonus in BONUSES:
+            seeds = sorted(s for (m, b, s) in runs if m == method and b == bonus and len(runs[(m, b, s)]) > ROUNDS)
+            if not seeds:
+                continue
+            steps = np.array([[r["steps"] for r in runs[(method, bonus, s)]] for s in seeds])
+            success = np.array([[r["success"] for r in runs[(method, bonus, s)]] for s in seeds])
+            value = np.array([[r["value"] for r in runs[(method, bonus, s)]] for s in seeds])
+            curves[(method, bonus)] = (steps, success, value, seeds)
+            cells = [f"{steps[:, r].mean():.0f}: {value[:, r].mean():.3f} / {100 * success[:, r].mean():.1f}%"
+                     for r in range(ROUNDS + 1)]
+            print(f"| {method.upper()} | {bonus} | {len(seeds)} | " + " | ".join(cells) + " |")
+    print("\ncells: mean steps gathered before the round: value / success (mean over seeds)\n")
+    print("| method | uniform transitions | seeds | value | success |")
+    print("|---|---:|---:|---:|---:|")
+    for method in METHODS:
+        for size in UNIFORM_SIZES:
+            points = [u for u in uniform if u["method"] == method and u["size"] == size]
+            if points:
+                print(f"| {method.upper()} | {size} | {len(points)} | {np.mean([u['value'] for u in points]):.3f} | "
+                      f"{100 * np.mean([u['success'] for u in points]):.1f}% |")
+    # the goal: online MT with a bonus at <= 6000 steps against uniform MT at 12,000
+    print()
+    target = [u for u in uniform if u["method"] == "mt" and u["size"] == 12000]
+    target_by_seed = {u["seed"]: u["success"] for u in target}
+    for method in METHODS:
+        for bonus in BONUSES:
+            if (method, bonus) not in curves:
+                continue
+            steps, success, value, seeds = curves[(method, bonus)]
+            at_half = np.array([success[i][steps[i] <= 6000].max() if (steps[i] <= 6000).any() else np.nan
+                                for i in range(len(seeds))])
+            last = np.array([success[i][(steps[i] <= 6000)][-1] for i in range(len(seeds))])
+            line = (f"{method.upper()} {bonus}: at the last round with <= 6000 steps success "
+                    f"{100 * last.mean():.1f}% (best round <= 6000: {100 * at_half.mean():.1f}%)")
+            common = [i for i, s in enumerate(seeds) if s in target_by_seed]
+            if common:
+                ref = np.array([target_by_seed[seeds[i]] for i in common])
+                line += f"; uniform MT at 12000 on the same seeds {100 * ref.mean():.1f}%"
+                if len(common) > 1 and np.any(last[common] != ref):
+                    line += f" (paired t-test p = {stats.ttest_rel(last[common], ref).pvalue:.3f})"
+            print(line)
+    for method in METHODS:
+        if (method, "none") not in curves:
+            continue
+        base = curves[(method, "none")]
+        for bonus in ("count", "variance"):
+            if (method, bonus) not in curves:
+                continue
+            other = curves[(method, bonus)]
+            common = sorted(set(base[3]) & set(other[3]))
+            a = np.array([base[1][base[3].index(s)][1:].mean() for s in common])
+            b = np.array([other[1][other[3].index(s)][1:].mean() for s in common])
+            p = stats.ttest_rel(b, a).pvalue if len(common) > 1 and np.any(a != b) else float("nan")
+            print(f"{method.upper()} {bonus} vs none: mean success over rounds 1-{ROUNDS} {100 * b.mean():.1f}% "
+                  f"vs {100 * a.mean():.1f}% (paired over {len(common)} seeds, p = {p:.3f})")
+    figure, axes = plt.subplots(1, 2, figsize=(11.0, 4.0))
+    colours = {"none": "tab:blue", "count": "tab:orange", "variance": "tab:green"}
+    for (method, bonus), (steps, success, value, seeds) in curves.items():
+        style = "-" if method == "mt" else "--"
+        label = f"{method.upper()} online, bonus {bonus} ({len(seeds)} seeds)"
+        axes[0].plot(steps.mean(0), 100 * success.mean(0), style, marker="o", color=colours[bonus], label=label)
+        axes[1].plot(steps.mean(0), value.mean(0), style, marker="o", color=colours[bonus], label=label)
+    for method, marker in (("mt", "s"), ("st", "^")):
+        points = [(size, [u for u in uniform if u["method"] == method and u["size"] == size]) for size in UNIFORM_SIZES]
+        points = [(size, p) for size, p in points if p]
+        if points:
+            sizes = [size for size, _ in points]
+            label = f"{method.upper()} uniform data ({len(points[0][1])} seeds)"
+            axes[0].plot(sizes, [100 * np.mean([u["success"] for u in p]) for _, p in points], ":", marker=marker,
+                         color="black", label=label)
+            axes[1].plot(sizes, [np.mean([u["value"] for u in p]) for _, p in points], ":", marker=marker,
+                         color="black", label=label)
+    for axis, name in zip(axes, ("success of the evaluation episodes (%)", "value of the evaluation episodes"),
+                          strict=True):
+        axis.set_xlabel("environment steps gathered (uniform: transitions)")
+        axis.set_ylabel(name)
+        axis.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    figure.suptitle("The online agent on the lake: mean over seeds (benchmarks/online.py)")
+    figure.tight_layout()
+    temporary = OUT / "curves.tmp.png"
+    figure.savefig(temporary, dpi=110)
+    os.replace(temporary, OUT / "curves.png")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--summary", action="store_true")
+    parser.add_argument("--out", type=Path, default=OUT, help="results directory (default benchmarks/online)")
+    args = parser.parse_args(argv)
+    global OUT
+    OUT = args.out.resolve()
+    if args.summary:
+        summary()
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    todo = jobs(args.seeds)
+    with ProcessPoolExecutor(args.workers) as pool:
+        futures = [pool.submit(_unit, job, OUT) for job in todo]
+        for done, future in enumerate(as_completed(futures), 1):
+            print(f"[{done}/{len(todo)}] {future.result()}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
