@@ -252,10 +252,10 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--summary", action="store_true")
-    parser.add_argument("--out", type=Path, default=OUT, help="results directory (default benchmarks/online)")
+    parser.add_argument("--out", type=Path, default=None, help="results directory (default benchmarks/online)")
     args = parser.parse_args(argv)
     global OUT
-    OUT = args.out.resolve()
+    OUT = (args.out or OUT).resolve()
     if args.summary:
         summary()
         return
