@@ -13,7 +13,7 @@ Every online run is a ``learn`` run directory ``benchmarks/online/runs/<method>-
 ``benchmarks/online/uniform/<method>-s<size>-seed<k>.json``, written
 atomically; a rerun skips what is finished. ``--summary`` writes
 ``benchmarks/online/summary.csv``, ``benchmarks/online/curves.png`` and
-prints the tables of ``docs/online.md``.
+the section ``online-experiment`` of ``docs/online.md`` (its tables).
 
 The bonus weights are fixed before any run by one rule, not by the
 results: ``beta`` makes the mean summed bonus per step of MT-factors
@@ -42,6 +42,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "online"
+DOCS = HERE.parent / "docs" / "online.md"
 sys.path.insert(0, str(HERE))
 from _report import machine  # noqa: E402
 
@@ -128,123 +129,157 @@ def jobs(n_seeds):
 
 
 # ----------------------------------------------------------------- summary
-def _runs():
-    from mtfactors.agent import load_run
+def _float(text):
+    return float(text) if text not in ("", "None") else float("nan")
 
+
+def _runs(out):
+    """{(method, bonus, seed): rows of its curve.csv} of the runs with every round finished."""
     runs = {}
-    for directory in sorted((OUT / "runs").glob("*-seed*")):
-        method, bonus, seed = directory.name.split("-")
-        records = load_run(directory)["records"]
-        runs[(method, bonus, int(seed[4:]))] = records
+    for path in sorted((out / "runs").glob("*-seed*/curve.csv")):
+        method, bonus, seed = path.parent.name.split("-")
+        with open(path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        if len(rows) == ROUNDS + 1:
+            runs[(method, bonus, int(seed[4:]))] = [
+                {"round": int(r["round"]), "steps": int(r["steps"]), "value": _float(r["value"]),
+                 "success": _float(r["success"]), "gather_success": _float(r["gather_success"]),
+                 "types_ari": _float(r["types_ari"]), "seconds": _float(r["seconds"])} for r in rows]
     return runs
 
 
-def _uniform():
-    return [json.loads(path.read_text()) for path in sorted((OUT / "uniform").glob("*.json"))]
+def _uniform(out):
+    return [json.loads(path.read_text()) for path in sorted((out / "uniform").glob("*.json"))]
 
 
-def summary():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from scipy import stats
-
-    runs, uniform = _runs(), _uniform()
-    rows = [{"method": m, "bonus": b, "seed": s, "round": r["round"], "steps": r["steps"], "value": r["value"],
-             "success": r["success"], "gather_success": r["gather_success"], "types_ari": r["types_ari"],
-             "seconds": r["seconds"]} for (m, b, s), records in sorted(runs.items()) for r in records]
-    with open(OUT / "summary.csv", "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    print("| method | bonus | seeds | " + " | ".join(f"round {r}" for r in range(ROUNDS + 1)) + " |")
-    print("|---|---|---:|" + "---:|" * (ROUNDS + 1))
+def _curves(runs):
+    """{(method, bonus): (steps, success, value, seeds)}, arrays of shape (n_seeds, ROUNDS + 1)."""
     curves = {}
     for method in METHODS:
         for bonus in BONUSES:
-            seeds = sorted(s for (m, b, s) in runs if m == method and b == bonus and len(runs[(m, b, s)]) > ROUNDS)
-            if not seeds:
-                continue
-            steps = np.array([[r["steps"] for r in runs[(method, bonus, s)]] for s in seeds])
-            success = np.array([[r["success"] for r in runs[(method, bonus, s)]] for s in seeds])
-            value = np.array([[r["value"] for r in runs[(method, bonus, s)]] for s in seeds])
-            curves[(method, bonus)] = (steps, success, value, seeds)
-            cells = [f"{steps[:, r].mean():.0f}: {value[:, r].mean():.3f} / {100 * success[:, r].mean():.1f}%"
-                     for r in range(ROUNDS + 1)]
-            print(f"| {method.upper()} | {bonus} | {len(seeds)} | " + " | ".join(cells) + " |")
-    print("\ncells: mean steps gathered before the round: value / success (mean over seeds)\n")
-    print("| method | uniform transitions | seeds | value | success |")
-    print("|---|---:|---:|---:|---:|")
+            seeds = sorted(s for (m, b, s) in runs if m == method and b == bonus)
+            if seeds:
+                curves[(method, bonus)] = tuple(
+                    np.array([[r[key] for r in runs[(method, bonus, s)]] for s in seeds])
+                    for key in ("steps", "success", "value")) + (seeds,)
+    return curves
+
+
+def render(out=None):
+    """The tables of ``docs/online.md`` ("The experiment") from the finished runs and uniform points."""
+    from scipy import stats
+
+    out = Path(out or OUT)
+    runs, uniform = _runs(out), _uniform(out)
+    curves = _curves(runs)
+    lines = ["| Method | Bonus (beta) | Seeds | " + " | ".join(f"Round {r}" for r in range(ROUNDS + 1)) + " |",
+             "|---|---|---:|" + "---|" * (ROUNDS + 1)]
+    for (method, bonus), (steps, success, value, seeds) in curves.items():
+        cells = [f"{steps[:, r].mean():.0f}: {value[:, r].mean():.3f} / {100 * success[:, r].mean():.1f}%"
+                 for r in range(ROUNDS + 1)]
+        lines.append(f"| {method.upper()} online | {bonus} ({BONUSES[bonus]:g}) | {len(seeds)} | "
+                     + " | ".join(cells) + " |")
+    lines += ["", "Each cell: mean environment steps gathered before the round: value / success of its 50 "
+              "evaluation episodes, mean over the seeds (round 0 is the random policy).", "",
+              "| Method | Uniform transitions | Seeds | Value | Success |", "|---|---:|---:|---:|---:|"]
     for method in METHODS:
         for size in UNIFORM_SIZES:
             points = [u for u in uniform if u["method"] == method and u["size"] == size]
             if points:
-                print(f"| {method.upper()} | {size} | {len(points)} | {np.mean([u['value'] for u in points]):.3f} | "
-                      f"{100 * np.mean([u['success'] for u in points]):.1f}% |")
-    # the goal: online MT with a bonus at <= 6000 steps against uniform MT at 12,000
-    print()
-    target = [u for u in uniform if u["method"] == "mt" and u["size"] == 12000]
-    target_by_seed = {u["seed"]: u["success"] for u in target}
-    for method in METHODS:
-        for bonus in BONUSES:
-            if (method, bonus) not in curves:
-                continue
-            steps, success, value, seeds = curves[(method, bonus)]
-            at_half = np.array([success[i][steps[i] <= 6000].max() if (steps[i] <= 6000).any() else np.nan
-                                for i in range(len(seeds))])
-            last = np.array([success[i][(steps[i] <= 6000)][-1] for i in range(len(seeds))])
-            line = (f"{method.upper()} {bonus}: at the last round with <= 6000 steps success "
-                    f"{100 * last.mean():.1f}% (best round <= 6000: {100 * at_half.mean():.1f}%)")
-            common = [i for i, s in enumerate(seeds) if s in target_by_seed]
-            if common:
-                ref = np.array([target_by_seed[seeds[i]] for i in common])
-                line += f"; uniform MT at 12000 on the same seeds {100 * ref.mean():.1f}%"
-                if len(common) > 1 and np.any(last[common] != ref):
-                    line += f" (paired t-test p = {stats.ttest_rel(last[common], ref).pvalue:.3f})"
-            print(line)
-    for method in METHODS:
-        if (method, "none") not in curves:
-            continue
-        base = curves[(method, "none")]
-        for bonus in ("count", "variance"):
-            if (method, bonus) not in curves:
-                continue
-            other = curves[(method, bonus)]
-            common = sorted(set(base[3]) & set(other[3]))
-            a = np.array([base[1][base[3].index(s)][1:].mean() for s in common])
-            b = np.array([other[1][other[3].index(s)][1:].mean() for s in common])
-            p = stats.ttest_rel(b, a).pvalue if len(common) > 1 and np.any(a != b) else float("nan")
-            print(f"{method.upper()} {bonus} vs none: mean success over rounds 1-{ROUNDS} {100 * b.mean():.1f}% "
-                  f"vs {100 * a.mean():.1f}% (paired over {len(common)} seeds, p = {p:.3f})")
-    figure, axes = plt.subplots(1, 2, figsize=(11.0, 4.0))
+                lines.append(f"| {method.upper()} uniform data | {size} | {len(points)} | "
+                             f"{np.mean([u['value'] for u in points]):.3f} | "
+                             f"{100 * np.mean([u['success'] for u in points]):.1f}% |")
+    target = {u["seed"]: u["success"] for u in uniform if u["method"] == "mt" and u["size"] == 12000}
+    lines += ["", "| Online run | Success at the last round with at most 6000 steps | Its mean steps | "
+              f"Uniform-data MT at 12,000, same seeds | p (paired) | Mean success, rounds 1-{ROUNDS} | "
+              "Without bonus (same seeds) | p (paired) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for (method, bonus), (steps, success, _value, seeds) in curves.items():
+        last = np.array([np.flatnonzero(steps[i] <= 6000)[-1] for i in range(len(seeds))])
+        at_half = success[np.arange(len(seeds)), last]
+        cells = [f"{100 * at_half.mean():.1f}%", f"{steps[np.arange(len(seeds)), last].mean():.0f}"]
+        common = [i for i, s in enumerate(seeds) if s in target]
+        if common:
+            reference = np.array([target[seeds[i]] for i in common])
+            p = (stats.ttest_rel(at_half[common], reference).pvalue
+                 if len(common) > 1 and np.any(at_half[common] != reference) else float("nan"))
+            cells += [f"{100 * reference.mean():.1f}%", f"{p:.2g}"]
+        else:
+            cells += ["", ""]
+        mean_success = success[:, 1:].mean(axis=1)
+        cells.append(f"{100 * mean_success.mean():.1f}%")
+        base = curves.get((method, "none"))
+        if bonus != "none" and base is not None:
+            shared = [s for s in seeds if s in base[3]]
+            a = np.array([mean_success[seeds.index(s)] for s in shared])
+            b = np.array([base[1][base[3].index(s)][1:].mean() for s in shared])
+            p = stats.ttest_rel(a, b).pvalue if len(shared) > 1 and np.any(a != b) else float("nan")
+            cells += [f"{100 * b.mean():.1f}%", f"{p:.2g}"]
+        else:
+            cells += ["", ""]
+        lines.append(f"| {method.upper()}, bonus {bonus} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(out=None):
+    """``curves.png``: mean success and value against the environment steps, with the uniform-data points."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out or OUT)
+    curves, uniform = _curves(_runs(out)), _uniform(out)
+    figure, axes = plt.subplots(1, 2, figsize=(11.0, 4.2))
     colours = {"none": "tab:blue", "count": "tab:orange", "variance": "tab:green"}
-    for (method, bonus), (steps, success, value, seeds) in curves.items():
-        style = "-" if method == "mt" else "--"
-        label = f"{method.upper()} online, bonus {bonus} ({len(seeds)} seeds)"
-        axes[0].plot(steps.mean(0), 100 * success.mean(0), style, marker="o", color=colours[bonus], label=label)
-        axes[1].plot(steps.mean(0), value.mean(0), style, marker="o", color=colours[bonus], label=label)
-    for method, marker in (("mt", "s"), ("st", "^")):
-        points = [(size, [u for u in uniform if u["method"] == method and u["size"] == size]) for size in UNIFORM_SIZES]
-        points = [(size, p) for size, p in points if p]
-        if points:
-            sizes = [size for size, _ in points]
-            label = f"{method.upper()} uniform data ({len(points[0][1])} seeds)"
-            axes[0].plot(sizes, [100 * np.mean([u["success"] for u in p]) for _, p in points], ":", marker=marker,
-                         color="black", label=label)
-            axes[1].plot(sizes, [np.mean([u["value"] for u in p]) for _, p in points], ":", marker=marker,
-                         color="black", label=label)
-    for axis, name in zip(axes, ("success of the evaluation episodes (%)", "value of the evaluation episodes"),
-                          strict=True):
-        axis.set_xlabel("environment steps gathered (uniform: transitions)")
-        axis.set_ylabel(name)
-        axis.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    figure.suptitle("The online agent on the lake: mean over seeds (benchmarks/online.py)")
-    figure.tight_layout()
-    temporary = OUT / "curves.tmp.png"
-    figure.savefig(temporary, dpi=110)
-    os.replace(temporary, OUT / "curves.png")
+    try:
+        for (method, bonus), (steps, success, value, seeds) in curves.items():
+            style = "-" if method == "mt" else "--"
+            label = f"{method.upper()} online, bonus {bonus} ({len(seeds)} seeds)"
+            for axis, y in zip(axes, (100 * success, value), strict=True):
+                axis.plot(steps.mean(0), y.mean(0), style, marker="o", color=colours[bonus], label=label)
+        for method, marker in (("mt", "s"), ("st", "^")):
+            points = [[u for u in uniform if u["method"] == method and u["size"] == size] for size in UNIFORM_SIZES]
+            sizes = [size for size, p in zip(UNIFORM_SIZES, points, strict=True) if p]
+            points = [p for p in points if p]
+            if points:
+                label = f"{method.upper()} uniform data, same settings ({len(points[-1])} seeds)"
+                axes[0].plot(sizes, [100 * np.mean([u["success"] for u in p]) for p in points], ":",
+                             marker=marker, color="black", label=label)
+                axes[1].plot(sizes, [np.mean([u["value"] for u in p]) for p in points], ":", marker=marker,
+                             color="black", label=label)
+        for axis, name in zip(axes, ("success of the evaluation episodes (%)", "value of the evaluation episodes"),
+                              strict=True):
+            axis.set_xlabel("environment steps gathered (uniform data: transitions)")
+            axis.set_ylabel(name)
+            axis.grid(alpha=0.3)
+        axes[0].legend(fontsize=7, loc="lower right")
+        figure.suptitle("The online agent on the lake, mean over seeds (benchmarks/online.py)")
+        figure.tight_layout()
+        temporary = out / "curves.tmp.png"
+        figure.savefig(temporary, dpi=110)
+        os.replace(temporary, out / "curves.png")
+    finally:
+        plt.close(figure)
+
+
+def summary(out=None):
+    """``summary.csv`` (every round of every finished run), ``curves.png`` and the section of docs/online.md."""
+    from _report import write_section
+
+    out = Path(out or OUT)
+    rows = [dict(method=m, bonus=b, seed=s, **r) for (m, b, s), records in sorted(_runs(out).items())
+            for r in records]
+    if not rows:
+        raise SystemExit(f"{out}: no finished run")
+    temporary = out / "summary.tmp.csv"
+    with open(temporary, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(temporary, out / "summary.csv")
+    plot(out)
+    write_section("online-experiment", render(out), path=DOCS)
+    print(render(out))
 
 
 def main(argv=None):
@@ -257,7 +292,7 @@ def main(argv=None):
     global OUT
     OUT = (args.out or OUT).resolve()
     if args.summary:
-        summary()
+        summary(OUT)
         return
     from concurrent.futures import ProcessPoolExecutor, as_completed
 

@@ -341,7 +341,12 @@ def test_policy_validation(lake_models, lake_q):
     model = lake_models["st"]
     for bad in ("ucb", "Count", 1, True):
         with pytest.raises(ValueError, match="bonus must be None, 'count' or 'variance'"):
-            LookaheadPolicy(model, lake_q, domain=LAKE, bonus=bad)
+            LookaheadPolicy(model, lake_q, domain=LAKE, bonus=bad, bonus_beta=1.0)
+    # a bonus has no default weight (its scale is the domain's); without a bonus the weight is 0
+    for kind in ("count", "variance"):
+        with pytest.raises(ValueError, match=f"bonus='{kind}' needs its weight bonus_beta"):
+            LookaheadPolicy(model, lake_q, domain=LAKE, bonus=kind)
+    assert LookaheadPolicy(model, lake_q, domain=LAKE).bonus_beta == 0.0
     for bad, message in ((-0.1, "bonus_beta must be >= 0"), (np.inf, "bonus_beta must be finite"),
                          (np.nan, "bonus_beta must be finite")):
         with pytest.raises(ValueError, match=message):

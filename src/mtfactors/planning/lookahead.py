@@ -111,9 +111,12 @@ class LookaheadPolicy:
         MT-factors; not the simulator), else ``ValueError``. A model read
         from a file has no Gram matrices (nor, MT, row counts): its
         ``uncertainty`` raises at the first :meth:`scores`.
-    bonus_beta : float, default 1.0
+    bonus_beta : float, optional
         The bonus's weight ``beta >= 0`` per unit of uncertainty, in reward
-        units; 0 turns it off.
+        units; 0 turns it off. Required with a ``bonus`` (its scale depends
+        on the domain's rewards and the form: on the lake, ``docs/online.md``
+        used 0.1 for ``"count"`` and 0.02 for ``"variance"``); ignored
+        without one.
 
     ``common_random_numbers`` and ``noise_scale`` need a model driven by
     pre-drawn noise (``transition_with_noise``, or the simulator).
@@ -121,7 +124,7 @@ class LookaheadPolicy:
 
     def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
                  domain: PlanningDomain | None = None, *, common_random_numbers: bool = False,
-                 noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float = 1.0) -> None:
+                 noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float | None = None) -> None:
         self.model = check_provides(model, TransitionModel, "model")
         self.q_function = check_q_function(q_function)
         self.depth = check_int(depth, "depth", minimum=0)
@@ -139,7 +142,10 @@ class LookaheadPolicy:
         if bonus is not None and (not isinstance(bonus, str) or bonus not in BONUS_KINDS):
             raise ValueError(f"bonus must be None, 'count' or 'variance', got {bonus!r}")
         self.bonus = bonus
-        self.bonus_beta = check_float(bonus_beta, "bonus_beta", minimum=0.0)
+        if bonus is not None and bonus_beta is None:
+            raise ValueError(f"bonus={bonus!r} needs its weight bonus_beta (a float >= 0, in reward units per unit of "
+                             "uncertainty; docs/online.md used 0.1 for 'count' and 0.02 for 'variance' on the lake)")
+        self.bonus_beta = 0.0 if bonus_beta is None else check_float(bonus_beta, "bonus_beta", minimum=0.0)
         if self._bonus_on and not callable(getattr(model, "uncertainty", None)):
             raise ValueError(
                 f"bonus={bonus!r} needs a model with uncertainty(states, actions, kind=..., type_sample=...) "
