@@ -1,6 +1,6 @@
 """Faults and concurrency of `mtfactors reproduce` (issue 13), with real processes:
 two `reproduce` processes on one --out (the second refuses while the first holds
-the lock; a dead holder's lock does not block), a Dask worker killed mid-job (the
+the lock; a dead holder's lock does not block), a Dask worker or a local worker killed mid-job (the
 job runs again, the results are a clean run's), a write failing mid-run (no
 partial job file, one line on stderr, the rerun completes with a clean run's
 results) and a damaged job file found at resume (moved aside, the job runs again)."""
@@ -319,3 +319,69 @@ def test_a_killed_dask_worker_mid_job_gives_the_clean_results(clean, tmp_path):
     figure5 = "fig5_coassignment.csv"
     assert (tmp_path / "dask" / figure5).read_bytes() == (clean["directory"] / figure5).read_bytes()
     assert sorted(_job_files(tmp_path / "dask")) == sorted(f"{job_name(j)}.npz" for j in make_jobs(CONFIG))
+
+
+@pytest.mark.slow
+def test_a_killed_local_worker_gives_the_clean_results(clean, tmp_path):
+    # A local worker SIGKILLed after the first job is saved breaks the process pool; the unfinished jobs run
+    # again on a new pool, and the results are a clean run's.
+    import multiprocessing
+
+    directory = tmp_path / "local"
+    kills, errors = [], []
+
+    def killer():
+        try:
+            _wait(lambda: (directory / "jobs").is_dir() and any((directory / "jobs").glob("*.npz")), 240,
+                  "the first job file")
+            children = multiprocessing.active_children()
+            assert children, "no worker process"
+            os.kill(children[0].pid, signal.SIGKILL)
+            kills.append(children[0].pid)
+        except BaseException as error:  # noqa: BLE001 - reported by the test's thread
+            errors.append(error)
+
+    thread = threading.Thread(target=killer, daemon=True)
+    thread.start()
+    stream = io.StringIO()
+    summary = reproduce(CONFIG, directory, workers=2, quiet=True, stream=stream)
+    thread.join(30)
+    assert not errors, errors
+    assert len(kills) == 1
+    assert "a worker process died (killed, or out of memory); running the" in stream.getvalue()
+    assert "unfinished jobs again on new workers (1 of 2)" in stream.getvalue()
+    assert summary["ran"] == N_JOBS
+    assert _runs(directory) == _runs(clean["directory"])
+    assert sorted(_job_files(directory)) == sorted(f"{job_name(j)}.npz" for j in make_jobs(CONFIG))
+
+
+def test_a_local_pool_that_keeps_breaking_is_a_job_error(monkeypatch):
+    # Every pool breaks at once: after killed_retries new pools, JobError names the count; no job is yielded.
+    from concurrent.futures.process import BrokenProcessPool
+
+    from mtfactors.experiments import backends
+
+    class BrokenPool:
+        created = 0
+
+        def __init__(self, *args, **kwargs):
+            BrokenPool.created += 1
+
+        def submit(self, *args, **kwargs):
+            import concurrent.futures
+
+            future = concurrent.futures.Future()
+            future.set_exception(BrokenProcessPool("a child process terminated abruptly"))
+            return future
+
+        def shutdown(self, wait=True, cancel_futures=False):
+            pass
+
+    monkeypatch.setattr("concurrent.futures.ProcessPoolExecutor", BrokenPool)
+    lines = []
+    with pytest.raises(backends.JobError, match=r"a worker process died \(killed, or out of memory\) 3 times with "
+                                                r"2 jobs unfinished"):
+        list(backends.execute(make_jobs(CONFIG)[:2], CONFIG, 2, None, log=lines.append))
+    assert BrokenPool.created == 3
+    assert lines == [f"a worker process died (killed, or out of memory); running the 2 unfinished jobs again on new "
+                     f"workers ({k} of 2)" for k in (1, 2)]

@@ -2,9 +2,9 @@
 
 Workers only compute and return results; the launching process writes them
 (see :mod:`mtfactors.experiments.store`), so a remote cluster needs no shared
-file system, and a worker that dies leaves no file behind. On Dask such a job
-runs again on another worker (see :func:`execute`); jobs are deterministic, so
-the results are those of a run without the fault.
+file system, and a worker that dies leaves no file behind. Such a job runs again
+(see :func:`execute`); jobs are deterministic, so the results are those of a
+run without the fault.
 """
 
 from __future__ import annotations
@@ -39,8 +39,11 @@ def execute(jobs: Iterable[dict[str, Any]], config: dict[str, Any], workers: int
     another worker: by the scheduler itself up to its
     ``distributed.scheduler.allowed-failures`` (3 by default), then, when the
     scheduler gives up (``KilledWorker``), resubmitted here up to
-    ``killed_retries`` more times, each announced through ``log``. Jobs are
-    deterministic, so a job run again gives the same result.
+    ``killed_retries`` more times, each announced through ``log``. With
+    local processes a dying worker breaks the pool: the unfinished jobs run
+    again on a new one, up to ``killed_retries`` times (each announced
+    through ``log``), then :class:`JobError`. Jobs are deterministic, so a
+    job run again gives the same result.
     """
     if scheduler is None and workers is None:
         workers = os.cpu_count() or 1
@@ -57,24 +60,56 @@ def execute(jobs: Iterable[dict[str, Any]], config: dict[str, Any], workers: int
         for job in jobs:
             yield job, _result(job, functools.partial(run_job, job, config, os.cpu_count() or 1))
     else:
-        import concurrent.futures
-        import multiprocessing
+        assert workers is not None  # set above when there is no scheduler
+        yield from _on_local_pool(list(jobs), config, workers, killed_retries, log)
 
+
+def _on_local_pool(jobs: list[dict[str, Any]], config: dict[str, Any], workers: int, killed_retries: int,
+                   log: Callable[[str], object] | None) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+    """``workers`` local processes. A worker that dies (killed, out of memory) breaks the whole pool
+    (``BrokenProcessPool``: which job it ran is not known); the jobs not finished then run again on a new pool,
+    up to ``killed_retries`` times."""
+    import concurrent.futures
+    import multiprocessing
+    from concurrent.futures.process import BrokenProcessPool
+
+    remaining = dict(enumerate(jobs))
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    for attempt in range(killed_retries + 1):
         pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
                                                       initializer=_die_with_parent)
-        finished = False
+        finished, broken = False, None
         try:
-            assert workers is not None  # set above when there is no scheduler
-            threads = max(1, (os.cpu_count() or 1) // workers)
-            running = {pool.submit(run_job, job, config, threads): job for job in jobs}
+            running = {pool.submit(run_job, job, config, threads): index for index, job in remaining.items()}
             for done in concurrent.futures.as_completed(running):
-                yield running[done], _result(running[done], done.result)
+                try:
+                    result = done.result()
+                except BrokenProcessPool as error:
+                    broken = error
+                    break
+                except Exception as error:
+                    raise JobError(f"job {job_name(remaining[running[done]])} failed: {type(error).__name__}: "
+                                   f"{error}") from error
+                yield remaining.pop(running[done]), result
+            if broken is not None:  # jobs that finished before the pool broke are kept
+                for future, index in running.items():
+                    if index in remaining and future.done() and not future.cancelled() and future.exception() is None:
+                        yield remaining.pop(index), future.result()
             finished = True
         finally:
             if not finished:  # interrupted or failed: stop the jobs in flight now
-                for process in list(getattr(pool, "_processes", {}).values()):
+                for process in list((getattr(pool, "_processes", None) or {}).values()):
                     process.terminate()
             pool.shutdown(wait=finished, cancel_futures=True)
+        if broken is None:
+            return
+        if attempt == killed_retries:
+            raise JobError(f"a worker process died (killed, or out of memory) {attempt + 1} times with "
+                           f"{len(remaining)} jobs unfinished (the jobs finished before are kept: run the same "
+                           "command again to resume)") from broken
+        if log is not None:
+            log(f"a worker process died (killed, or out of memory); running the {len(remaining)} unfinished "
+                f"jobs again on new workers ({attempt + 1} of {killed_retries})")
 
 
 class JobError(RuntimeError):
@@ -120,13 +155,8 @@ def _on_dask(client: Client, jobs: Iterable[dict[str, Any]], config: dict[str, A
 
 
 def _result(job, get):
-    from concurrent.futures.process import BrokenProcessPool
-
     try:
         return get()
-    except BrokenProcessPool as error:
-        raise JobError(f"job {job_name(job)} failed: a worker process died (killed, or out of memory); the jobs "
-                       "finished before are kept: run the same command again to resume") from error
     except Exception as error:
         raise JobError(f"job {job_name(job)} failed: {type(error).__name__}: {error}") from error
 
