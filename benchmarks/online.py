@@ -191,7 +191,7 @@ def render(out=None):
                              f"{100 * np.mean([u['success'] for u in points]):.1f}% |")
     target = {u["seed"]: u["success"] for u in uniform if u["method"] == "mt" and u["size"] == 12000}
     lines += ["", "| Online run | Success at the last round with at most 6000 steps | Its mean steps | "
-              f"Uniform-data MT at 12,000, same seeds | p (paired) | Mean success, rounds 2-{ROUNDS} | "
+              f"Uniform-data MT at 12,000, same seeds | p (paired) | Mean success, rounds {min(2, ROUNDS)}-{ROUNDS} | "
               "Without bonus (same seeds) | p (paired) |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for (method, bonus), (steps, success, _value, seeds) in curves.items():
         last = np.array([np.flatnonzero(steps[i] <= 6000)[-1] for i in range(len(seeds))])
@@ -205,13 +205,14 @@ def render(out=None):
             cells += [f"{100 * reference.mean():.1f}%", f"{p:.2g}"]
         else:
             cells += ["", ""]
-        mean_success = success[:, 2:].mean(axis=1)  # round 1 learns from the random episodes alone
+        first = min(2, ROUNDS)  # round 1 learns from the random episodes alone, the same for every bonus
+        mean_success = success[:, first:].mean(axis=1)
         cells.append(f"{100 * mean_success.mean():.1f}%")
         base = curves.get((method, "none"))
         if bonus != "none" and base is not None:
             shared = [s for s in seeds if s in base[3]]
             a = np.array([mean_success[seeds.index(s)] for s in shared])
-            b = np.array([base[1][base[3].index(s)][2:].mean() for s in shared])
+            b = np.array([base[1][base[3].index(s)][first:].mean() for s in shared])
             p = stats.ttest_rel(a, b).pvalue if len(shared) > 1 and np.any(a != b) else float("nan")
             cells += [f"{100 * b.mean():.1f}%", f"{p:.2g}"]
         else:

@@ -57,8 +57,10 @@ def model_files(beads_data, tmp_path_factory):
     return {kind: folder / f"{kind}.npz" for kind in models}
 
 
-def _fast(seconds=0.5):
-    """A timer: returns a function that tells whether less than ``seconds`` passed since this call."""
+def _fast(seconds=5.0):
+    """A timer: returns a function that tells whether less than ``seconds`` passed since this call. A guard
+    against real work (reading or allocating what a file claims takes minutes or fails), not a benchmark: the
+    limit is far above the milliseconds a refusal takes, so a loaded machine does not fail it."""
     start = time.perf_counter()
     return lambda: time.perf_counter() - start < seconds
 
