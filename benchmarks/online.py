@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -62,10 +61,10 @@ def run_name(method, bonus, seed):
     return f"{method}-{bonus}-seed{seed}"
 
 
-def online_unit(method, bonus, seed):
+def online_unit(out, method, bonus, seed):
     from mtfactors.agent import learn
 
-    out = OUT / "runs" / run_name(method, bonus, seed)
+    out = out / "runs" / run_name(method, bonus, seed)
     params = dict(SETTINGS, **MODEL[method], method=method, random_state=seed)
     if bonus != "none":
         params.update(bonus=bonus, bonus_beta=BONUSES[bonus])
@@ -73,7 +72,7 @@ def online_unit(method, bonus, seed):
     return f"{out.name}: {agent.curve_[-1]['steps']} steps, success {agent.curve_[-1]['success']:.0%}"
 
 
-def uniform_unit(method, size, seed):
+def uniform_unit(out, method, size, seed):
     """The agent's round with ``size`` uniform transitions as its data (same model, Fitted-Q, lookahead,
     evaluation episodes)."""
     import warnings
@@ -82,11 +81,12 @@ def uniform_unit(method, size, seed):
 
     from mtfactors import collect_uniform
     from mtfactors.agent import round_seed
+    from mtfactors.data import atomic_write_text
     from mtfactors.envs import LakeCrossing
     from mtfactors.models import MTFactors, STFactors
     from mtfactors.planning import FittedQ, LookaheadPolicy, evaluate
 
-    path = OUT / "uniform" / f"{method}-s{size:05d}-seed{seed}.json"
+    path = out / "uniform" / f"{method}-s{size:05d}-seed{seed}.json"
     if path.exists():
         return f"{path.name}: done"
     start = time.perf_counter()
@@ -106,18 +106,13 @@ def uniform_unit(method, size, seed):
     record = {"method": method, "size": size, "seed": seed, "value": float(evaluation["value"]),
               "success": float(evaluation["success_rate"]), "mean_length": float(evaluation["mean_length"]),
               "seconds": time.perf_counter() - start, "machine": machine()}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_suffix(".tmp")
-    temporary.write_text(json.dumps(record, indent=1))
-    os.replace(temporary, path)
+    atomic_write_text(path, json.dumps(record, indent=1))
     return f"{path.name}: success {record['success']:.0%}"
 
 
-def _unit(job, out=None):
-    global OUT
-    OUT = out or OUT
+def _unit(job, out):
     kind, *args = job
-    return online_unit(*args) if kind == "online" else uniform_unit(*args)
+    return online_unit(out, *args) if kind == "online" else uniform_unit(out, *args)
 
 
 def jobs(n_seeds):
@@ -228,6 +223,8 @@ def plot(out=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from mtfactors.experiments.figures import save_figure
+
     out = Path(out or OUT)
     curves, uniform = _curves(_runs(out)), _uniform(out)
     figure, axes = plt.subplots(1, 2, figsize=(11.0, 4.2))
@@ -256,9 +253,7 @@ def plot(out=None):
         axes[0].legend(fontsize=7, loc="lower right")
         figure.suptitle("The online agent on the lake, mean over seeds (benchmarks/online.py)")
         figure.tight_layout()
-        temporary = out / "curves.tmp.png"
-        figure.savefig(temporary, dpi=110)
-        os.replace(temporary, out / "curves.png")
+        save_figure(figure, out / "curves.png")
     finally:
         plt.close(figure)
 
@@ -267,17 +262,19 @@ def summary(out=None):
     """``summary.csv`` (every round of every finished run), ``curves.png`` and the section of docs/online.md."""
     from _report import write_section
 
+    from mtfactors.data import atomic_write
+
     out = Path(out or OUT)
     rows = [dict(method=m, bonus=b, seed=s, **r) for (m, b, s), records in sorted(_runs(out).items())
             for r in records]
     if not rows:
         raise SystemExit(f"{out}: no finished run")
-    temporary = out / "summary.tmp.csv"
-    with open(temporary, "w", newline="") as handle:
+    def write(handle):
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(temporary, out / "summary.csv")
+
+    atomic_write(out / "summary.csv", write, binary=False)
     plot(out)
     write_section("online-experiment", render(out), path=DOCS)
     print(render(out))
@@ -290,16 +287,15 @@ def main(argv=None):
     parser.add_argument("--summary", action="store_true")
     parser.add_argument("--out", type=Path, default=None, help="results directory (default benchmarks/online)")
     args = parser.parse_args(argv)
-    global OUT
-    OUT = (args.out or OUT).resolve()
+    out = (args.out or OUT).resolve()
     if args.summary:
-        summary(OUT)
+        summary(out)
         return
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     todo = jobs(args.seeds)
     with ProcessPoolExecutor(args.workers) as pool:
-        futures = [pool.submit(_unit, job, OUT) for job in todo]
+        futures = [pool.submit(_unit, job, out) for job in todo]
         for done, future in enumerate(as_completed(futures), 1):
             print(f"[{done}/{len(todo)}] {future.result()}", flush=True)
 

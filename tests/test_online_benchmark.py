@@ -19,7 +19,6 @@ def tiny(monkeypatch, tmp_path):
     monkeypatch.setattr(online, "SETTINGS", dict(online.SETTINGS, rounds=1, episodes_per_round=2,
                                                  initial_random_episodes=2, eval_episodes=2, fqi_samples=500))
     monkeypatch.setattr(online, "DOCS", tmp_path / "online.md")
-    monkeypatch.setattr(online, "OUT", tmp_path)  # _unit sets it (for the worker processes): restored after
     return tmp_path
 
 
