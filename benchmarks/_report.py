@@ -9,7 +9,7 @@ import platform
 import re
 from pathlib import Path
 
-from mtfactors.data import atomic_write_text
+from mtfactors._io import atomic_write_text
 
 BENCHMARKS_MD = Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 

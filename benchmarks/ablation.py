@@ -165,7 +165,7 @@ def _unit_path(out, size, trial):
 
 
 def _run_and_save(out, size, trial, threads, preset):
-    from mtfactors.data import atomic_write_text
+    from mtfactors._io import atomic_write_text
 
     result = run_unit(size, trial, threads, preset)
     result["machine"] = machine()

@@ -28,8 +28,8 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from _report import write_section  # noqa: E402
 
+from mtfactors._io import format_value  # noqa: E402
 from mtfactors.experiments import make_jobs, report  # noqa: E402
-from mtfactors.experiments.config import BEYOND as BEYOND_OPTIONS  # noqa: E402
 from mtfactors.experiments.config import beyond_options  # noqa: E402
 from mtfactors.experiments.store import RunDirectory  # noqa: E402
 
@@ -85,9 +85,9 @@ def render(directory=BEYOND):
         figure5 = _figure5(config, results)
         if figure5 is not None:
             notes.append(f"`{path.name}`: {figure5}")
-        options = beyond_options(config)
+        options, defaults = beyond_options(config), beyond_options({})
         on = ", ".join(k if isinstance(v, bool) else f"{k}={v:g}" for k, v in options.items()
-                       if v != BEYOND_OPTIONS[k][1]) or "none"
+                       if v != defaults[k]) or "none"
         summary = report.summarize(rows)
         for entry in summary:
             method, size = entry["method"], entry["size"]
@@ -103,10 +103,10 @@ def render(directory=BEYOND):
                 paper_success = f"{100 * np.mean([t['success'] for t in theirs]):.1f}%"
             tests = ["", ""]
             if method == "mt":
-                tests = [report._fmt(entry["p_mt_vs_st"], ".2g"), report._fmt(entry["p_mt_vs_plain"], ".2g")]
+                tests = [format_value(entry["p_mt_vs_st"], ".2g"), format_value(entry["p_mt_vs_plain"], ".2g")]
             lines.append(
                 f"| `{path.name}`: {on} | {report.LABELS[method]} | {size} | {len(mine)} | "
-                f"{entry['value_mean']:.3f} ± {report._fmt(entry['value_std'], '.3f')} ({paper_value}) | "
+                f"{entry['value_mean']:.3f} ± {format_value(entry['value_std'], '.3f')} ({paper_value}) | "
                 f"{100 * entry['success_mean']:.1f}% ({paper_success}) | {tests[0]} | {tests[1]} |"
             )
     return "\n".join(lines + ([""] + notes if notes else []))

@@ -37,7 +37,7 @@ RHOS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.0)
 
 
 def write_json(results, path):
-    from mtfactors.data import atomic_write_text
+    from mtfactors._io import atomic_write_text
 
     atomic_write_text(path, json.dumps(results, indent=1))
 

@@ -45,7 +45,7 @@ sys.path.insert(0, str(HERE))
 from _report import machine, write_section  # noqa: E402
 
 from mtfactors import LakeCrossing, collect_uniform  # noqa: E402
-from mtfactors.data import atomic_write_text  # noqa: E402
+from mtfactors._io import atomic_write_text  # noqa: E402
 from mtfactors.models import STFactors  # noqa: E402
 from mtfactors.planning import FittedQ, LookaheadPolicy, agent_alone_transitions, evaluate  # noqa: E402
 

@@ -76,7 +76,7 @@ sys.path.insert(0, str(HERE))
 from _report import machine, write_section  # noqa: E402
 
 from mtfactors import collect_uniform  # noqa: E402
-from mtfactors.data import atomic_write_text  # noqa: E402
+from mtfactors._io import atomic_write_text  # noqa: E402
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
 from mtfactors.experiments.figures import plot_coassignment  # noqa: E402
 from mtfactors.experiments.report import type_blocks  # noqa: E402

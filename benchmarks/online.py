@@ -1,6 +1,6 @@
 """The online agent's experiment (issue 14; ``docs/online.md``, "The experiment").
 
-Learning curves of ``mtfactors.agent.learn`` on the lake: MT- and
+Learning curves of ``mtfactors.online.learn`` on the lake: MT- and
 ST-factors, exploration bonus none / count / variance, seeds 0..N-1, each
 run to ``ROUNDS`` learning rounds (past 12,000 environment steps), and beside
 them the *uniform-data* agent with the very same settings: the same model
@@ -21,6 +21,8 @@ results: ``beta`` makes the mean summed bonus per step of MT-factors
 of the experiment) about 0.1 reward units (1% of the goal's reward):
 measured 0.89 (count) and 5.7 (variance) per unit of beta, hence
 ``beta = 0.1`` (count) and ``0.02`` (variance). The same beta serves ST.
+They are the lake's default weights (``LakeCrossing.bonus_weights``, by the
+same rule in ``benchmarks/bonus_weights.py``), given here explicitly.
 
 Usage::
 
@@ -62,13 +64,17 @@ def run_name(method, bonus, seed):
 
 
 def online_unit(out, method, bonus, seed):
-    from mtfactors.agent import learn
+    from mtfactors.models import MTFactors, STFactors
+    from mtfactors.online import learn
+    from mtfactors.planning import FittedQ, LookaheadSettings
 
     out = out / "runs" / run_name(method, bonus, seed)
-    params = dict(SETTINGS, **MODEL[method], method=method, random_state=seed)
-    if bonus != "none":
-        params.update(bonus=bonus, bonus_beta=BONUSES[bonus])
-    agent = learn(out=out, **params)
+    settings = dict(SETTINGS)
+    q_function = FittedQ(n_samples=settings.pop("fqi_samples"), min_samples_leaf=settings.pop("fqi_min_samples_leaf"))
+    model = MTFactors(**MODEL["mt"]) if method == "mt" else STFactors(**MODEL["st"])
+    lookahead = (LookaheadSettings() if bonus == "none" else
+                 LookaheadSettings(bonus=bonus, bonus_beta=BONUSES[bonus]))
+    agent = learn(out=out, model=model, q_function=q_function, lookahead=lookahead, random_state=seed, **settings)
     return f"{out.name}: {agent.curve_[-1]['steps']} steps, success {agent.curve_[-1]['success']:.0%}"
 
 
@@ -80,10 +86,10 @@ def uniform_unit(out, method, size, seed):
     from sklearn.exceptions import ConvergenceWarning
 
     from mtfactors import collect_uniform
-    from mtfactors.agent import round_seed
-    from mtfactors.data import atomic_write_text
+    from mtfactors._io import atomic_write_text
     from mtfactors.envs import LakeCrossing
     from mtfactors.models import MTFactors, STFactors
+    from mtfactors.online import round_seed
     from mtfactors.planning import FittedQ, LookaheadPolicy, evaluate
 
     path = out / "uniform" / f"{method}-s{size:05d}-seed{seed}.json"
@@ -223,7 +229,7 @@ def plot(out=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mtfactors.experiments.figures import save_figure
+    from mtfactors._io import save_figure
 
     out = Path(out or OUT)
     curves, uniform = _curves(_runs(out)), _uniform(out)
@@ -262,7 +268,7 @@ def summary(out=None):
     """``summary.csv`` (every round of every finished run), ``curves.png`` and the section of docs/online.md."""
     from _report import write_section
 
-    from mtfactors.data import atomic_write
+    from mtfactors._io import atomic_write
 
     out = Path(out or OUT)
     rows = [dict(method=m, bonus=b, seed=s, **r) for (m, b, s), records in sorted(_runs(out).items())

@@ -27,6 +27,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 from _report import write_section  # noqa: E402
 
+from mtfactors._io import format_value  # noqa: E402
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
 from mtfactors.experiments import make_jobs, report, resolve_config  # noqa: E402
 from mtfactors.experiments.grid import job_name  # noqa: E402
@@ -90,11 +91,11 @@ def summary_section(config, results):
             for i, (other, column) in enumerate((("st", "p_mt_vs_st"), ("plain-fqi", "p_mt_vs_plain"))):
                 others = [r["value"] for r in runs if r["method"] == other and r["size"] == row["size"]]
                 welch = _welch([r["value"] for r in rows], others)
-                tests[i] = f"{report._fmt(row[column], '.2g')} ({report._fmt(welch, '.2g')})"
+                tests[i] = f"{format_value(row[column], '.2g')} ({format_value(welch, '.2g')})"
         lines.append(
             f"| {report.LABELS[row['method']]} | {size} | {row['trials']} | {row['value_mean']:.3f} ± "
             f"{row['value_std']:.3f} | {100 * row['success_mean']:.1f}% ± {100 * row['success_std']:.1f} | "
-            f"{tests[0]} | {tests[1]} | {report._fmt(length, '.1f')} | {chosen} |"
+            f"{tests[0]} | {tests[1]} | {format_value(length, '.1f')} | {chosen} |"
         )
     return "\n".join(lines)
 
@@ -113,7 +114,7 @@ def claims_section(config, results):
     summary = report.summarize(runs)
     domain = LakeCrossing.from_config(config["domain"])
     matrix, _ = report.coassignment(results, domain.n_factors)
-    return "\n".join(report._claims(config, summary, matrix, domain.object_types[1:]))
+    return "\n".join(report.claims(config, summary, matrix, domain.object_types[1:]))
 
 
 def figure5_section(config, results):

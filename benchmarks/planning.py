@@ -51,7 +51,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from mtfactors import LakeCrossing, LakeParams, collect_uniform
-    from mtfactors.data import atomic_write_text
+    from mtfactors._io import atomic_write_text
     from mtfactors.models import STFactors
     from mtfactors.planning import FittedQ, LookaheadPolicy, RandomPolicy, evaluate
 

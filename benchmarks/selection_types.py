@@ -71,7 +71,7 @@ def _unit_path(out, size, dataset):
 
 
 def _run_and_save(out, size, dataset):
-    from mtfactors.data import atomic_write_text
+    from mtfactors._io import atomic_write_text
 
     result = run_unit(size, dataset)
     atomic_write_text(_unit_path(out, size, dataset), json.dumps(result, indent=1))

@@ -113,7 +113,7 @@ def main(argv=None):
         print(text)
         write_section("true-model-study", text)
         return
-    from mtfactors.data import atomic_write_text
+    from mtfactors._io import atomic_write_text
 
     Path(args.out).mkdir(parents=True, exist_ok=True)
     for trial in range(args.trials):

@@ -281,7 +281,7 @@ def test_off_is_bit_identical_to_no_bonus_and_to_the_lookahead_before_it(lake_mo
         return [np.random.default_rng(s) for s in (1, 2, 3)]
 
     policy, plain = scores()
-    for bonus in ({"bonus": None}, {"bonus": None, "bonus_beta": 5.0}, {"bonus": "count", "bonus_beta": 0.0},
+    for bonus in ({"bonus": None}, {"bonus": None, "bonus_beta": 0.0}, {"bonus": "count", "bonus_beta": 0.0},
                   {"bonus": "variance", "bonus_beta": 0.0}):
         np.testing.assert_array_equal(scores(**bonus)[1], plain)
     np.testing.assert_array_equal(_reference_scores(policy, states, rngs()), plain)
@@ -340,13 +340,16 @@ def test_evaluate_reports_the_true_return(lake_models, lake_q):
 def test_policy_validation(lake_models, lake_q):
     model = lake_models["st"]
     for bad in ("ucb", "Count", 1, True):
-        with pytest.raises(ValueError, match="bonus must be None, 'count' or 'variance'"):
+        with pytest.raises(ValueError, match="bonus must be one of None, 'count', 'variance'"):
             LookaheadPolicy(model, lake_q, domain=LAKE, bonus=bad, bonus_beta=1.0)
-    # a bonus has no default weight (its scale is the domain's); without a bonus the weight is 0
+    # a bonus without its weight takes the domain's (its scale is the domain's rewards); without a bonus the
+    # weight is 0, and a weight without a bonus is refused
     for kind in ("count", "variance"):
-        with pytest.raises(ValueError, match=f"bonus='{kind}' needs its weight bonus_beta"):
-            LookaheadPolicy(model, lake_q, domain=LAKE, bonus=kind)
+        assert LookaheadPolicy(model, lake_q, domain=LAKE, bonus=kind).bonus_beta == LAKE.bonus_weights[kind]
+    assert dict(LAKE.bonus_weights) == {"count": 0.1, "variance": 0.02}
     assert LookaheadPolicy(model, lake_q, domain=LAKE).bonus_beta == 0.0
+    with pytest.raises(ValueError, match="bonus_beta must be None or 0 without a bonus, got 5"):
+        LookaheadPolicy(model, lake_q, domain=LAKE, bonus_beta=5.0)
     for bad, message in ((-0.1, "bonus_beta must be >= 0"), (np.inf, "bonus_beta must be finite"),
                          (np.nan, "bonus_beta must be finite")):
         with pytest.raises(ValueError, match=message):

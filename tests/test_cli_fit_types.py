@@ -45,9 +45,11 @@ def test_fit_mt_with_given_hyperparameters(data_path, tmp_path, capsys):
     model = load_model(out_path)
     assert isinstance(model, MTFactors) and model.n_components == 2 and model.assignments_.shape == (3, 8)
     # the saved model is refitted on all the data; the held-out score is of a 2/3 fit on the other third
+    # (select_model over the grid of the one point given)
     data = Transitions.load(data_path)
-    train, validation = data.split(2 / 3, np.random.default_rng(4).spawn(2)[0])
-    seeds = np.random.default_rng(4).spawn(2)[1].integers(2**31, size=2)
+    rng = np.random.default_rng(4)
+    train, validation = data.split(2 / 3, rng)
+    seeds = rng.integers(2**31, size=2)
     held_out = MTFactors(SMALL_LAKE, n_components=2, ridge=0.5, n_gibbs_samples=3,
                          random_state=int(seeds[0])).fit(train)
     assert summary["held_out_log_likelihood"] == pytest.approx(held_out.log_likelihood(validation).sum(), rel=1e-9)
@@ -139,7 +141,7 @@ def files(data_path, tmp_path_factory):
          "--components is for --method mt"),
         (["fit", "{data}", "--method", "st", "--ridge", "-1", "--out", "{tmp}/m.npz"], "ridge must be >= 0"),
         (["fit", "{data}", "--method", "mt", "--components", "0", "--out", "{tmp}/m.npz"], "--components must be >= 1"),
-        (["fit", "{data}", "--method", "mt", "--components", "9", "--out", "{tmp}/m.npz"], "n_components must be <="),
+        (["fit", "{data}", "--method", "mt", "--components", "9", "--out", "{tmp}/m.npz"], "--components must be <= the number of objects"),
         (["fit", "{data}", "--method", "mt", "--gibbs-samples", "0", "--out", "{tmp}/m.npz"],
          "--gibbs-samples must be"),
         (["fit", "{data}", "--method", "st", "--out", "{tmp}/m.pkl"], "--out must end with .npz"),

@@ -43,7 +43,7 @@ CASES = [
     (["evaluate", "--policy", "mt", "--fqi-leaf", "5", "0"], "--fqi-leaf must be >= 1"),
     (["evaluate", "--policy", "mt", "--fqi-frozen", "-1"], "--fqi-frozen must be >= 0"),
     (["evaluate", "--policy", "mt", "--depth", "-1"], "--depth must be >= 0"),
-    (["evaluate", "--policy", "mt", "--noise-scale", "nan"], "--noise-scale must be a number >= 0"),
+    (["evaluate", "--policy", "mt", "--noise-scale", "nan"], "--noise-scale must be finite, got nan"),
     (["evaluate", "--policy", "mt", "--model", "{tmp}/data.npz"], "data.npz: expected a mtfactors.model file"),
     (["reproduce", "--preset", "tiny", "--out", "{tmp}/r", "--workers", "0"], "workers must be >= 1"),
     (["reproduce", "--preset", "tiny", "--out", "{tmp}/data.npz"], "exists and is not a directory"),

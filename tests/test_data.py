@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from mtfactors import Transitions, collect_episodes, collect_uniform
-from mtfactors.data import FORMAT, FORMAT_VERSION, atomic_savez, load_npz
+from mtfactors._io import atomic_savez, load_npz
+from mtfactors.data import FORMAT, FORMAT_VERSION
 from mtfactors.envs.gym_env import LakeCrossingEnv
 from mtfactors.envs.lake import LakeCrossing, LakeParams
 

@@ -14,11 +14,9 @@ from mtfactors.domain import (
     NoiseDrivenModel,
     TransitionModel,
     check_provides,
-    domain_from_config,
     protocol_members,
-    resolve_domain,
 )
-from mtfactors.envs import LakeCrossing, LakeParams
+from mtfactors.envs import LakeCrossing, LakeParams, domain_from_config, resolve_domain
 
 
 def test_members_are_the_union_of_the_bases():
@@ -115,7 +113,8 @@ def test_domain_from_config_rebuilds_the_beads():
 
 def test_entry_points_given_no_domain_take_the_model_s_or_the_policy_s():
     from mtfactors import collect_uniform
-    from mtfactors.domain import AgentDomain, PlanningDomain, domain_of
+    from mtfactors.domain import AgentDomain, PlanningDomain
+    from mtfactors.envs import domain_of
     from mtfactors.envs import BeadsOnAWire
     from mtfactors.models import STFactors
     from mtfactors.planning import FittedQ, LookaheadPolicy, evaluate

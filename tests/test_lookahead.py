@@ -155,7 +155,7 @@ def test_noise_scale_zero_rolls_out_the_mean():
         LookaheadPolicy(NoisyModel(), LinearQ(+1), domain=Line(), noise_scale=-1.0)
     with pytest.raises(ValueError, match="need a model with transition_with_noise"):
         LookaheadPolicy(LineModel(), LinearQ(+1), domain=Line(), common_random_numbers=True)
-    with pytest.raises(TypeError, match="common_random_numbers must be a bool"):
+    with pytest.raises(TypeError, match="common_random_numbers must be True or False"):
         LookaheadPolicy(NoisyModel(), LinearQ(+1), domain=Line(), common_random_numbers="yes")
 
 

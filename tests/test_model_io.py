@@ -8,7 +8,7 @@ import pytest
 from synthetic_domain import BeadsOnAWire
 
 from mtfactors import collect_uniform
-from mtfactors.data import atomic_savez
+from mtfactors._io import atomic_savez
 from mtfactors.envs.lake import LakeCrossing, LakeParams
 from mtfactors.models import MTFactors, STFactors, load_model
 from mtfactors.models.base import MODEL_FORMAT, MODEL_VERSION

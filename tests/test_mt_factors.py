@@ -11,7 +11,7 @@ from sklearn.exceptions import ConvergenceWarning
 from synthetic_domain import BeadsOnAWire
 
 from mtfactors import LakeParams, Transitions, collect_uniform
-from mtfactors.data import atomic_savez
+from mtfactors._io import atomic_savez
 from mtfactors.envs.lake import LakeCrossing
 from mtfactors.models import MTFactors, load_model
 from mtfactors.models.base import build_blocks

@@ -83,7 +83,7 @@ def test_type_blocks_and_claims_of_figure_5():
     assert np.allclose(np.diag(blocks), 1.0) and blocks[2, 3] == 1.0 and blocks[0, 3] == 0.0
     config = resolve_config("tiny", sizes=[1000, 2000], trials=4)
     runs = report.collect_runs(_results([1.0, 1.2, 0.9, 1.1], [0.2, 0.5, 0.1, 0.3], [0.0, -0.1, 0.1, 0.05]))
-    lines = "\n".join(report._claims(config, report.summarize(runs), matrix, types))
+    lines = "\n".join(report.claims(config, report.summarize(runs), matrix, types))
     assert "better than ST-factors at 2000 samples" in lines and "at 1000 samples" not in lines
     assert "| Random: value -0.3, success 0% | value -0.28, success 0% (4 trials) | yes" in lines
     assert "lowest within-type frequency 1.00 | yes" in lines
@@ -93,12 +93,12 @@ def test_type_blocks_and_claims_of_figure_5():
     assert report.merged_types(np.arange(1, 5), np.eye(4) + np.eye(4, k=1) * 0.6) == [[1, 2, 3, 4]]
     # MT no better than ST: the claim is reported as not holding.
     runs = report.collect_runs(_results([0.0, 0.1, 0.2, 0.3], [2.5, 2.6, 2.7, 2.8], [0.0, 0.1, 0.2, 0.4]))
-    lines = report._claims(config, report.summarize(runs), _blocks_matrix(types, merged=((1, 4),)), types)
+    lines = report.claims(config, report.summarize(runs), _blocks_matrix(types, merged=((1, 4),)), types)
     st_claim = [line for line in lines if "better than ST-factors at 2000" in line][0]
     verdict = st_claim.split("|")[-2].strip()
     assert verdict.startswith("no (") and "(the paper: 10)" in verdict and "see the note above the table" in verdict
     # with the paper's settings a claim that does not hold is a plain "no", without a reason of size
-    paper_lines = report._claims(resolve_config("paper"), report.summarize(runs),
+    paper_lines = report.claims(resolve_config("paper"), report.summarize(runs),
                                  _blocks_matrix(types, merged=((1, 4),)), types)
     assert [line for line in paper_lines if "better than ST-factors at 2000" in line][0].endswith("| no |")
     assert [line for line in paper_lines if "Types 1 and 4" in line][0].endswith("| no |")
@@ -143,8 +143,8 @@ def test_resolve_config_overrides_and_errors(tmp_path):
     with pytest.raises(ValueError, match="preset must be one of"):
         resolve_config("huge")
     bad = tmp_path / "bad.toml"
-    bad.write_text('name = "x"\n[grid]\nsizes = [10]\n')
-    with pytest.raises(ValueError, match=r"preset \[grid\]: missing keys"):
+    bad.write_text('name = "x"\n[grid]\nsize = [10]\n')
+    with pytest.raises(ValueError, match=r"preset \[grid\]: unknown keys \['size'\]; expected some of"):
         resolve_config(bad)
     bad.write_text("[grid\n")
     with pytest.raises(ValueError, match="not valid TOML"):
@@ -155,16 +155,54 @@ def test_resolve_config_overrides_and_errors(tmp_path):
         resolve_config({k: v for k, v in raw.items() if k != "domain"})
     raw["grid"]["methods"] = ["mt"]
     raw["fitted_q"]["backend"] = "torch"
-    with pytest.raises(ValueError, match=r"fitted_q.backend must be one of \['numba', 'sklearn'\], got 'torch'"):
+    with pytest.raises(ValueError, match=r"fitted_q.backend must be one of \('numba', 'sklearn'\), got 'torch'"):
         resolve_config({k: v for k, v in raw.items() if k != "domain"})
 
 
+def test_a_preset_names_only_what_differs_from_the_defaults(tmp_path):
+    from mtfactors.experiments.config import SECTIONS, default_preset, load_preset
+
+    mine = tmp_path / "mine.toml"
+    mine.write_text('[grid]\ntrials = 3\n\n[fitted_q]\nn_samples = 5000\n')
+    config = resolve_config(mine)
+    paper = resolve_config("paper")
+    expected = json.loads(json.dumps(paper))
+    expected["name"], expected["grid"]["trials"], expected["fitted_q"]["n_samples"] = "custom", 3, 5000
+    assert config == expected
+    assert resolve_config({}) == {**paper, "name": "custom"}  # the paper preset names every default
+    assert {section: sorted(table) for section, table in default_preset().items() if section != "seed"} == {
+        section: sorted(keys) for section, keys in SECTIONS.items()}
+    # a preset written before a key existed resolves: the key takes its default
+    old = load_preset("tiny")
+    del old["fitted_q"]["backend"]
+    assert resolve_config(old) == resolve_config("tiny")
+    # the run records the resolved configuration, every key
+    RunDirectory(tmp_path / "run", config).close()
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["config"] == config
+    # each value is checked by its class, the message naming section.key
+    for preset, error, message in (
+            ({"fitted_q": {"n_samples": 1}}, ValueError, r"fitted_q.n_samples must be >= 2, got 1"),
+            ({"fitted_q": {"min_samples_leaf": [5, 0]}}, ValueError, r"fitted_q.min_samples_leaf must be >= 1"),
+            ({"mt_factors": {"n_init": 0}}, ValueError, r"mt_factors.n_init must be >= 1, got 0"),
+            ({"lookahead": {"n_rollouts": 0}}, ValueError, r"lookahead.n_rollouts must be >= 1, got 0"),
+            ({"selection": {"n_components": [50]}}, ValueError, r"selection.n_components must be <= the number of "
+                                                                r"objects \(40\), got 50"),
+            ({"selection": {"ridge": [-1.0]}}, ValueError, r"selection.ridge must be >= 0"),
+            ({"grid": {"methods": ["dqn"]}}, ValueError, r"grid.methods: unknown \['dqn'\]"),
+            ({"fitted_q": []}, ValueError, r"preset: \[fitted_q\] must be a table")):
+        with pytest.raises(error, match=message):
+            resolve_config(preset)
+
+
 def test_beyond_options_are_recorded_only_when_on():
-    from mtfactors.experiments.config import BEYOND, beyond_options, config_digest, load_preset
+    from mtfactors._rundir import config_digest
+    from mtfactors.experiments.config import BEYOND, beyond_options, load_preset
 
     raw = load_preset("tiny")
     plain = resolve_config(raw)
-    assert "beyond" not in plain and beyond_options(plain) == {k: d for k, (_, d) in BEYOND.items()}
+    assert "beyond" not in plain and beyond_options(plain) == {"extra_features": False, "shrink_to_pooled": False,
+                                                               "common_random_numbers": False, "noise_scale": 1.0}
+    assert tuple(beyond_options(plain)) == BEYOND
     # a table of defaults is the paper: same configuration, same digest (the committed grid stays valid)
     same = resolve_config({**raw, "beyond": {"extra_features": False, "noise_scale": 1}})
     assert same == plain and config_digest(same) == config_digest(plain)
@@ -174,9 +212,9 @@ def test_beyond_options_are_recorded_only_when_on():
     assert config_digest(on) != config_digest(plain)
     with pytest.raises(ValueError, match=r"preset \[beyond\]: unknown keys \['rollouts'\]"):
         resolve_config({**raw, "beyond": {"rollouts": 8}})
-    with pytest.raises(TypeError, match="beyond.extra_features must be true or false"):
+    with pytest.raises(TypeError, match="beyond.extra_features must be True or False"):
         resolve_config({**raw, "beyond": {"extra_features": 1}})
-    with pytest.raises(ValueError, match="beyond.noise_scale must be a number >= 0"):
+    with pytest.raises(ValueError, match="beyond.noise_scale must be >= 0"):
         resolve_config({**raw, "beyond": {"noise_scale": -1.0}})
     with pytest.raises(ValueError, match=r"\[beyond\] must be a table"):
         resolve_config({**raw, "beyond": [1]})

@@ -21,9 +21,11 @@ import numpy as np
 import pytest
 
 from mtfactors.cli import main
-from mtfactors.experiments import make_jobs, reproduce, resolve_config, store
+from mtfactors import _rundir
+from mtfactors.experiments import make_jobs, reproduce, resolve_config
 from mtfactors.experiments.grid import job_name
-from mtfactors.experiments.store import LOCK_FILE, RunDirectory, RunLockedError
+from mtfactors._rundir import LOCK_FILE, RunLockedError
+from mtfactors.experiments.store import RunDirectory
 
 CONFIG = resolve_config("tiny")
 N_JOBS = len(make_jobs(CONFIG))
@@ -85,8 +87,8 @@ def test_a_second_reproduce_on_the_same_out_refuses_while_the_first_runs(clean, 
     directory, first, second = clean["directory"], clean["first"], clean["second"]
     assert clean["first_was_running"] and first.returncode == 0, clean["first_err"]
     assert second.returncode == 2
-    assert second.stderr == (f"mtfactors reproduce: error: another reproduce (pid {first.pid}) is writing "
-                             f"{directory}; wait for it or use another --out\n")
+    assert second.stderr == (f"mtfactors reproduce: error: another reproduce run (pid {first.pid}) is writing "
+                             f"{directory}; wait for it or write to another directory\n")
     assert len(_job_files(directory)) == N_JOBS and (directory / "report.md").exists()
     assert not (directory / LOCK_FILE).exists()  # released
     # Re-rendering a finished run takes the lock too.
@@ -95,8 +97,8 @@ def test_a_second_reproduce_on_the_same_out_refuses_while_the_first_runs(clean, 
         assert main(["reproduce", "--preset", "tiny", "--out", str(directory), "--quiet"]) == 2
         assert (_job_files(directory), (directory / "runs.csv").stat().st_mtime_ns) == before
     error = capsys.readouterr().err
-    assert error == f"mtfactors reproduce: error: another reproduce (pid {os.getpid()}) is writing {directory}; " \
-                    "wait for it or use another --out\n"
+    assert error == f"mtfactors reproduce: error: another reproduce run (pid {os.getpid()}) is writing {directory}; " \
+                    "wait for it or write to another directory\n"
 
 
 def test_the_lock_of_a_killed_holder_does_not_block(tmp_path):
@@ -108,7 +110,7 @@ def test_the_lock_of_a_killed_holder_does_not_block(tmp_path):
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline() == "locked\n"
-        with pytest.raises(RunLockedError, match=rf"another reproduce \(pid {holder.pid}\) is writing {directory};"):
+        with pytest.raises(RunLockedError, match=rf"another reproduce run \(pid {holder.pid}\) is writing {directory};"):
             RunDirectory(directory, CONFIG, lock=True)
         assert RunDirectory(directory, CONFIG).load(JOB) is None  # readers need no lock
         (directory / "jobs" / "tmpkilled.npz.tmp").write_bytes(b"half a job")  # as a killed write leaves it
@@ -133,7 +135,7 @@ def test_the_lock_of_a_killed_holder_does_not_block(tmp_path):
 
 
 def test_the_lock_without_fcntl_is_an_exclusive_file_taken_over_from_a_dead_holder(tmp_path, monkeypatch):
-    monkeypatch.setattr(store, "fcntl", None)
+    monkeypatch.setattr(_rundir, "fcntl", None)
     directory = tmp_path / "run"
     run = RunDirectory(directory, CONFIG, lock=True)
     assert _holder(directory) == os.getpid()
@@ -143,7 +145,7 @@ def test_the_lock_without_fcntl_is_an_exclusive_file_taken_over_from_a_dead_hold
     assert not (directory / LOCK_FILE).exists()
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()
-    (directory / LOCK_FILE).write_text(json.dumps({"pid": gone.pid, "host": store.socket.gethostname()}))
+    (directory / LOCK_FILE).write_text(json.dumps({"pid": gone.pid, "host": _rundir.socket.gethostname()}))
     with RunDirectory(directory, CONFIG, lock=True):  # its holder is dead: taken over
         assert _holder(directory) == os.getpid()
     (directory / LOCK_FILE).write_text(json.dumps({"pid": 1, "host": "elsewhere"}))

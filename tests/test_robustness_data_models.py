@@ -24,8 +24,9 @@ import pytest
 
 from mtfactors import Transitions, collect_episodes, collect_uniform
 from mtfactors import _validation as validation
-from mtfactors import data as data_module
-from mtfactors.data import FORMAT, FORMAT_VERSION, atomic_savez, load_npz
+from mtfactors import _io as io_module
+from mtfactors._io import atomic_savez, load_npz
+from mtfactors.data import FORMAT, FORMAT_VERSION
 from mtfactors.envs.beads import BeadsOnAWire
 from mtfactors.envs.gym_env import LakeCrossingEnv
 from mtfactors.envs.lake import LakeCrossing, LakeParams
@@ -243,11 +244,11 @@ def test_metadata_that_is_not_one_json_string_is_refused(tmp_path):
 
 
 def test_huge_metadata_is_refused(tmp_path, monkeypatch):
-    monkeypatch.setattr(data_module, "MAX_META_CHARS", 1000)
+    monkeypatch.setattr(io_module, "MAX_META_CHARS", 1000)
     atomic_savez(tmp_path / "long.npz", _meta(note="x" * 2000), {})
     with pytest.raises(ValueError, match=r"long\.npz: metadata too large: .*more than the limit of 1000 characters"):
         load_npz(tmp_path / "long.npz", FORMAT, FORMAT_VERSION)
-    assert data_module.MAX_META_CHARS == 1000 and validation.MAX_FACTORS == 10_000
+    assert io_module.MAX_META_CHARS == 1000 and validation.MAX_FACTORS == 10_000
 
 
 def _lake_transitions_with(tmp_path, name, edit):

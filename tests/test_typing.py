@@ -12,7 +12,7 @@ from mtfactors.domain import AgentModel, Domain, FittedModel, NoiseDrivenModel, 
 from mtfactors.envs import BeadsOnAWire, LakeCrossing
 from mtfactors.models import MTFactors, STFactors
 from mtfactors.planning import FittedQ, GreedyQPolicy, LookaheadPolicy, RandomPolicy
-from mtfactors.planning.policies import Policy, QFunction
+from mtfactors.domain import Policy, QFunction
 
 
 def test_the_lake_conforms_to_the_domain_and_model_protocols() -> None:

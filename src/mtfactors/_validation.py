@@ -7,9 +7,12 @@ surfaces as a traceback from deep inside numpy.
 
 from __future__ import annotations
 
+import contextlib
 import numbers
 import os
-from typing import TypeAlias
+import re
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -67,6 +70,21 @@ def check_float(value: object, name: str, *, minimum: float | None = None, maxim
             raise ValueError(f"{name} must be >= {minimum}, got {value}")
     if maximum is not None and value > maximum:
         raise ValueError(f"{name} must be <= {maximum}, got {value}")
+    return value
+
+
+def check_bool(value: object, name: str) -> bool:
+    """Check that ``value`` is ``True`` or ``False`` (a numpy bool too); returns a Python bool."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {type(value).__name__} ({value!r})")
+    return bool(value)
+
+
+def check_choice(value: object, name: str, choices: Sequence[object]) -> Any:
+    """Check that ``value`` is one of ``choices`` (compared with ``==``, types too: ``True`` is not ``1``)."""
+    if not any(type(value) is type(choice) and value == choice for choice in choices):
+        shown = ", ".join(repr(choice) for choice in choices)
+        raise ValueError(f"{name} must be one of {shown}, got {value!r}")
     return value
 
 
@@ -213,3 +231,23 @@ def check_domain_config(config: object, source: str = "domain") -> None:
     neighbours = fields.get("max_neighbours")
     if isinstance(neighbours, numbers.Integral) and not isinstance(neighbours, bool) and int(neighbours) > MAX_FACTORS:
         raise ValueError(f"{source}: max_neighbours is {neighbours}, more than the limit of {MAX_FACTORS}")
+
+
+@contextlib.contextmanager
+def parameters_named(names: Mapping[str, str]) -> Iterator[None]:
+    """Errors raised inside name the caller's words for a parameter: a ``ValueError`` or ``TypeError`` whose
+    message starts with a key of ``names`` (``"n_samples must be >= 2, got 1"``) is raised again with that
+    word replaced (``"--fqi-samples must be >= 2, got 1"``, ``"fitted_q.n_samples must be ..."``).
+
+    The check itself stays where the parameter enters the library: this only translates its message for a
+    command line or a preset file. Other errors pass unchanged.
+    """
+    try:
+        yield
+    except (ValueError, TypeError) as error:
+        message = str(error)
+        match = re.match(r"\w+", message)
+        if match is None or match.group(0) not in names:
+            raise
+        kind = TypeError if isinstance(error, TypeError) else ValueError
+        raise kind(names[match.group(0)] + message[match.end():]) from None

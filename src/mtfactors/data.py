@@ -10,39 +10,29 @@ versioned ``.npz``; everything is validated on the way in.
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
-import zipfile
-import zlib
-from collections.abc import Callable, Iterable, Mapping
-from typing import IO, TYPE_CHECKING, Any, SupportsInt
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Any, SupportsInt
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._io import atomic_savez, load_npz
 from ._validation import (
     RandomState,
     StrPath,
-    check_domain_config,
     check_int,
     check_memory,
     check_random_state,
-    format_bytes,
 )
-from .domain import KNOWN_DOMAINS, CollectingDomain, domain_from_config, resolve_domain
+from .domain import CollectingDomain
+from .envs import KNOWN_DOMAINS, domain_from_config, resolve_domain
 
 if TYPE_CHECKING:
     import gymnasium
 
 FORMAT = "mtfactors.transitions"
 FORMAT_VERSION = 1
-
-#: Longest JSON metadata (characters) a file may hold.
-MAX_META_CHARS = 10_000_000
-#: Deepest nesting of lists and objects in a file's JSON metadata.
-MAX_META_DEPTH = 64
 
 
 class Transitions:
@@ -245,198 +235,6 @@ def _float3d(value: ArrayLike, name: str) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {int(np.sum(~np.isfinite(array)))} NaN/inf entries")
     return array
-
-
-# ---------------------------------------------------------------- npz helpers
-def atomic_savez(path: StrPath, meta: dict[str, Any], arrays: Mapping[str, ArrayLike]) -> None:
-    """Save ``arrays`` and the JSON ``meta`` into one ``.npz``, atomically.
-
-    The JSON is stored as the array ``__meta__`` (a unicode scalar), so the file
-    never needs pickle to read.
-    """
-    path = os.fspath(path)
-    if not path.endswith(".npz"):
-        raise ValueError(f"path must end with .npz, got {path!r}")
-    payload: dict[str, Any] = {"__meta__": np.array(json.dumps(meta))}  # Any: else mypy matches it to allow_pickle
-    for name, array in arrays.items():
-        if name == "__meta__":
-            raise ValueError("'__meta__' is reserved")
-        payload[name] = np.asarray(array)
-    atomic_write(path, lambda handle: np.savez(handle, **payload), binary=True)
-
-
-def atomic_write_text(path: StrPath, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` through a temporary file in the same
-    directory and a rename, creating the directory if needed."""
-    atomic_write(os.fspath(path), lambda handle: handle.write(text), binary=False)
-
-
-def atomic_write(path: StrPath, write: Callable[[IO[Any]], object], binary: bool = True) -> None:
-    """Call ``write(handle)`` on a temporary file beside ``path``, then rename
-    it to ``path``; on any error the temporary file is removed."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=os.path.splitext(path)[1] + ".tmp")
-    try:
-        with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8")) as handle:
-            write(handle)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _umask() -> int:
-    """The process umask (read by setting and restoring it)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def load_npz(path: StrPath, expected_format: str,
-             expected_version: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Read an ``.npz`` written by :func:`atomic_savez` and check its format.
-
-    Every member's ``.npy`` header is read and checked before any array is:
-    a member must be an array (never pickle: no object dtype), of a shape
-    whose bytes the member holds and the machine's memory can take; the JSON
-    metadata is at most :data:`MAX_META_CHARS` characters and
-    :data:`MAX_META_DEPTH` levels deep, and a domain description in it may
-    not claim an absurd size (:func:`~mtfactors._validation.check_domain_config`).
-
-    Returns ``(meta, arrays)``. Raises ``ValueError`` with the path for a
-    missing, corrupt, foreign, newer or oversized file; never unpickles and
-    never allocates what a header claims before checking it.
-    """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise ValueError(f"{path}: no such file")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            arrays = _read_arrays(path, archive)
-    except _Refused as error:
-        raise ValueError(str(error)) from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError,
-            RuntimeError) as error:  # RuntimeError: an encrypted member; NotImplementedError: unknown compression
-        raise ValueError(f"{path}: not a readable .npz file ({error})") from error
-    if "__meta__" not in arrays:
-        raise ValueError(f"{path}: not an mtfactors file (no metadata); expected {expected_format}")
-    meta = _parse_meta(path, arrays.pop("__meta__"))
-    if not isinstance(meta, dict) or meta.get("format") != expected_format:
-        found = meta.get("format") if isinstance(meta, dict) else None
-        raise ValueError(f"{path}: expected a {expected_format} file, got {found!r}")
-    version = meta.get("version")
-    if not isinstance(version, int) or isinstance(version, bool) or version < 1 or version > expected_version:
-        raise ValueError(
-            f"{path}: unsupported {expected_format} version {version!r} (this mtfactors reads up to {expected_version})"
-        )
-    check_domain_config(meta.get("domain"), f"{path}: domain")
-    return meta, arrays
-
-
-class _Refused(ValueError):
-    """A refusal of :func:`load_npz` whose message is final (it names the file)."""
-
-
-def _read_arrays(path: str, archive: zipfile.ZipFile) -> dict[str, np.ndarray]:
-    """Check every member's header, then read the arrays (as ``numpy.load`` does)."""
-    members = []
-    total = 0
-    seen = set()
-    for info in archive.infolist():
-        name = info.filename
-        if not name.endswith(".npy"):
-            raise _Refused(f"{path}: not a readable .npz file: member {name!r} is not a .npy array")
-        if name in seen:
-            raise _Refused(f"{path}: not a readable .npz file: member {name!r} appears twice")
-        seen.add(name)
-        with archive.open(info) as handle:
-            dtype, shape = _read_header(path, name, handle)
-            header_size = handle.tell()
-        count = math.prod(shape)
-        n_bytes = count * dtype.itemsize
-        held = info.file_size - header_size
-        if info.compress_type == zipfile.ZIP_STORED:
-            held = min(held, info.compress_size - header_size)
-        if n_bytes > held:
-            raise _Refused(
-                f"{path}: not a readable .npz file: {name} claims shape {shape} of {dtype} "
-                f"({format_bytes(n_bytes)}) but holds only {max(held, 0)} bytes of data"
-            )
-        if dtype.itemsize == 0 and count > 0:
-            raise _Refused(f"{path}: not a readable .npz file: {name} has dtype {dtype} of size 0 with shape {shape}")
-        if name == "__meta__.npy" and n_bytes > 4 * MAX_META_CHARS:
-            raise _Refused(f"{path}: metadata too large: {format_bytes(n_bytes)}, more than the limit of "
-                           f"{MAX_META_CHARS} characters")
-        total += count * max(dtype.itemsize, 8)  # as read, and as float64 / int64 once validated
-        members.append((name[:-4], info))
-    try:
-        check_memory(total, f"{path}: the arrays of the file", "this is not a file to load on this machine")
-    except ValueError as error:
-        raise _Refused(str(error)) from None
-    arrays = {}
-    for key, info in members:
-        with archive.open(info) as handle:
-            arrays[key] = np.lib.format.read_array(handle, allow_pickle=False)
-    return arrays
-
-
-def _read_header(path: str, name: str, handle: IO[bytes]) -> tuple[np.dtype, tuple[int, ...]]:
-    """The dtype and shape of a ``.npy`` member, read from its header alone."""
-    try:
-        version = np.lib.format.read_magic(handle)
-        if version == (1, 0):
-            shape, _, dtype = np.lib.format.read_array_header_1_0(handle)
-        elif version == (2, 0):
-            shape, _, dtype = np.lib.format.read_array_header_2_0(handle)
-        else:
-            raise ValueError(f"unsupported .npy format version {version}")
-    except (ValueError, EOFError, SyntaxError, RecursionError, MemoryError, OverflowError) as error:
-        raise _Refused(f"{path}: not a readable .npz file: {name} has a malformed .npy header ({error})") from None
-    if dtype.hasobject:
-        raise _Refused(f"{path}: not a readable .npz file: {name} has dtype object, which only pickle could read "
-                       "(refused)")
-    if any(size < 0 for size in shape):
-        raise _Refused(f"{path}: not a readable .npz file: {name} has a negative shape {shape}")
-    return dtype, tuple(int(size) for size in shape)
-
-
-def _parse_meta(path: str, array: np.ndarray) -> Any:
-    """The JSON of a file's ``__meta__`` array, refusing an oversized or deeply nested one."""
-    if array.dtype.kind != "U" or array.shape != ():
-        raise ValueError(f"{path}: corrupt metadata (expected a JSON string, got an array of dtype {array.dtype} "
-                         f"and shape {array.shape})")
-    text = str(array)
-    if len(text) > MAX_META_CHARS:
-        raise ValueError(f"{path}: metadata too large: {len(text)} characters, more than the limit of "
-                         f"{MAX_META_CHARS}")
-    try:
-        meta = json.loads(text)
-    except RecursionError:
-        raise ValueError(f"{path}: corrupt metadata (JSON nested too deeply; the limit is {MAX_META_DEPTH} "
-                         "levels)") from None
-    except ValueError as error:  # JSONDecodeError, and integers of more digits than Python converts
-        raise ValueError(f"{path}: corrupt metadata ({error})") from error
-    if _json_depth(meta) > MAX_META_DEPTH:
-        raise ValueError(f"{path}: corrupt metadata (JSON nested more than {MAX_META_DEPTH} levels deep)")
-    return meta
-
-
-def _json_depth(value: Any) -> int:
-    """Deepest nesting of lists and dicts in parsed JSON (without recursion)."""
-    deepest = 0
-    stack = [(value, 1)]
-    while stack:
-        item, depth = stack.pop()
-        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else None
-        if children is None:
-            continue
-        deepest = max(deepest, depth)
-        if depth <= MAX_META_DEPTH:  # deeper than the limit is enough to know
-            stack.extend((child, depth + 1) for child in children)
-    return deepest
 
 
 # ------------------------------------------------------------------ collect

@@ -1,4 +1,4 @@
-"""What the library asks of a domain and of a transition model, and the one resolver every entry point uses.
+"""The contract: what the library asks of a domain, a transition model, a Q-function and a policy.
 
 A *domain* is an object-factored task: ``n_factors`` factors (the agent is
 factor 0) of ``factor_dim`` numbers each, a table of discrete actions, the
@@ -34,29 +34,36 @@ exploration bonus.
 
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when
-``extra_features=True`` (see :class:`~mtfactors.features.FeatureMap`).
+``extra_features=True`` (see :class:`~mtfactors.features.FeatureMap`);
+``bonus_weights``, a mapping from each form of the lookahead's exploration
+bonus (``"count"``, ``"variance"``) to its default weight in the domain's
+reward units (:class:`~mtfactors.planning.LookaheadSettings`; without it a
+bonus needs its ``bonus_beta``); ``max_steps``, the episode length of the
+online agent.
 
-:func:`resolve_domain` is the single place that turns a ``domain`` argument
-into a domain: None gives the paper's lake, anything else must provide the
-members of the protocol asked for, or a ``TypeError`` names what is missing.
-:func:`domain_from_config` rebuilds a known domain from the config stored
-in data, model and run files.
+The planner's side: a :class:`QFunction` (``q_values``; a fitted
+:class:`~mtfactors.planning.FittedQ` is one) and a :class:`Policy` (``act``;
+what :func:`~mtfactors.planning.evaluate` runs).
+
+:func:`check_provides` names every member a value lacks. This module imports
+no implementation: :func:`mtfactors.envs.resolve_domain` (None gives the
+paper's lake) and :func:`mtfactors.envs.domain_from_config` (a known domain
+rebuilt from a file's config) live with the domains.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .envs.beads import BeadsOnAWire
-from .envs.lake import LakeCrossing
-
 __all__ = [
     "AgentDomain", "AgentModel", "CollectingDomain", "Domain", "EvaluationDomain", "FactoredDomain", "FittedModel",
-    "KNOWN_DOMAINS", "NoiseDrivenModel", "PlanningDomain", "TransitionModel", "UncertainModel", "check_provides",
-    "domain_from_config", "domain_of", "protocol_members", "resolve_domain",
+    "NoiseDrivenModel", "PlanningDomain", "Policy", "QFunction", "TransitionModel", "UncertainModel",
+    "check_provides", "protocol_members",
 ]
 
 
@@ -232,11 +239,33 @@ class FittedModel(NoiseDrivenModel, AgentModel, Protocol):
         ...
 
 
+class QFunction(Protocol):
+    """What the policies need of a Q-function (a fitted :class:`~mtfactors.planning.FittedQ` is one)."""
+
+    def q_values(self, agent_states: ArrayLike) -> np.ndarray:
+        """``Q(s, a)`` of every action: shape ``agent_states.shape[:-1] + (n_actions,)``."""
+        ...
+
+
+class Policy(Protocol):
+    """What :func:`~mtfactors.planning.evaluate` runs: ``act(states, rngs) -> actions``.
+
+    ``states`` are full factored states of shape ``(B, n_factors, D)``, one per
+    running episode; ``rngs`` one ``numpy.random.Generator`` per episode;
+    the result is int action indices of shape ``(B,)``.
+    """
+
+    def act(self, states: np.ndarray, rngs: Sequence[np.random.Generator]) -> ArrayLike:
+        """Int action indices of shape ``(B,)`` for the states ``(B, n_factors, D)``, one Generator per state."""
+        ...
+
+
 _PROTOCOL_INTERNALS = frozenset(vars(Protocol)) | {"__annotations__", "__dict__", "__weakref__", "__doc__",
                                                    "__module__", "__qualname__", "__init__", "__parameters__",
                                                    "__protocol_attrs__", "__non_callable_proto_members__"}
 
 
+@functools.cache
 def protocol_members(protocol: type) -> tuple[str, ...]:
     """The public members (attributes and methods) a protocol asks for, its bases' included, sorted."""
     names = set()
@@ -267,72 +296,3 @@ def check_provides(value: Any, protocol: type, name: str) -> Any:
             f"got {type(value).__name__} without them"
         )
     return value
-
-
-def resolve_domain(domain: Any, protocol: type = FactoredDomain, *, name: str = "domain") -> Any:
-    """The domain of an entry point: the paper's lake when ``domain`` is None, else ``domain`` checked.
-
-    Parameters
-    ----------
-    domain : object or None
-        A user's domain, or None for ``LakeCrossing()`` (the paper's lake).
-    protocol : type, default FactoredDomain
-        The part of :class:`Domain` the caller uses.
-    name : str, default "domain"
-        The argument's name, for the error message.
-
-    Returns
-    -------
-    object
-        A new ``LakeCrossing()`` when ``domain`` is None, else ``domain``.
-
-    Raises
-    ------
-    TypeError
-        If ``domain`` lacks a member of ``protocol``.
-    """
-    if domain is None:
-        return LakeCrossing()
-    return check_provides(domain, protocol, name)
-
-
-def domain_of(model: Any, protocol: type) -> Any:
-    """The domain a model belongs to, for an entry point given no ``domain``: the model's ``domain``
-    attribute when set (a learned model), the model itself when it provides ``protocol`` (a simulator
-    used as the True-Model), else None (:func:`resolve_domain` then gives the paper's lake)."""
-    domain = getattr(model, "domain", None)
-    if domain is not None:
-        return domain
-    if all(hasattr(model, member) for member in protocol_members(protocol)):
-        return model
-    return None
-
-
-def domain_from_config(config: Any, *, source: str = "config") -> Any:
-    """Rebuild a domain from the ``to_config()`` stored with data, models and runs.
-
-    Parameters
-    ----------
-    config : dict
-        A domain's ``to_config()``: ``{"domain": name, ...}`` with a name of
-        :data:`KNOWN_DOMAINS` (the lake, the beads of ``docs/own-domain.md``).
-    source : str
-        Where the config comes from (a file's path), for the error message.
-
-    Raises
-    ------
-    ValueError
-        If ``config`` names no known domain or its parameters are invalid.
-    """
-    kind = config.get("domain") if isinstance(config, dict) else type(config).__name__
-    if not isinstance(config, dict) or kind not in KNOWN_DOMAINS:
-        raise ValueError(f"{source}: a domain config of {sorted(KNOWN_DOMAINS)} can be rebuilt by name, got domain "
-                         f"{kind!r}; pass the domain object (domain=...) instead")
-    try:
-        return KNOWN_DOMAINS[kind].from_config(config)
-    except (TypeError, ValueError, KeyError) as error:
-        raise ValueError(f"{source}: invalid {kind} config: {error}") from error
-
-
-#: The domains whose ``to_config()`` :func:`domain_from_config` rebuilds, by their config's ``"domain"`` name.
-KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire}

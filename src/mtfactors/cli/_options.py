@@ -1,4 +1,10 @@
-"""Command-line options shared by several commands: the task (``--domain``), the lookahead's and Fitted-Q's."""
+"""Command-line options shared by several commands: the task (``--domain``), the lookahead's and Fitted-Q's.
+
+The options become the library's objects here (:func:`fitted_q_option`,
+:func:`lookahead_option`), checked by the classes they belong to; a class's
+message names its parameter, which :func:`~mtfactors._validation.parameters_named`
+turns into the option (``n_samples`` -> ``--fqi-samples``).
+"""
 
 from __future__ import annotations
 
@@ -32,7 +38,8 @@ def domain_from_option(spec: str | None, protocol: type, *, data: Any = None, pa
     """
     import json
 
-    from ..domain import KNOWN_DOMAINS, check_provides, domain_from_config, resolve_domain
+    from ..domain import check_provides
+    from ..envs import KNOWN_DOMAINS, domain_from_config, resolve_domain
 
     if data is not None:
         recorded = data.domain
@@ -66,35 +73,72 @@ def domain_from_option(spec: str | None, protocol: type, *, data: Any = None, pa
     return check_provides(factory(), protocol, f"--domain {spec}")
 
 
-def check_planning_options(args: argparse.Namespace) -> None:
-    """The options of :func:`add_planning_options`, checked before any work and named as on the command line."""
-    import math
+#: The option of each parameter of :class:`~mtfactors.planning.FittedQ` that the commands set.
+FITTED_Q_OPTIONS = {"n_samples": "--fqi-samples", "n_iterations": "--fqi-iterations", "n_estimators": "--fqi-trees",
+                    "min_samples_leaf": "--fqi-leaf", "n_frozen_iterations": "--fqi-frozen",
+                    "backend": "--fqi-backend"}
+#: The option of each field of :class:`~mtfactors.planning.LookaheadSettings`.
+LOOKAHEAD_OPTIONS = {"depth": "--depth", "n_rollouts": "--rollouts", "common_random_numbers": "--crn",
+                     "noise_scale": "--noise-scale", "bonus": "--bonus", "bonus_beta": "--beta"}
+#: The option of each parameter of MT- and ST-factors that the commands set.
+MODEL_OPTIONS = {"n_components": "--components", "ridge": "--ridge", "n_gibbs_samples": "--gibbs-samples",
+                 "max_iter": "--max-iter", "n_init": "--n-init", "extra_features": "--extra-features",
+                 "random_state": "--seed"}
 
-    minimums = (("--depth", args.depth, 0), ("--rollouts", args.rollouts, 1), ("--fqi-samples", args.fqi_samples, 2),
-                ("--fqi-iterations", args.fqi_iterations, 1), ("--fqi-frozen", args.fqi_frozen, 0),
-                ("--fqi-trees", args.fqi_trees, 1), *(("--fqi-leaf", leaf, 1) for leaf in args.fqi_leaf or ()))
-    for option, value, minimum in minimums:
-        if value < minimum:
-            raise ValueError(f"{option} must be >= {minimum}, got {value}")
-    if not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):  # also refuses nan
-        raise ValueError(f"--noise-scale must be a number >= 0 (finite), got {args.noise_scale}")
+
+def fitted_q_option(args: argparse.Namespace) -> Any:
+    """The unfitted :class:`~mtfactors.planning.FittedQ` of the ``--fqi-*`` options, checked by the class before
+    any work (its messages name the options)."""
+    from .._validation import parameters_named
+    from ..planning import DEFAULT_LEAF_GRID, FittedQ
+
+    template = FittedQ(n_samples=args.fqi_samples, n_iterations=args.fqi_iterations, n_estimators=args.fqi_trees,
+                       min_samples_leaf=DEFAULT_LEAF_GRID if args.fqi_leaf is None else tuple(args.fqi_leaf),
+                       n_frozen_iterations=args.fqi_frozen, backend=args.fqi_backend)
+    with parameters_named(FITTED_Q_OPTIONS):
+        template.check_params()
+    return template
+
+
+def lookahead_option(args: argparse.Namespace) -> Any:
+    """The :class:`~mtfactors.planning.LookaheadSettings` of ``--depth``, ``--rollouts``, ``--crn``,
+    ``--noise-scale`` (and, where the command has them, ``--bonus`` and ``--beta``), checked by the class."""
+    from .._validation import parameters_named
+    from ..planning import LookaheadSettings
+
+    bonus = getattr(args, "bonus", "none")
+    with parameters_named(LOOKAHEAD_OPTIONS):
+        return LookaheadSettings(depth=args.depth, n_rollouts=args.rollouts, common_random_numbers=args.crn,
+                                 noise_scale=args.noise_scale, bonus=None if bonus == "none" else bonus,
+                                 bonus_beta=getattr(args, "beta", None))
 
 
 def add_planning_options(parser: argparse.ArgumentParser, *, fqi_samples_help: str) -> None:
-    """Add ``--depth``, ``--rollouts``, ``--crn``, ``--noise-scale`` and the ``--fqi-*`` options to ``parser``."""
-    parser.add_argument("--depth", type=int, default=5, help="lookahead depth (default 5)")
-    parser.add_argument("--rollouts", type=int, default=4, help="rollouts per action (default 4)")
+    """Add ``--depth``, ``--rollouts``, ``--crn``, ``--noise-scale`` and the ``--fqi-*`` options to ``parser``;
+    their defaults are those of :class:`~mtfactors.planning.LookaheadSettings` and
+    :class:`~mtfactors.planning.FittedQ`. ``fqi_samples_help`` ends with ``{default}`` filled in."""
+    from ..planning import BACKENDS, DEFAULT_LEAF_GRID, FittedQ, LookaheadSettings
+
+    look, fq = LookaheadSettings(), FittedQ()
+    parser.add_argument("--depth", type=int, default=look.depth, help=f"lookahead depth (default {look.depth})")
+    parser.add_argument("--rollouts", type=int, default=look.n_rollouts,
+                        help=f"rollouts per action (default {look.n_rollouts})")
     parser.add_argument("--crn", action="store_true",
                         help="beyond the paper: common random numbers, the same noise for every action compared")
-    parser.add_argument("--noise-scale", type=float, default=1.0,
-                        help="beyond the paper: the rollouts' noise times this (default 1, the paper; 0: the mean)")
-    parser.add_argument("--fqi-samples", type=int, default=500_000,
-                        help=fqi_samples_help)
-    parser.add_argument("--fqi-iterations", type=int, default=40, help="Fitted-Q iterations (default 40)")
-    parser.add_argument("--fqi-frozen", type=int, default=0,
-                        help="extra Fitted-Q iterations with frozen tree structures (default 0)")
-    parser.add_argument("--fqi-trees", type=int, default=15, help="trees per forest (default 15)")
+    parser.add_argument("--noise-scale", type=float, default=look.noise_scale,
+                        help=f"beyond the paper: the rollouts' noise times this (default {look.noise_scale:g}, the "
+                        "paper; 0: the mean)")
+    parser.add_argument("--fqi-samples", type=int, default=fq.n_samples,
+                        help=fqi_samples_help.format(default=fq.n_samples))
+    parser.add_argument("--fqi-iterations", type=int, default=fq.n_iterations,
+                        help=f"Fitted-Q iterations (default {fq.n_iterations})")
+    parser.add_argument("--fqi-frozen", type=int, default=fq.n_frozen_iterations,
+                        help="extra Fitted-Q iterations with frozen tree structures "
+                        f"(default {fq.n_frozen_iterations})")
+    parser.add_argument("--fqi-trees", type=int, default=fq.n_estimators,
+                        help=f"trees per forest (default {fq.n_estimators})")
     parser.add_argument("--fqi-leaf", type=int, nargs="+", default=None,
-                        help="leaf size, or several to choose from by holdout (default 1 2 5 10 20 50)")
-    parser.add_argument("--fqi-backend", choices=("numba", "sklearn"), default="numba",
-                        help="who builds the Extra Trees: this package (numba, default) or scikit-learn")
+                        help="leaf size, or several to choose from by holdout (default "
+                        f"{' '.join(str(leaf) for leaf in DEFAULT_LEAF_GRID)})")
+    parser.add_argument("--fqi-backend", choices=BACKENDS, default=fq.backend,
+                        help=f"who builds the Extra Trees: this package (numba) or scikit-learn (default {fq.backend})")

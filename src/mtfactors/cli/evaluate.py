@@ -23,17 +23,15 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, add_planning_options, check_planning_options, domain_from_option
+from ._options import add_domain_option, add_planning_options, domain_from_option, fitted_q_option, lookahead_option
 
 if TYPE_CHECKING:
     import argparse
 
-    from ..planning.policies import Policy
-
-POLICIES = ("mt", "st", "plain-fqi", "true-model", "random")
-
 
 def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
+    from ..planning import POLICIES
+
     parser = subparsers.add_parser(
         "evaluate",
         help="run a policy (mt, st, plain-fqi, true-model, random) on the lake: value and success rate",
@@ -50,7 +48,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")
     parser.add_argument("--max-steps", type=int, default=200, help="steps per episode (default 200)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    add_planning_options(parser, fqi_samples_help="Fitted-Q transitions of the agent alone (default 500000, "
+    add_planning_options(parser, fqi_samples_help="Fitted-Q transitions of the agent alone (default {default}, "
                          "footnote 5)")
     add_domain_option(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
@@ -60,16 +58,10 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from .._params import clone
     from .._validation import check_memory
     from ..domain import Domain
-    from ..planning import (
-        FittedQ,
-        GreedyQPolicy,
-        LookaheadPolicy,
-        RandomPolicy,
-        evaluate,
-        summary,
-    )
+    from ..planning import evaluate, make_policy, summary
 
     if args.policy == "random" and args.model is not None:
         raise ValueError("--model is not used by --policy random")
@@ -79,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
     for option, value, minimum in minimums:
         if value < minimum:
             raise ValueError(f"{option} must be >= {minimum}, got {value}")
-    check_planning_options(args)
+    q_template = fitted_q_option(args)
+    lookahead = lookahead_option(args)
     domain = domain_from_option(args.domain, Domain)
     check_memory(8 * args.episodes * (args.max_steps + 2) * domain.n_factors * domain.factor_dim,
                  f"--episodes {args.episodes} x --max-steps {args.max_steps}", "evaluate fewer episodes")
@@ -95,26 +88,18 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     data_rng, st_rng, mt_rng, q_rng, eval_rng = np.random.default_rng(args.seed).spawn(5)
     info = {"policy": args.policy, "domain": args.domain, "seed": args.seed}
-    if args.policy == "random":
-        policy: Policy = RandomPolicy(domain)
-    else:
+    model = q_function = None
+    if args.policy != "random":
         model, agent_model = _models(args, loaded, domain, data_rng, st_rng, mt_rng, info)
-        fqi_kwargs = dict(n_samples=args.fqi_samples, n_iterations=args.fqi_iterations,
-                          n_estimators=args.fqi_trees, n_frozen_iterations=args.fqi_frozen,
-                          backend=args.fqi_backend)
-        if args.fqi_leaf is not None:
-            fqi_kwargs["min_samples_leaf"] = tuple(args.fqi_leaf)
-        q_function = FittedQ(**fqi_kwargs, random_state=q_rng).fit(agent_model, domain=domain, progress=True)
-        info["fqi"] = {**fqi_kwargs, "min_samples_leaf": q_function.min_samples_leaf_,
-                       "q_start": q_function.q_values(_agent_start(domain)).tolist()}
-        if args.policy == "plain-fqi":
-            policy = GreedyQPolicy(q_function, domain=domain)
-        else:
-            lookahead_model = domain if args.policy == "true-model" else model
-            policy = LookaheadPolicy(lookahead_model, q_function, depth=args.depth, n_rollouts=args.rollouts,
-                                     domain=domain, common_random_numbers=args.crn, noise_scale=args.noise_scale)
-            info["lookahead"] = {"depth": args.depth, "n_rollouts": args.rollouts,
-                                 "common_random_numbers": args.crn, "noise_scale": args.noise_scale}
+        q_function = clone(q_template, random_state=q_rng).fit(agent_model, domain=domain, progress=True)
+        start_state = np.asarray(domain.sample_initial(np.random.default_rng(0)))[0]
+        info["fqi"] = {**{name: getattr(q_template, name) for name in ("n_samples", "n_iterations", "n_estimators",
+                                                                       "n_frozen_iterations", "backend")},
+                       "min_samples_leaf": q_function.min_samples_leaf_,
+                       "q_start": q_function.q_values(start_state).tolist()}
+        if args.policy in ("mt", "st", "true-model"):
+            info["lookahead"] = {k: v for k, v in lookahead.to_config().items() if not k.startswith("bonus")}
+    policy = make_policy(args.policy, domain, model=model, q_function=q_function, lookahead=lookahead)
     result = evaluate(policy, n_episodes=args.episodes, max_steps=args.max_steps, random_state=eval_rng,
                       domain=domain, progress=True)
     out = {**info, **summary(result), "seconds": time.perf_counter() - start,
@@ -126,16 +111,6 @@ def run(args: argparse.Namespace) -> int:
               f"over {out['n_episodes']} episodes (mean length {out['mean_length']:.1f}), "
               f"{out['seconds']:.1f} s", file=sys.stdout)
     return 0
-
-
-def _agent_start(domain):
-    """The agent's initial state (the lake's boat start; else the agent factor of an initial state)."""
-    import numpy as np
-
-    params = getattr(domain, "params", None)
-    if params is not None and hasattr(params, "boat_start"):
-        return np.asarray(params.boat_start)
-    return np.asarray(domain.sample_initial(np.random.default_rng(0)))[0]
 
 
 def _models(args, loaded, domain, data_rng, st_rng, mt_rng, info):

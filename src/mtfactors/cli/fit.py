@@ -4,20 +4,21 @@ With ``--select`` the hyperparameters are chosen by
 :func:`mtfactors.models.select_model` (2/3 train, 1/3 validation over the
 paper's grid, then a refit on all data) and the reported held-out
 log-likelihood is the validation score of the chosen grid point. Without it,
-the given ``--components``/``--ridge`` are used: the model is first fitted on
-a random 2/3 of the data and scored on the other 1/3 (the reported held-out
-log-likelihood, the same split as selection uses), then refitted on all data,
-which is the model saved. The summary is one JSON line.
+the given ``--components``/``--ridge`` are used: ``select_model`` over the
+grid of that one point, i.e. the model is first fitted on a random 2/3 of the
+data and scored on the other 1/3 (the reported held-out log-likelihood), then
+refitted on all data, which is the model saved. The summary is one JSON line.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 import warnings
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, domain_from_option
+from ._options import MODEL_OPTIONS, add_domain_option, domain_from_option
 
 if TYPE_CHECKING:
     import argparse
@@ -53,10 +54,10 @@ def run(args: argparse.Namespace) -> None:
     import numpy as np
     from sklearn.exceptions import ConvergenceWarning
 
-    from .._validation import check_float, check_int, check_random_state
+    from .._validation import check_random_state, parameters_named
     from ..data import Transitions
     from ..domain import FactoredDomain
-    from ..models import MTFactors, STFactors, select_model
+    from ..models import PAPER_GRID, MTFactors, STFactors, select_model
 
     start = time.perf_counter()
     if args.select and (args.components is not None or args.ridge is not None):
@@ -66,47 +67,34 @@ def run(args: argparse.Namespace) -> None:
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out must end with .npz, got {args.out!r}")
     rng = check_random_state(args.seed, "--seed")
-    check_int(args.gibbs_samples, "--gibbs-samples", minimum=1)
-    check_int(args.max_iter, "--max-iter", minimum=1)
-    if args.components is not None:
-        check_int(args.components, "--components", minimum=1)
-    if args.ridge is not None:
-        check_float(args.ridge, "--ridge", minimum=0.0)
+    if args.method == "mt":
+        template: MTFactors | STFactors = MTFactors(n_gibbs_samples=args.gibbs_samples, max_iter=args.max_iter,
+                                                    extra_features=args.extra_features)
+        grid = {"n_components": [4 if args.components is None else args.components],
+                "ridge": [0.1 if args.ridge is None else args.ridge]}
+    else:
+        template = STFactors(extra_features=args.extra_features)
+        grid = {"ridge": [0.1 if args.ridge is None else args.ridge]}
+    if args.select:
+        grid = {name: list(values) for name, values in PAPER_GRID[args.method].items()}
     if args.domain is not None:
         domain_from_option(args.domain, FactoredDomain)  # a bad --domain before reading the data
     data = Transitions.load(args.data)
     domain = domain_from_option(args.domain, FactoredDomain, data=data, path=args.data)
-    fixed: dict[str, Any] = {"extra_features": True} if args.extra_features else {}
-    if args.method == "mt":
-        fixed.update({"n_gibbs_samples": args.gibbs_samples, "max_iter": args.max_iter})
-    cls = MTFactors if args.method == "mt" else STFactors
-    # Validate every hyperparameter before any (possibly long) fit.
-    chosen: dict[str, Any] = {} if args.select else {"ridge": 0.1 if args.ridge is None else args.ridge}
-    if args.method == "mt" and not args.select:
-        chosen["n_components"] = 4 if args.components is None else args.components
-    cls(domain, **fixed, **chosen)._check_hyperparameters()
-
+    with parameters_named(MODEL_OPTIONS):  # every hyperparameter (with the data's domain) before any long fit
+        for values in itertools.product(*grid.values()):
+            template.set_params(domain=domain, **dict(zip(grid, values, strict=True))).check_params()
     summary = {"method": args.method, "data": args.data, "n_samples": data.n_samples, "seed": args.seed,
                "extra_features": bool(args.extra_features)}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
-        if args.select:
-            model = select_model(data, args.method, random_state=rng, domain=domain, **fixed)
-            best = max(model.selection_, key=lambda record: record["validation_log_likelihood"])
-            n_validation = data.n_samples - int(round(2 / 3 * data.n_samples))
-            held_out, source = best["validation_log_likelihood"], "validation third of select_model's split"
-            summary["selection"] = model.selection_
-            chosen = model.selected_
-        else:
-            split_rng, fit_rng = rng.spawn(2)
-            train, validation = data.split(2 / 3, split_rng)
-            seeds = fit_rng.integers(2**31, size=2)
-            extra: dict[str, Any] = {"random_state": int(seeds[0])} if args.method == "mt" else {}
-            held_out = float(cls(domain, **fixed, **chosen, **extra).fit(train).log_likelihood(validation).sum())
-            n_validation = validation.n_samples
-            source = "fit on a random 2/3, scored on the other 1/3, then refit on all"
-            extra = {"random_state": int(seeds[1])} if args.method == "mt" else {}
-            model = cls(domain, **fixed, **chosen, **extra).fit(data)
+        model = select_model(data, template, random_state=rng, grid=grid)
+    best = max(model.selection_, key=lambda record: record["validation_log_likelihood"])
+    n_validation = data.n_samples - int(round(2 / 3 * data.n_samples))
+    held_out = best["validation_log_likelihood"]
+    if args.select:
+        summary["selection"] = model.selection_
+    chosen = model.selected_
     model.save(args.out)
     summary.update({
         "components": int(chosen["n_components"]) if "n_components" in chosen else None,
@@ -114,7 +102,8 @@ def run(args: argparse.Namespace) -> None:
         "held_out_log_likelihood": float(held_out),
         "held_out_log_likelihood_per_transition": float(held_out) / n_validation,
         "held_out_transitions": int(n_validation),
-        "held_out": source,
+        "held_out": "validation third of select_model's split" if args.select else
+                    "fit on a random 2/3, scored on the other 1/3, then refit on all",
     })
     if isinstance(model, MTFactors):  # args.method == "mt"
         summary.update({"analytic_iterations": int(model.analytic_n_iter_), "iterations": int(model.n_iter_),

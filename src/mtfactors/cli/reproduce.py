@@ -50,7 +50,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
-    from ..domain import KNOWN_DOMAINS
+    from ..envs import KNOWN_DOMAINS
     from ..experiments.config import resolve_config
     from ..experiments.reproduce import reproduce
 

@@ -14,7 +14,8 @@ domain.
 from __future__ import annotations
 
 import numbers
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -157,6 +158,11 @@ class BeadsOnAWire:
         1: the simulator has one set of types (its ``type_sample`` is ignored).
     A, B, c, k, e : ndarray of shape (3,)
         The constants of the equations by type (class attributes).
+    bonus_weights : mapping {"count": 0.5, "variance": 1.0}
+        The default weight ``beta`` of each form of the lookahead's
+        exploration bonus (``LookaheadPolicy(bonus=...)`` without
+        ``bonus_beta``), set by the lake's rule from the measured scale of the
+        models' uncertainty here (``benchmarks/bonus_weights.py``).
 
     Every parameter is also an attribute of the same name (``start`` and
     ``goal`` with their defaults resolved, tuples for the sequences).
@@ -185,6 +191,7 @@ class BeadsOnAWire:
     k = np.array([0.2, 0.1, 0.5])
     #: Internal-state coupling as a neighbour, by type.
     e = np.array([0.0, 0.1, -0.4])
+    bonus_weights: Mapping[str, float] = MappingProxyType({"count": 0.5, "variance": 1.0})
 
     def __init__(self, n_objects_per_type: Sequence[int] = (6, 6), length: float = 60.0, radius: float = 3.0,
                  noise_std: float = 0.05, push: float = 0.3, shuffle_seed: int = 0, *, start: float | None = None,

@@ -24,6 +24,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any, overload
 
 import numpy as np
@@ -237,9 +239,16 @@ class LakeCrossing:
         Longest dependency tuple, ``1 + params.max_neighbours``.
     state_low, state_high : ndarray of shape (5,)
         Bounds of the state space of one factor (Sec. 5.1).
+    bonus_weights : mapping {"count": 0.1, "variance": 0.02}
+        The default weight ``beta`` of each form of the lookahead's
+        exploration bonus (beyond the paper; ``LookaheadPolicy(bonus=...)``
+        without ``bonus_beta``), in reward units per unit of uncertainty:
+        set by one rule from the measured scale of the models' uncertainty
+        on this lake (``benchmarks/bonus_weights.py``, ``docs/benchmarks.md``).
     """
 
     factor_dim = 5
+    bonus_weights: Mapping[str, float] = MappingProxyType({"count": 0.1, "variance": 0.02})
 
     def __init__(self, params: LakeParams | None = None) -> None:
         if params is None:

@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._io import atomic_write
 from .._validation import StrPath, check_int, check_states
-from ..data import atomic_write
 
 if TYPE_CHECKING:
     from .lake import LakeCrossing

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable, Generator, Iterable, Iterator
 from typing import TYPE_CHECKING, Any
 
-from .config import config_digest
+from .._rundir import config_digest
 from .grid import job_name
 from .jobs import run_job
 

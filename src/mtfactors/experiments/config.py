@@ -1,27 +1,36 @@
-"""The experiment's configuration: presets (TOML), their schema and checks, and the resolved config.
+"""The experiment's configuration: presets (TOML), their defaults and checks, and the resolved config.
 
 A preset is a TOML file (the shipped ones in ``presets/``: ``quick``,
-``paper``, ``beyond``, ``tiny``); :func:`resolve_config` checks it against
-the schema, applies command-line overrides and returns the plain-JSON
-configuration that every job receives and every run directory records.
+``paper``, ``beyond``, ``tiny``) of the sections of :data:`SECTIONS`; it names
+only what differs from the defaults: every key it omits takes its default
+(the paper's experiment, Sec. 5.2-5.4). :func:`resolve_config` fills in the
+defaults, applies command-line overrides, checks every value and returns the
+plain-JSON configuration that every job receives and every run directory
+records (the resolved configuration: every key).
+
+Each setting is checked by its home: the experiment's own (``grid``,
+``evaluation``, ``selection``, ``types``) here; Fitted-Q's by
+:meth:`~mtfactors.planning.FittedQ.check_params`, MT- and ST-factors' by
+their ``check_params`` (every grid point of ``selection``), the lookahead's by
+:class:`~mtfactors.planning.LookaheadSettings`. The same classes build the
+jobs' estimators from the configuration (:func:`fitted_q_template`,
+:func:`model_template`, :func:`lookahead_settings`).
 """
 
 from __future__ import annotations
 
-import hashlib
+import itertools
 import json
-import numbers
 import os
 import sys
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from .._validation import StrPath, check_int
-from ..domain import CollectingDomain, resolve_domain
+from .._validation import StrPath, check_float, check_int, parameters_named
+from ..domain import CollectingDomain
+from ..envs import resolve_domain
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -61,12 +70,6 @@ def _int(value, where, minimum):
     return check_int(value, where, minimum=minimum)
 
 
-def _positive_float(value, where):
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{where} must be a positive number, got {value!r}")
-    return float(value)
-
-
 def _int_list(value, where, minimum):
     if not isinstance(value, list) or not value:
         raise ValueError(f"{where} must be a non-empty list of ints, got {value!r}")
@@ -74,6 +77,15 @@ def _int_list(value, where, minimum):
     if len(set(values)) != len(values):
         raise ValueError(f"{where} must not repeat values, got {values}")
     return sorted(values)
+
+
+def _float_list(value, where):
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{where} must be a non-empty list of numbers, got {value!r}")
+    values = [check_float(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if len(set(values)) != len(values):
+        raise ValueError(f"{where} must not repeat values, got {values}")
+    return sorted(values, reverse=True)
 
 
 def _choices(value, where, allowed):
@@ -85,119 +97,149 @@ def _choices(value, where, allowed):
     return [v for v in allowed if v in value]  # canonical order, no repeats
 
 
-def _choice(value, where, allowed):
-    if not isinstance(value, str) or value not in allowed:
-        raise ValueError(f"{where} must be one of {list(allowed)}, got {value!r}")
-    return value
-
-
-# section -> key -> validator(value, where)
-_SCHEMA = {
+#: The experiment's own settings: section -> key -> (validator(value, where), default). The defaults are the
+#: paper's experiment (Sec. 5.4, footnotes 5 and 6, Figure 5).
+EXPERIMENT: dict[str, dict[str, tuple[Callable[[Any, str], Any], Any]]] = {
     "grid": {
-        "sizes": lambda v, w: _int_list(v, w, 2),
-        "trials": lambda v, w: _int(v, w, 1),
-        "methods": lambda v, w: _choices(v, w, METHODS),
-        "baselines": lambda v, w: _choices(v, w, BASELINES),
-        "true_model_size": lambda v, w: _int(v, w, 2),
+        "sizes": (lambda v, w: _int_list(v, w, 2), [1000, 2000, 4000, 8000, 12000]),
+        "trials": (lambda v, w: _int(v, w, 1), 10),
+        "methods": (lambda v, w: _choices(v, w, METHODS), list(METHODS)),
+        "baselines": (lambda v, w: _choices(v, w, BASELINES), list(BASELINES)),
+        "true_model_size": (lambda v, w: _int(v, w, 2), 12000),
     },
     "evaluation": {
-        "episodes": lambda v, w: _int(v, w, 1),
-        "max_steps": lambda v, w: _int(v, w, 1),
+        "episodes": (lambda v, w: _int(v, w, 1), 100),
+        "max_steps": (lambda v, w: _int(v, w, 1), 200),
     },
     "selection": {
-        "n_components": lambda v, w: _int_list(v, w, 1),
-        "ridge": lambda v, w: sorted((_positive_float(x, f"{w}[{i}]") for i, x in enumerate(_nonempty(v, w))),
-                                     reverse=True),
-    },
-    "fitted_q": {
-        "n_samples": lambda v, w: _int(v, w, 2),
-        "n_iterations": lambda v, w: _int(v, w, 1),
-        "n_estimators": lambda v, w: _int(v, w, 1),
-        "min_samples_leaf": lambda v, w: _int_list(v, w, 1),
-        "n_frozen_iterations": lambda v, w: _int(v, w, 0),
-        "backend": lambda v, w: _choice(v, w, ("numba", "sklearn")),
-    },
-    "mt_factors": {
-        "n_gibbs_samples": lambda v, w: _int(v, w, 1),
-        "max_iter": lambda v, w: _int(v, w, 1),
-        "n_init": lambda v, w: _int(v, w, 1),
-    },
-    "lookahead": {
-        "depth": lambda v, w: _int(v, w, 1),
-        "n_rollouts": lambda v, w: _int(v, w, 1),
+        "n_components": (lambda v, w: _int_list(v, w, 1), [2, 4, 6]),
+        "ridge": (_float_list, [1.0, 0.1, 0.01]),
     },
     "types": {
-        "size": lambda v, w: _int(v, w, 2),
-        "runs": lambda v, w: _int(v, w, 0),
+        "size": (lambda v, w: _int(v, w, 2), 8000),
+        "runs": (lambda v, w: _int(v, w, 0), 100),
     },
 }
-
-
-def _bool(value, where):
-    if not isinstance(value, bool):
-        raise TypeError(f"{where} must be true or false, got {type(value).__name__} ({value!r})")
-    return value
-
-
-def _nonnegative_float(value, where):
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < 0:
-        raise ValueError(f"{where} must be a number >= 0, got {value!r}")
-    return float(value)
-
-
-# Options beyond the paper: key -> (validator, default = the paper). A preset
-# may hold a [beyond] table with any of them; the resolved configuration has
-# the section only when one differs from its default, so the paper's
-# configuration, and the digest of its committed run, are the same with or
-# without the table.
-BEYOND = {
-    # ST- and MT-factors (and the agent model of Fitted-Q): the domain's
-    # per-factor extra features after the quadratic ones (FeatureMap).
-    "extra_features": (_bool, False),
-    # MT-factors only: the ridge prior of every type tuple centred on the
-    # pooled model of its tuple length instead of 0 (ST-factors, a baseline
-    # without sharing, keeps the paper's prior).
-    "shrink_to_pooled": (_bool, False),
-    # Every lookahead: the same noise for every action compared (variance reduction).
-    "common_random_numbers": (_bool, False),
-    # Every lookahead: the rollouts' noise times this (0: the model's mean).
-    "noise_scale": (_nonnegative_float, 1.0),
+#: The sections of the library's classes: section -> the keys a preset may set (the parameters of the same
+#: names; their defaults are the classes' own).
+ESTIMATORS: dict[str, tuple[str, ...]] = {
+    "fitted_q": ("n_samples", "n_iterations", "n_estimators", "min_samples_leaf", "n_frozen_iterations", "backend"),
+    "mt_factors": ("n_gibbs_samples", "max_iter", "n_init"),
+    "lookahead": ("depth", "n_rollouts"),
 }
+#: Every section of a preset, in order, and its keys.
+SECTIONS: dict[str, tuple[str, ...]] = {
+    name: tuple(EXPERIMENT[name]) if name in EXPERIMENT else ESTIMATORS[name]
+    for name in ("grid", "evaluation", "selection", "fitted_q", "mt_factors", "lookahead", "types")}
+#: Options beyond the paper (``[beyond]``): key -> the class that checks it. Their defaults are the classes'
+#: (the paper); the resolved configuration has the section only when one differs from its default, so the
+#: paper's configuration, and the digest of its committed run, are the same with or without the table.
+#: ``extra_features``: ST-/MT-factors (and the agent model of Fitted-Q) use the domain's per-factor extra
+#: features after the quadratic ones; ``shrink_to_pooled``: MT-factors' ridge prior of every type tuple centred
+#: on the pooled model of its tuple length instead of 0 (ST-factors keeps the paper's prior);
+#: ``common_random_numbers``: every lookahead compares the actions on the same noise; ``noise_scale``: the
+#: lookahead's rollouts use the model's noise times this (0: its mean).
+BEYOND = ("extra_features", "shrink_to_pooled", "common_random_numbers", "noise_scale")
+
+
+def _beyond_defaults():
+    from ..models import MTFactors
+    from ..planning import LookaheadSettings
+
+    model, look = MTFactors(), LookaheadSettings()
+    return {"extra_features": model.extra_features, "shrink_to_pooled": model.shrink_to_pooled,
+            "common_random_numbers": look.common_random_numbers, "noise_scale": look.noise_scale}
 
 
 def beyond_options(config: Mapping[str, Any]) -> dict[str, Any]:
     """The options beyond the paper of a resolved configuration, defaults filled in."""
-    return {key: config.get("beyond", {}).get(key, default) for key, (_, default) in BEYOND.items()}
+    return {**_beyond_defaults(), **config.get("beyond", {})}
 
 
-def _nonempty(value, where):
-    if not isinstance(value, list) or not value:
-        raise ValueError(f"{where} must be a non-empty list, got {value!r}")
-    return value
+def fitted_q_template(config: Mapping[str, Any]) -> Any:
+    """The :class:`~mtfactors.planning.FittedQ` of a resolved configuration (unfitted; ``random_state`` and
+    ``n_jobs`` are set by the job that fits it)."""
+    from ..planning import FittedQ
+
+    return FittedQ(**config["fitted_q"])
+
+
+def model_template(config: Mapping[str, Any], method: str) -> Any:
+    """The unfitted ``MTFactors`` (``method="mt"``) or ``STFactors`` (``"st"``) of a resolved configuration, with
+    its ``[mt_factors]`` settings (MT) and options beyond the paper; the selection grid chooses the rest."""
+    from ..models import MTFactors, STFactors
+
+    options = beyond_options(config)
+    if method == "mt":
+        return MTFactors(**config["mt_factors"], extra_features=options["extra_features"],
+                         shrink_to_pooled=options["shrink_to_pooled"])
+    return STFactors(extra_features=options["extra_features"])
+
+
+def lookahead_settings(config: Mapping[str, Any]) -> Any:
+    """The :class:`~mtfactors.planning.LookaheadSettings` of a resolved configuration (``[lookahead]`` and the
+    lookahead's options beyond the paper)."""
+    from ..planning import LookaheadSettings
+
+    options = beyond_options(config)
+    return LookaheadSettings(**config["lookahead"], common_random_numbers=options["common_random_numbers"],
+                             noise_scale=options["noise_scale"])
+
+
+def selection_grid(config: Mapping[str, Any], method: str) -> dict[str, list[Any]]:
+    """The holdout grid of ``method`` ("mt": C and lambda, "st": lambda) of a resolved configuration."""
+    selection = config["selection"]
+    if method == "mt":
+        return {"n_components": selection["n_components"], "ridge": selection["ridge"]}
+    return {"ridge": selection["ridge"]}
+
+
+def default_preset() -> dict[str, Any]:
+    """The preset of the defaults, every key named (what :func:`resolve_config` fills in for a missing key)."""
+    from ..models import MTFactors
+    from ..planning import FittedQ, LookaheadSettings
+
+    estimators = {"fitted_q": FittedQ().get_params(), "mt_factors": MTFactors().get_params(),
+                  "lookahead": LookaheadSettings().to_config()}
+    preset: dict[str, Any] = {"seed": 0}
+    for section, keys in SECTIONS.items():
+        if section in EXPERIMENT:
+            preset[section] = {key: default for key, (_, default) in EXPERIMENT[section].items()}
+        else:
+            preset[section] = {key: estimators[section][key] for key in keys}
+    preset["fitted_q"]["min_samples_leaf"] = list(preset["fitted_q"]["min_samples_leaf"])
+    return json.loads(json.dumps(preset))
 
 
 def resolve_config(preset: StrPath | dict[str, Any], *, sizes: Iterable[int] | None = None, trials: int | None = None,
                    episodes: int | None = None, seed: int | None = None,
                    domain: CollectingDomain | None = None) -> dict[str, Any]:
-    """The validated configuration of a run: a preset with the command line's
-    overrides, plus the simulator's constants.
+    """The validated configuration of a run: a preset with the defaults filled in, the command line's
+    overrides, plus the domain's constants.
 
     Parameters
     ----------
     preset : str, path or dict
-        A name in :data:`PRESETS`, a ``.toml`` path, or an already loaded dict.
+        A name in :data:`PRESETS`, a ``.toml`` path, or an already loaded
+        dict; it names only what differs from the defaults (:func:`default_preset`).
     sizes : list of int, optional
     trials, episodes, seed : int, optional
         Override the preset's ``grid.sizes``, ``grid.trials``,
         ``evaluation.episodes`` and ``seed``.
-    domain : LakeCrossing, optional
+    domain : CollectingDomain, optional
         The lake with the paper's constants by default; its ``to_config()``
         becomes part of the configuration.
 
     Returns
     -------
     dict
-        JSON-ready; the same dict for the same inputs (lists sorted).
+        JSON-ready, every key of every section; the same dict for the same
+        inputs (lists sorted).
+
+    Raises
+    ------
+    ValueError, TypeError
+        For an unknown section or key, or a bad value (naming ``section.key``).
     """
     raw = load_preset(preset) if not isinstance(preset, dict) else json.loads(json.dumps(preset))
     if not isinstance(raw, dict):
@@ -209,44 +251,82 @@ def resolve_config(preset: StrPath | dict[str, Any], *, sizes: Iterable[int] | N
             raw.setdefault(section, {})[key] = list(value) if key == "sizes" else value
     if seed is not None:
         raw["seed"] = seed
-    unknown = sorted(set(raw) - set(_SCHEMA) - {"name", "seed", "beyond"})
+    unknown = sorted(set(raw) - set(SECTIONS) - {"name", "seed", "beyond"})
     if unknown:
         raise ValueError(f"preset: unknown keys {unknown}; expected name, seed and sections "
-                         f"{sorted(_SCHEMA)} (and optionally [beyond])")
+                         f"{sorted(SECTIONS)} (and optionally [beyond])")
     name = raw.get("name", "custom")
     if not isinstance(name, str):
         raise TypeError(f"preset: name must be a string, got {name!r}")
-    config = {"name": name, "seed": _int(raw.get("seed", 0), "seed", 0)}
-    for section, keys in _SCHEMA.items():
-        table = raw.get(section)
+    defaults = default_preset()
+    tables: dict[str, dict[str, Any]] = {}
+    for section, keys in {**SECTIONS, "beyond": BEYOND}.items():
+        table = raw.get(section, {})
         if not isinstance(table, dict):
-            raise ValueError(f"preset: missing section [{section}] (keys {sorted(keys)})")
-        missing = sorted(set(keys) - set(table))
+            raise ValueError(f"preset: [{section}] must be a table of some of the keys {sorted(keys)}, got {table!r}")
         extra = sorted(set(table) - set(keys))
-        if missing or extra:
-            raise ValueError(
-                f"preset [{section}]: missing keys {missing}, unknown keys {extra}; expected {sorted(keys)}"
-            )
-        config[section] = {key: check(table[key], f"{section}.{key}") for key, check in keys.items()}
-    beyond = raw.get("beyond", {})
-    if not isinstance(beyond, dict):
-        raise ValueError(f"preset: [beyond] must be a table of options {sorted(BEYOND)}, got {beyond!r}")
-    extra = sorted(set(beyond) - set(BEYOND))
-    if extra:
-        raise ValueError(f"preset [beyond]: unknown keys {extra}; expected some of {sorted(BEYOND)}")
-    options = {key: check(beyond[key], f"beyond.{key}") if key in beyond else default
-               for key, (check, default) in BEYOND.items()}
-    if any(options[key] != default for key, (_, default) in BEYOND.items()):
-        config["beyond"] = options
+        if extra:
+            raise ValueError(f"preset [{section}]: unknown keys {extra}; expected some of {sorted(keys)} (a "
+                             "key left out takes its default)")
+        tables[section] = {**defaults.get(section, {}), **table}
+    domain = resolve_domain(domain)
+    config: dict[str, Any] = {"name": name, "seed": _int(raw.get("seed", 0), "seed", 0)}
+    for section, checks in EXPERIMENT.items():
+        config[section] = {key: check(tables[section][key], f"{section}.{key}") for key, (check, _) in checks.items()}
+    config.update(_estimator_sections(tables))
+    beyond = _beyond_section(tables["beyond"])
+    if beyond is not None:
+        config["beyond"] = beyond
+    _check_selection(config, domain)
+    config = {name: config[name] for name in ("name", "seed", *SECTIONS, *(["beyond"] if beyond else []))}
     if not config["grid"]["methods"] and not config["grid"]["baselines"]:
         raise ValueError("preset: grid.methods and grid.baselines are both empty: nothing to run")
-    domain = resolve_domain(domain)
     if not callable(getattr(domain, "to_config", None)):
         raise TypeError(f"domain must provide to_config() to be recorded with the run, got {type(domain).__name__}")
     config["domain"] = domain.to_config()
     return json.loads(json.dumps(config))  # plain JSON types only
 
 
-def config_digest(config: Mapping[str, Any]) -> str:
-    """A short stable digest of a configuration."""
-    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
+def _estimator_sections(tables):
+    """``[fitted_q]``, ``[mt_factors]``, ``[lookahead]``, each checked by its class (messages name ``section.key``;
+    ``[mt_factors]`` with every point of the selection grid, :func:`_check_selection`)."""
+    from ..planning import FittedQ, LookaheadSettings
+
+    out = {}
+    with parameters_named({key: f"fitted_q.{key}" for key in ESTIMATORS["fitted_q"]}):
+        checked = FittedQ(**tables["fitted_q"]).check_params()
+    out["fitted_q"] = {key: checked[key] for key in ESTIMATORS["fitted_q"]}
+    out["fitted_q"]["min_samples_leaf"] = list(out["fitted_q"]["min_samples_leaf"])
+    out["mt_factors"] = {key: tables["mt_factors"][key] for key in ESTIMATORS["mt_factors"]}
+    with parameters_named({key: f"lookahead.{key}" for key in ESTIMATORS["lookahead"]}):
+        look = LookaheadSettings(**tables["lookahead"])
+    out["lookahead"] = {"depth": look.depth, "n_rollouts": look.n_rollouts}
+    return out
+
+
+def _beyond_section(table):
+    """The ``[beyond]`` options checked by their classes, or None when every one is its default (the paper)."""
+    from ..models import MTFactors
+    from ..planning import LookaheadSettings
+
+    defaults = _beyond_defaults()
+    options = {key: table.get(key, defaults[key]) for key in BEYOND}
+    with parameters_named({key: f"beyond.{key}" for key in BEYOND}):
+        MTFactors(extra_features=options["extra_features"], shrink_to_pooled=options["shrink_to_pooled"]).check_params()
+        look = LookaheadSettings(common_random_numbers=options["common_random_numbers"],
+                                 noise_scale=options["noise_scale"])
+    options.update(common_random_numbers=look.common_random_numbers, noise_scale=look.noise_scale)
+    return options if options != defaults else None
+
+
+def _check_selection(config, domain):
+    """Every point of the selection grid, checked by MT- and ST-factors with the configuration's settings."""
+    names = {**{key: f"selection.{key}" for key in EXPERIMENT["selection"]},
+             **{key: f"mt_factors.{key}" for key in ESTIMATORS["mt_factors"]}}
+    for method in ("mt", "st"):
+        template = model_template(config, method)
+        grid = selection_grid(config, method)
+        for values in itertools.product(*grid.values()):
+            point = dict(zip(grid, values, strict=True))
+            with parameters_named(names):
+                template.set_params(domain=domain, **point).check_params()

@@ -7,35 +7,20 @@ interrupted run never leaves half a PNG.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._io import save_figure
 from .._validation import StrPath
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
 
 LABELS = {
     "mt": "MT-factors", "st": "ST-factors", "plain-fqi": "Plain Fitted-Q",
     "true-model": "True-Model", "random": "Random",
 }
-
-
-def save_figure(figure: Figure, path: StrPath, dpi: float = 110) -> None:
-    """Write a matplotlib figure to ``path`` (PNG) atomically."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    try:
-        figure.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def plot_curves(summary: Sequence[Mapping[str, Any]], column: str, ylabel: str, title: str, path: StrPath) -> None:

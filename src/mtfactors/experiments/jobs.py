@@ -1,10 +1,20 @@
-"""What one job of the experiment does (see :mod:`mtfactors.experiments.reproduce`).
+"""What one job of the experiment does (see :mod:`mtfactors.experiments.reproduce`), and its recipes.
 
 :func:`run_job` is a pure function of ``(job, config)``: every random stream
 comes from :func:`~mtfactors.experiments.grid.job_seed`, so a job gives
 the same result in this process, in a local worker or on a Dask worker. It
 returns plain data (rows of floats and small arrays) that the launching
 process stores.
+
+The steps of a trial are public recipes, each a function of the
+configuration and the stream it draws from, so that a study can rerun part of
+a trial exactly (``benchmarks/ablation.py``): :func:`trial_domain`,
+:func:`trial_data`, :func:`select`, :func:`fit_q_function`,
+:func:`evaluate_policy`; the estimators come from the configuration through
+:func:`~mtfactors.experiments.config.model_template`,
+:func:`~mtfactors.experiments.config.fitted_q_template` and
+:func:`~mtfactors.experiments.config.lookahead_settings`, the policies from
+:func:`mtfactors.planning.make_policy`.
 """
 
 from __future__ import annotations
@@ -15,9 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from ..domain import domain_from_config
-from .config import beyond_options
+from ..envs import domain_from_config
+from .config import fitted_q_template, lookahead_settings, model_template, selection_grid
 from .grid import job_seed
+
+__all__ = ["evaluate_policy", "fit_q_function", "job_rng", "run_job", "select", "trial_data", "trial_domain"]
 
 
 def run_job(job: Mapping[str, Any], config: Mapping[str, Any], threads: int = 1) -> dict[str, Any]:
@@ -64,50 +76,53 @@ def run_job(job: Mapping[str, Any], config: Mapping[str, Any], threads: int = 1)
             "cpu_seconds": time.process_time() - start_cpu}
 
 
-def _domain(config):
+def trial_domain(config: Mapping[str, Any]) -> Any:
+    """The domain of a resolved configuration, rebuilt from its recorded ``to_config()``."""
     return domain_from_config(config["domain"])
 
 
-def _rng(config, stream, size, trial):
+def job_rng(config: Mapping[str, Any], stream: str, size: int, trial: int) -> np.random.Generator:
+    """The Generator of one random stream of a job (:func:`~mtfactors.experiments.grid.job_seed`)."""
     return np.random.default_rng(job_seed(config["seed"], stream, size, trial))
 
 
-def _data(config, domain, stream, size, trial):
+def trial_data(config: Mapping[str, Any], domain: Any, stream: str, size: int, trial: int) -> Any:
+    """``size`` uniform transitions (the paper's training data) of the stream ``(stream, size, trial)``."""
     from ..data import collect_uniform
 
-    return collect_uniform(size, random_state=_rng(config, stream, size, trial), domain=domain)
+    return collect_uniform(size, random_state=job_rng(config, stream, size, trial), domain=domain)
 
 
-def _grid(config, method):
-    selection = config["selection"]
-    if method == "mt":
-        return {"n_components": selection["n_components"], "ridge": selection["ridge"]}
-    return {"ridge": selection["ridge"]}
-
-
-def _select(config, data, domain, method, size, trial, stream=None):
+def select(config: Mapping[str, Any], data: Any, domain: Any, method: str, size: int, trial: int,
+           stream: str | None = None) -> Any:
+    """MT- or ST-factors (``method``) selected by holdout over the configuration's grid and refitted on ``data``,
+    from the stream ``(stream, size, trial)`` (by default ``"<method>-fit"``)."""
     from ..models import select_model
 
-    fixed = dict(config["mt_factors"]) if method == "mt" else {}
-    options = beyond_options(config)
-    if options["extra_features"]:
-        fixed["extra_features"] = True
-    if options["shrink_to_pooled"] and method == "mt":
-        fixed["shrink_to_pooled"] = True
-    return select_model(
-        data, method, random_state=_rng(config, stream or f"{method}-fit", size, trial),
-        grid=_grid(config, method), domain=domain, **fixed,
-    )
+    return select_model(data, model_template(config, method).set_params(domain=domain),
+                        random_state=job_rng(config, stream or f"{method}-fit", size, trial),
+                        grid=selection_grid(config, method))
 
 
-def _evaluate(config, policy, domain, method, size, trial):
+def fit_q_function(config: Mapping[str, Any], model: Any, domain: Any, size: int, trial: int, threads: int,
+                   stream: str = "q") -> Any:
+    """Fitted-Q with the configuration's settings on ``model``'s agent alone, from the stream
+    ``(stream, size, trial)``, on ``threads`` threads."""
+    from .._params import clone
+
+    template = fitted_q_template(config)
+    return clone(template, n_jobs=threads, random_state=job_rng(config, stream, size, trial)).fit(model, domain=domain)
+
+
+def evaluate_policy(config: Mapping[str, Any], policy: Any, domain: Any, stream: str, size: int,
+                    trial: int) -> dict[str, Any]:
+    """The configuration's evaluation episodes of ``policy``, from the stream ``(stream, size, trial)`` (the
+    method's name: every method of a trial meets the same episodes only where they share a stream)."""
     from ..planning import evaluate
 
     evaluation = config["evaluation"]
-    return evaluate(
-        policy, n_episodes=evaluation["episodes"], max_steps=evaluation["max_steps"],
-        random_state=_rng(config, method, size, trial), domain=domain,
-    )
+    return evaluate(policy, n_episodes=evaluation["episodes"], max_steps=evaluation["max_steps"],
+                    random_state=job_rng(config, stream, size, trial), domain=domain)
 
 
 def _row(method, job, result, model, seconds, shared_seconds, q_function=None):
@@ -134,73 +149,47 @@ def _row(method, job, result, model, seconds, shared_seconds, q_function=None):
 
 def _trial(job, config, threads):
     """Data of one (size, trial), its Q-function, then every method on them."""
-    from ..planning import GreedyQPolicy
+    from ..planning import make_policy
 
     size, trial = job["size"], job["trial"]
-    domain = _domain(config)
+    domain = trial_domain(config)
     start = time.perf_counter()
-    data = _data(config, domain, "data", size, trial)
+    data = trial_data(config, domain, "data", size, trial)
     # The Q-function of the trial, shared by every method: Fitted-Q on the
     # agent alone, from the learned no-interaction model of the agent
     # (footnote 5), which ST-factors and MT-factors estimate alike.
-    agent_model = _select(config, data, domain, "st", size, trial, stream="st-fit")
-    q_function = _fit_q(config, agent_model, domain, size, trial, threads)
+    agent_model = select(config, data, domain, "st", size, trial, stream="st-fit")
+    q_function = fit_q_function(config, agent_model, domain, size, trial, threads)
     shared = time.perf_counter() - start
+    lookahead = lookahead_settings(config)
     rows = []
     for method in job["methods"]:
         start = time.perf_counter()
-        if method == "plain-fqi":
-            model = None
-            policy = GreedyQPolicy(q_function, domain=domain)
-        elif method == "true-model":
-            model = None
-            policy = _lookahead(config, domain, q_function, domain)
-        else:
-            model = agent_model if method == "st" else _select(config, data, domain, method, size, trial)
-            policy = _lookahead(config, model, q_function, domain)
-        result = _evaluate(config, policy, domain, method, size, trial)
+        model = None
+        if method in ("mt", "st"):
+            model = agent_model if method == "st" else select(config, data, domain, method, size, trial)
+        policy = make_policy(method, domain, model=model, q_function=q_function, lookahead=lookahead)
+        result = evaluate_policy(config, policy, domain, method, size, trial)
         rows.append(_row(method, job, result, model, time.perf_counter() - start, shared, q_function))
     return rows, {}
 
 
-def _fit_q(config, model, domain, size, trial, threads, stream="q"):
-    """Fitted-Q with the configuration's settings on ``model``'s agent alone,
-    seeded by ``(stream, size, trial)``."""
-    from ..planning import FittedQ
-
-    fq = config["fitted_q"]
-    return FittedQ(
-        n_samples=fq["n_samples"], n_iterations=fq["n_iterations"], n_estimators=fq["n_estimators"],
-        min_samples_leaf=tuple(fq["min_samples_leaf"]), n_frozen_iterations=fq["n_frozen_iterations"],
-        backend=fq["backend"], n_jobs=threads, random_state=_rng(config, stream, size, trial),
-    ).fit(model, domain=domain)
-
-
-def _lookahead(config, model, q_function, domain):
-    from ..planning import LookaheadPolicy
-
-    look, options = config["lookahead"], beyond_options(config)
-    return LookaheadPolicy(model, q_function, depth=look["depth"], n_rollouts=look["n_rollouts"], domain=domain,
-                           common_random_numbers=options["common_random_numbers"],
-                           noise_scale=options["noise_scale"])
-
-
 def _random(job, config):
-    from ..planning import RandomPolicy
+    from ..planning import make_policy
 
-    domain = _domain(config)
+    domain = trial_domain(config)
     start = time.perf_counter()
-    result = _evaluate(config, RandomPolicy(domain=domain), domain, "random", 0, job["trial"])
+    result = evaluate_policy(config, make_policy("random", domain), domain, "random", 0, job["trial"])
     return [_row("random", job, result, None, time.perf_counter() - start, 0.0)], {}
 
 
 def _types(job, config):
     """One MT-factors selection for Figure 5: the co-assignment of the objects."""
     size, run = job["size"], job["trial"]
-    domain = _domain(config)
+    domain = trial_domain(config)
     start = time.perf_counter()
-    data = _data(config, domain, "types-data", size, run)
-    model = _select(config, data, domain, "mt", size, run, stream="types-fit")
+    data = trial_data(config, domain, "types-data", size, run)
+    model = select(config, data, domain, "mt", size, run, stream="types-fit")
     row = {
         "method": "types", "size": size, "trial": run, "n_components": int(model.n_components),
         "ridge": float(model.ridge), "seconds": time.perf_counter() - start,

@@ -7,7 +7,6 @@ runs, serially or on a cluster.
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 import warnings
@@ -18,9 +17,9 @@ from typing import Any, TypeAlias
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._io import atomic_write_text, format_value, write_csv
 from .._validation import StrPath
-from ..data import atomic_write_text
-from ..domain import domain_from_config
+from ..envs import domain_from_config
 from .config import resolve_config
 from .figures import LABELS, plot_coassignment, plot_curves
 
@@ -30,7 +29,7 @@ RUN_COLUMNS = ("method", "size", "trial", "value", "value_std", "success", "mean
 SUMMARY_COLUMNS = ("method", "size", "trials", "value_mean", "value_std", "success_mean", "success_std",
                    "p_mt_vs_st", "p_mt_vs_plain")
 # The paper's figures (Sec. 5.4).
-PAPER = {"random": (-0.3, 0.0), "true-model": (1.8, 0.95), "significance": 0.01, "from_size": 2000}
+PAPER: dict[str, Any] = {"random": (-0.3, 0.0), "true-model": (1.8, 0.95), "significance": 0.01, "from_size": 2000}
 #: ``[(job, result), ...]`` of a run: the stored results of its jobs.
 Results: TypeAlias = "Sequence[tuple[Mapping[str, Any], Mapping[str, Any]]]"
 
@@ -101,23 +100,6 @@ def _paired(rows, others):
     return [mine[t] for t in trials], [theirs[t] for t in trials]
 
 
-def _cell(value):
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return "nan" if math.isnan(value) else repr(value)
-    return str(value)
-
-
-def write_csv(path: StrPath, columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> None:
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(columns)
-    for row in rows:
-        writer.writerow([_cell(row.get(column)) for column in columns])
-    atomic_write_text(path, buffer.getvalue())
-
-
 def coassignment(results: Results, n_factors: int) -> tuple[np.ndarray | None, int]:
     """Mean co-assignment matrix of the objects over the ``types`` runs
     (Figure 5), shape (n_objects, n_objects), and the number of runs."""
@@ -131,12 +113,6 @@ def coassignment(results: Results, n_factors: int) -> tuple[np.ndarray | None, i
 
 
 # ---------------------------------------------------------------- report
-def _fmt(value, spec=".2f"):
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "n/a"
-    return format(value, spec)
-
-
 def _entry(summary, method, size=None):
     for row in summary:
         if row["method"] == method and (size is None or row["size"] == size):
@@ -165,7 +141,10 @@ def type_block_table(types: np.ndarray, blocks: np.ndarray) -> list[str]:
     return lines
 
 
-def _claims(config, summary, matrix, object_types):
+def claims(config: Mapping[str, Any], summary: Sequence[Mapping[str, Any]], matrix: np.ndarray | None,
+           object_types: np.ndarray) -> list[str]:
+    """The table of the paper's claims (Sec. 5.4) against a run's ``summary`` and co-assignment ``matrix``
+    (None without the types job), as Markdown lines: each claim, this run's numbers and whether they agree."""
     lines = ["| Paper (Sec. 5.4) | This run | Agrees |", "|---|---|---|"]
     smaller = _smaller_than_paper(config)
     def because(*keys):
@@ -186,8 +165,9 @@ def _claims(config, summary, matrix, object_types):
             p = mt[column]
             better = mt["value_mean"] > them["value_mean"] and p is not None and not math.isnan(p) and p < significance
             lines.append(
-                f"| MT-factors better than {label} at {size} samples (t-test, 1%) | value {_fmt(mt['value_mean'])} vs "
-                f"{_fmt(them['value_mean'])}, paired p = {_fmt(p, '.2g')} | {_verdict(better, why['test'])} |"
+                f"| MT-factors better than {label} at {size} samples (t-test, 1%) | value "
+                f"{format_value(mt['value_mean'])} vs {format_value(them['value_mean'])}, paired p = "
+                f"{format_value(p, '.2g')} | {_verdict(better, why['test'])} |"
             )
     for method in ("random", "true-model"):
         row = _entry(summary, method)
@@ -196,7 +176,7 @@ def _claims(config, summary, matrix, object_types):
         value, success = PAPER[method]
         close = abs(row["value_mean"] - value) <= 0.3 and abs(row["success_mean"] - success) <= 0.1
         lines.append(
-            f"| {LABELS[method]}: value {value}, success {success:.0%} | value {_fmt(row['value_mean'])}, "
+            f"| {LABELS[method]}: value {value}, success {success:.0%} | value {format_value(row['value_mean'])}, "
             f"success {row['success_mean']:.0%} ({row['trials']} trials) | {_verdict(close, why['level'])} "
             f"(criterion: value within 0.3, success within 10 points) |"
         )
@@ -323,7 +303,7 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
         "",
         "## The paper's claims and this run",
         "",
-        *(_claims(config, summary, matrix, object_types) if config["domain"].get("domain") == "lake" else
+        *(claims(config, summary, matrix, object_types) if config["domain"].get("domain") == "lake" else
           [f"The paper's claims are about the lake crossing task; this run is on the "
            f"`{config['domain'].get('domain')}` domain, so they are not checked here."]),
         "",
@@ -339,9 +319,10 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
         size = row["size"] if row["method"] != "random" else "-"
         out.append(
             f"| {LABELS[row['method']]} | {size} | {row['trials']} "
-            f"| {_fmt(row['value_mean'])} ± {_fmt(row['value_std'])} "
-            f"| {_fmt(row['success_mean'])} ± {_fmt(row['success_std'])} | {_fmt(row['p_mt_vs_st'], '.2g')} "
-            f"| {_fmt(row['p_mt_vs_plain'], '.2g')} |"
+            f"| {format_value(row['value_mean'])} ± {format_value(row['value_std'])} "
+            f"| {format_value(row['success_mean'])} ± {format_value(row['success_std'])} "
+            f"| {format_value(row['p_mt_vs_st'], '.2g')} "
+            f"| {format_value(row['p_mt_vs_plain'], '.2g')} |"
         )
     chosen = [r for r in runs if r["method"] == "mt"]
     if chosen:

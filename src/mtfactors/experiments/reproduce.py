@@ -31,11 +31,12 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any, TextIO
 
+from .._io import write_error
 from .._validation import StrPath, check_int
 from .backends import execute
 from .grid import job_name, make_jobs
 from .report import write_report
-from .store import RunDirectory, write_error
+from .store import RunDirectory
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -70,7 +71,7 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
 
     Raises
     ------
-    RunLockedError
+    mtfactors._rundir.RunLockedError
         (a ``ValueError``) When another run holds the lock of ``out``: one run
         at a time writes a directory, re-rendering a finished one included.
     OSError

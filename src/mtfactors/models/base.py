@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import inspect
 import json
 import math
 import numbers
@@ -32,6 +31,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 
+from .._io import atomic_savez
+from .._params import Parameters, clone
 from .._validation import (
     RandomState,
     StrPath,
@@ -41,8 +42,9 @@ from .._validation import (
     check_random_state,
     check_states,
 )
-from ..data import Transitions, atomic_savez
-from ..domain import FactoredDomain, resolve_domain
+from ..data import Transitions
+from ..domain import FactoredDomain
+from ..envs import resolve_domain
 from ..features import FeatureMap
 from ..gaussian import (
     DEFAULT_COVARIANCE_FLOOR,
@@ -209,7 +211,7 @@ def _blas_controller() -> Any:
     return ThreadpoolController()
 
 
-class FactoredGaussianModel:
+class FactoredGaussianModel(Parameters):
     """Base of STFactors and MTFactors: prediction, scoring, sampling, I/O.
 
     Subclasses fit ``parameters_`` (dict length -> GaussianParameters whose
@@ -232,29 +234,6 @@ class FactoredGaussianModel:
         self.extra_features = extra_features
         self.shrink_to_pooled = shrink_to_pooled
 
-    # ------------------------------------------------------ hyperparameters
-    @classmethod
-    def _parameter_names(cls):
-        signature = inspect.signature(cls.__init__)
-        return [name for name in signature.parameters if name != "self"]
-
-    def get_params(self, deep: bool = False) -> dict[str, Any]:
-        """The constructor arguments (scikit-learn's convention)."""
-        return {name: getattr(self, name) for name in self._parameter_names()}
-
-    def set_params(self: _Model, **params: Any) -> _Model:
-        """Set constructor arguments; returns self."""
-        names = self._parameter_names()
-        for name, value in params.items():
-            if name not in names:
-                raise ValueError(f"{name!r} is not a parameter of {type(self).__name__} (one of {names})")
-            setattr(self, name, value)
-        return self
-
-    def __repr__(self) -> str:
-        shown = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items() if k != "domain")
-        return f"{type(self).__name__}({shown})"
-
     # --------------------------------------------------------------- helpers
     def _domain(self):
         """The domain: ``domain``, or the paper's lake when it is None (kept
@@ -264,6 +243,32 @@ class FactoredGaussianModel:
         if getattr(self, "_default_lake", None) is None:
             self._default_lake = resolve_domain(None)
         return self._default_lake
+
+    def check_params(self, transitions: Transitions | None = None) -> dict[str, Any]:
+        """Check every hyperparameter as :meth:`fit` does before it starts, without fitting.
+
+        Parameters
+        ----------
+        transitions : Transitions, optional
+            Also check these as :meth:`fit` would take them: their shapes and
+            actions against the domain, the scale of their features and the
+            memory of the fit.
+
+        Returns
+        -------
+        dict
+            The constructor arguments (:meth:`get_params`).
+
+        Raises
+        ------
+        ValueError, TypeError
+            Naming the parameter (or the data's problem).
+        """
+        if transitions is None:
+            self._check_hyperparameters()
+        else:
+            clone(self)._check_fit_input(transitions)
+        return self.get_params()
 
     def _check_hyperparameters(self):
         check_float(self.ridge, "ridge", minimum=0.0)

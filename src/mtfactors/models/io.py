@@ -7,9 +7,10 @@ from typing import Any
 
 import numpy as np
 
+from .._io import load_npz
 from .._validation import StrPath
-from ..data import load_npz
-from ..domain import FactoredDomain, domain_from_config
+from ..domain import FactoredDomain
+from ..envs import domain_from_config
 from .base import MODEL_FORMAT, MODEL_VERSION
 from .mt_factors import MTFactors
 from .st_factors import STFactors

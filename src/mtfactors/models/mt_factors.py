@@ -746,3 +746,29 @@ def most_frequent_assignment(assignments: ArrayLike) -> np.ndarray:
     _, first, counts = np.unique(assignments, axis=0, return_index=True, return_counts=True)
     best = np.flatnonzero(counts == counts.max())
     return assignments[first[best].min()].copy()
+
+
+def type_recovery(types: ArrayLike, object_types: ArrayLike) -> float:
+    """How well recovered object types match the true ones: the adjusted Rand index (1 for the same grouping).
+
+    Parameters
+    ----------
+    types : int array of shape (n_objects,)
+        A type per object, e.g. :func:`most_frequent_assignment` of :attr:`MTFactors.assignments_`.
+    object_types : int array of shape (n_objects + 1,)
+        The true type of every factor, the agent first (a domain's or the
+        data's ``object_types``); the agent's is left out.
+
+    Returns
+    -------
+    float
+        In [-1, 1]; labels need not match, only the grouping.
+    """
+    from sklearn.metrics import adjusted_rand_score
+
+    types = np.asarray(types)
+    object_types = np.asarray(object_types)
+    if types.ndim != 1 or object_types.shape != (types.size + 1,):
+        raise ValueError(f"types of shape (n_objects,) and object_types of shape (n_objects + 1,) (the agent "
+                         f"first) expected, got shapes {types.shape} and {object_types.shape}")
+    return float(adjusted_rand_score(object_types[1:], types))

@@ -23,7 +23,7 @@ PAPER_GRID = {"mt": {"n_components": (2, 4, 6), "ridge": (1.0, 0.1, 0.01)}, "st"
 _METHODS: dict[str, type[MTFactors] | type[STFactors]] = {"mt": MTFactors, "st": STFactors}
 
 
-def select_model(transitions: Transitions, method: str, random_state: RandomState = None, *,
+def select_model(transitions: Transitions, method: str | STFactors | MTFactors, random_state: RandomState = None, *,
                  grid: Mapping[str, Sequence[Any]] | None = None, domain: FactoredDomain | None = None,
                  train_fraction: float = 2 / 3, **fixed: Any) -> STFactors | MTFactors:
     """Choose hyperparameters by held-out log-likelihood, then refit on all data.
@@ -31,7 +31,10 @@ def select_model(transitions: Transitions, method: str, random_state: RandomStat
     Parameters
     ----------
     transitions : Transitions
-    method : {"mt", "st"}
+    method : {"mt", "st"}, or an MTFactors or STFactors
+        The model: by name, or a template whose other hyperparameters every
+        fit takes (its ``domain`` when ``domain`` is not given; its
+        ``random_state`` is replaced by the selection's streams).
     random_state : None, int or numpy.random.Generator
         Seeds the split and every fit.
     grid : dict {name: sequence of values}, optional
@@ -60,12 +63,20 @@ def select_model(transitions: Transitions, method: str, random_state: RandomStat
         (checked for every grid point before the first fit: hyperparameters,
         data whose features would overflow float64, memory).
     """
-    if method not in _METHODS:
-        raise ValueError(f"method must be one of {sorted(_METHODS)}, got {method!r}")
+    template: dict[str, Any] = {}
+    if isinstance(method, (MTFactors, STFactors)):
+        template = method.get_params()
+        method = "mt" if isinstance(method, MTFactors) else "st"
+        domain = template.pop("domain") if domain is None else domain
+        template.pop("domain", None)
+        template.pop("random_state", None)
+    elif not isinstance(method, str) or method not in _METHODS:
+        raise ValueError(f"method must be one of {sorted(_METHODS)} or an MTFactors or STFactors, got {method!r}")
     if not isinstance(transitions, Transitions):
         raise TypeError(f"transitions must be a mtfactors.Transitions, got {type(transitions).__name__}")
     cls = _METHODS[method]
     grid = dict(PAPER_GRID[method] if grid is None else grid)
+    fixed = {**{name: value for name, value in template.items() if name not in grid}, **fixed}
     if not grid:
         raise ValueError("grid must name at least one hyperparameter")
     allowed = set(cls().get_params()) - {"domain", "random_state"}
@@ -77,7 +88,7 @@ def select_model(transitions: Transitions, method: str, random_state: RandomStat
     names = list(grid)
     # Every grid point's hyperparameters, the data's scale and the memory, before the first fit.
     for values in itertools.product(*(grid[name] for name in names)):
-        cls(domain, **fixed, **dict(zip(names, values, strict=True)))._check_fit_input(transitions)
+        cls(domain, **fixed, **dict(zip(names, values, strict=True))).check_params(transitions)
     rng = check_random_state(random_state)
     train, validation = transitions.split(train_fraction, rng)
     seeds = rng.integers(2**31, size=2)

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from .._progress import progress_bar
 from .._validation import RandomState, check_int, check_memory, check_random_state
-from ..domain import EvaluationDomain, resolve_domain
-from ._util import progress_bar
-from .policies import Policy
+from ..domain import EvaluationDomain, Policy
+from ..envs import resolve_domain
 
 
 def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random_state: RandomState = None,
@@ -50,7 +50,7 @@ def evaluate(policy: Policy, n_episodes: int = 100, max_steps: int = 200, random
         Show a tqdm progress bar over the steps.
     keep_transitions : bool, default False
         Also return every transition of every episode (the online agent's
-        data, :func:`mtfactors.agent.run_episodes`): ``transitions``
+        data, the online agent): ``transitions``
         (:class:`~mtfactors.data.Transitions`, episode after episode, each in
         time order, the terminal step included and nothing after it) and
         ``episode`` (the episode of each transition). The episodes are the

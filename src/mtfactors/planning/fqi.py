@@ -49,16 +49,20 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._params import Parameters
+from .._progress import progress_bar
 from .._validation import RandomState, as_float_array, check_float, check_int, check_memory, check_random_state
-from ..domain import AgentDomain, AgentModel, check_provides, domain_of, resolve_domain
-from ._util import progress_bar
+from ..domain import AgentDomain, AgentModel, check_provides
+from ..envs import domain_of, resolve_domain
 from .trees import Forests, build_sorted, float_keys, locality_order
 
-_DEFAULT_LEAF_GRID = (1, 2, 5, 10, 20, 50)
-_BACKENDS = ("numba", "sklearn")
+#: Fitted-Q's default grid of leaf sizes, chosen from by holdout (footnote 5).
+DEFAULT_LEAF_GRID = (1, 2, 5, 10, 20, 50)
+#: Who builds the trees (``FittedQ(backend=...)``).
+BACKENDS = ("numba", "sklearn")
 
 
-class FittedQ:
+class FittedQ(Parameters):
     """Fitted-Q iteration with one Extra-Trees forest per action.
 
     Parameters
@@ -124,7 +128,7 @@ class FittedQ:
         n_samples: int = 500_000,
         n_iterations: int = 40,
         n_estimators: int = 15,
-        min_samples_leaf: int | Sequence[int] = _DEFAULT_LEAF_GRID,
+        min_samples_leaf: int | Sequence[int] = DEFAULT_LEAF_GRID,
         validation_fraction: float = 1 / 3,
         selection_iteration: int = 1,
         n_frozen_iterations: int = 0,
@@ -144,7 +148,21 @@ class FittedQ:
         self.random_state = random_state
 
     # ------------------------------------------------------------ checking
-    def _check_hyperparameters(self):
+    def check_params(self) -> dict[str, Any]:
+        """Check every hyperparameter as :meth:`fit` does before it starts, without fitting.
+
+        Returns
+        -------
+        dict
+            The constructor arguments (:meth:`get_params`) normalised: the
+            ints as ``int``, ``validation_fraction`` as ``float`` and
+            ``min_samples_leaf`` as the sorted tuple of its distinct sizes.
+
+        Raises
+        ------
+        ValueError, TypeError
+            Naming the parameter.
+        """
         check_int(self.n_samples, "n_samples", minimum=2)
         check_int(self.n_iterations, "n_iterations", minimum=1)
         check_int(self.n_estimators, "n_estimators", minimum=1)
@@ -155,9 +173,9 @@ class FittedQ:
             raise ValueError(f"validation_fraction must be < 1, got {self.validation_fraction}")
         if self.n_jobs is not None:
             check_int(self.n_jobs, "n_jobs", minimum=1)
-        if not isinstance(self.backend, str) or self.backend not in _BACKENDS:
-            raise ValueError(f"backend must be one of {_BACKENDS}, got {self.backend!r}")
-        leaf = self.min_samples_leaf
+        if not isinstance(self.backend, str) or self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        leaf: Any = self.min_samples_leaf
         grid = (leaf,) if isinstance(leaf, numbers.Integral) and not isinstance(leaf, bool) else leaf
         try:
             grid = tuple(grid)
@@ -167,7 +185,11 @@ class FittedQ:
             raise ValueError("min_samples_leaf must not be an empty sequence")
         for value in grid:
             check_int(value, "min_samples_leaf", minimum=1)
-        return tuple(sorted(set(int(v) for v in grid)))
+        return {**self.get_params(), "n_samples": int(self.n_samples), "n_iterations": int(self.n_iterations),
+                "n_estimators": int(self.n_estimators), "min_samples_leaf": tuple(sorted(set(int(v) for v in grid))),
+                "validation_fraction": float(self.validation_fraction),
+                "selection_iteration": int(self.selection_iteration),
+                "n_frozen_iterations": int(self.n_frozen_iterations)}
 
     def _threads(self):
         return self.n_jobs if self.n_jobs is not None else numba.config.NUMBA_NUM_THREADS
@@ -203,7 +225,7 @@ class FittedQ:
         -------
         self
         """
-        self._check_hyperparameters()
+        self.check_params()
         check_provides(model, AgentModel, "model")
         domain = resolve_domain(domain if domain is not None else domain_of(model, AgentDomain), AgentDomain)
         rng = check_random_state(self.random_state)
@@ -246,7 +268,7 @@ class FittedQ:
                          progress: bool, monitor: ArrayLike | None) -> FittedQ:
         """:meth:`fit_transitions` drawing from ``rng`` (the Generator of :meth:`fit`), or from
         ``random_state`` when None."""
-        grid = self._check_hyperparameters()
+        grid = self.check_params()["min_samples_leaf"]
         n_actions = check_int(n_actions, "n_actions", minimum=1)
         gamma = check_float(gamma, "gamma", minimum=0.0, maximum=1.0)
         if gamma >= 1.0:
@@ -273,7 +295,7 @@ class FittedQ:
         x_next = np.ascontiguousarray(next_states[bootstrap_rows], dtype=np.float32)
         threads = self._threads()
 
-        held_out = rng.random(n) < self.validation_fraction
+        held_out = rng.random((n,)) < self.validation_fraction  # (n,): a bool array for the type checker
         for a in range(n_actions):
             index = np.flatnonzero(actions == a)
             if held_out[index].all() or not held_out[index].any():

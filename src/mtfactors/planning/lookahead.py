@@ -58,15 +58,96 @@ deterministic under a seed, but no longer independent of the batch.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._validation import check_float, check_int
-from ..domain import PlanningDomain, TransitionModel, check_provides, domain_of, resolve_domain
-from .policies import QFunction, Rngs, _check_batch, check_q_function, per_episode_rngs
+from .._validation import check_bool, check_choice, check_float, check_int
+from ..domain import PlanningDomain, QFunction, TransitionModel, check_provides
+from ..envs import domain_of, resolve_domain
+from .policies import Rngs, check_q_function, check_state_batch, per_episode_rngs
 
 #: The forms of the exploration bonus (``LookaheadPolicy(bonus=...)``; None is off).
 BONUS_KINDS = ("count", "variance")
+
+
+@dataclass(frozen=True)
+class LookaheadSettings:
+    """The settings of a :class:`LookaheadPolicy` without its model and Q-function, checked when made.
+
+    The one home of the lookahead's settings: :class:`LookaheadPolicy` checks
+    its arguments by making one, and every caller that keeps settings apart
+    from a model (an experiment's preset, the online agent, the command line)
+    holds one and calls :meth:`build`. The fields are
+    :class:`LookaheadPolicy`'s arguments of the same names.
+
+    Raises
+    ------
+    ValueError, TypeError
+        Naming the field, for a bad value.
+    """
+
+    depth: int = 5
+    n_rollouts: int = 4
+    common_random_numbers: bool = False
+    noise_scale: float = 1.0
+    bonus: str | None = None
+    bonus_beta: float | None = None
+
+    def __post_init__(self) -> None:
+        set_ = functools.partial(object.__setattr__, self)
+        set_("depth", check_int(self.depth, "depth", minimum=0))
+        set_("n_rollouts", check_int(self.n_rollouts, "n_rollouts", minimum=1))
+        set_("common_random_numbers", check_bool(self.common_random_numbers, "common_random_numbers"))
+        set_("noise_scale", check_float(self.noise_scale, "noise_scale", minimum=0.0))
+        check_choice(self.bonus, "bonus", (None, *BONUS_KINDS))
+        if self.bonus_beta is not None:
+            set_("bonus_beta", check_float(self.bonus_beta, "bonus_beta", minimum=0.0))
+            if self.bonus is None and self.bonus_beta != 0.0:
+                raise ValueError(f"bonus_beta must be None or 0 without a bonus, got {self.bonus_beta:g} (it weighs "
+                                 f"the exploration bonus: give bonus, one of {BONUS_KINDS}, too)")
+
+    def bonus_weight(self, domain: object) -> float:
+        """The bonus's weight on ``domain``: ``bonus_beta`` when given, else the domain's for the form
+        (``domain.bonus_weights[bonus]``); 0.0 without a bonus.
+
+        Raises
+        ------
+        ValueError
+            With a bonus, no ``bonus_beta`` and a domain that gives no weight for the form.
+        """
+        if self.bonus is None:
+            return 0.0
+        if self.bonus_beta is not None:
+            return self.bonus_beta
+        weights = getattr(domain, "bonus_weights", None)
+        weight = weights.get(self.bonus) if isinstance(weights, Mapping) else None
+        if weight is None:
+            raise ValueError(f"bonus_beta must be given for bonus={self.bonus!r} (a float >= 0, in reward units per "
+                             f"unit of uncertainty): {type(domain).__name__} gives no default weight (no "
+                             f"bonus_weights[{self.bonus!r}])")
+        return check_float(weight, f"{type(domain).__name__}.bonus_weights[{self.bonus!r}]", minimum=0.0)
+
+    def resolved(self, domain: object) -> LookaheadSettings:
+        """These settings with ``bonus_beta`` set to :meth:`bonus_weight` on ``domain`` (None without a bonus)."""
+        return replace(self, bonus_beta=self.bonus_weight(domain) if self.bonus is not None else None)
+
+    def without_bonus(self) -> LookaheadSettings:
+        """These settings with no exploration bonus (how a policy is evaluated)."""
+        return replace(self, bonus=None, bonus_beta=None)
+
+    def build(self, model: TransitionModel, q_function: QFunction,
+              domain: PlanningDomain | None = None) -> LookaheadPolicy:
+        """The :class:`LookaheadPolicy` of these settings with ``model`` and ``q_function``."""
+        return LookaheadPolicy(model, q_function, domain=domain, **asdict(self))
+
+    def to_config(self) -> dict[str, Any]:
+        """The settings as plain JSON (field -> value)."""
+        return asdict(self)
 
 
 class LookaheadPolicy:
@@ -113,10 +194,11 @@ class LookaheadPolicy:
         ``uncertainty`` raises at the first :meth:`scores`.
     bonus_beta : float, optional
         The bonus's weight ``beta >= 0`` per unit of uncertainty, in reward
-        units; 0 turns it off. Required with a ``bonus`` (its scale depends
-        on the domain's rewards and the form: on the lake, ``docs/online.md``
-        used 0.1 for ``"count"`` and 0.02 for ``"variance"``); ignored
-        without one.
+        units; 0 turns it off. None (the default) takes the domain's weight
+        for the form, ``domain.bonus_weights[bonus]`` (its scale is the
+        domain's rewards; the lake and the beads give one, see
+        :attr:`~mtfactors.envs.LakeCrossing.bonus_weights`); a domain without
+        one needs it given. Without a bonus it must be None or 0.
 
     ``common_random_numbers`` and ``noise_scale`` need a model driven by
     pre-drawn noise (``transition_with_noise``, or the simulator).
@@ -125,27 +207,22 @@ class LookaheadPolicy:
     def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
                  domain: PlanningDomain | None = None, *, common_random_numbers: bool = False,
                  noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float | None = None) -> None:
+        settings = LookaheadSettings(depth=depth, n_rollouts=n_rollouts, common_random_numbers=common_random_numbers,
+                                     noise_scale=noise_scale, bonus=bonus, bonus_beta=bonus_beta)
         self.model = check_provides(model, TransitionModel, "model")
         self.q_function = check_q_function(q_function)
-        self.depth = check_int(depth, "depth", minimum=0)
-        self.n_rollouts = check_int(n_rollouts, "n_rollouts", minimum=1)
         self.domain = resolve_domain(domain if domain is not None else domain_of(model, PlanningDomain), PlanningDomain)
-        if not isinstance(common_random_numbers, (bool, np.bool_)):
-            raise TypeError(f"common_random_numbers must be a bool, got {type(common_random_numbers).__name__}")
-        self.common_random_numbers = bool(common_random_numbers)
-        self.noise_scale = check_float(noise_scale, "noise_scale", minimum=0.0)
+        self.depth = settings.depth
+        self.n_rollouts = settings.n_rollouts
+        self.common_random_numbers = settings.common_random_numbers
+        self.noise_scale = settings.noise_scale
+        self.bonus = settings.bonus
+        self.bonus_beta = settings.bonus_weight(self.domain)
         if (self.common_random_numbers or self.noise_scale != 1.0) and _noise_transition(model) is None:
             raise ValueError(
                 "common_random_numbers and noise_scale need a model with transition_with_noise(states, actions, "
                 f"noise, type_sample=...) (mtfactors.domain.NoiseDrivenModel); {type(model).__name__} has none"
             )
-        if bonus is not None and (not isinstance(bonus, str) or bonus not in BONUS_KINDS):
-            raise ValueError(f"bonus must be None, 'count' or 'variance', got {bonus!r}")
-        self.bonus = bonus
-        if bonus is not None and bonus_beta is None:
-            raise ValueError(f"bonus={bonus!r} needs its weight bonus_beta (a float >= 0, in reward units per unit of "
-                             "uncertainty; docs/online.md used 0.1 for 'count' and 0.02 for 'variance' on the lake)")
-        self.bonus_beta = 0.0 if bonus_beta is None else check_float(bonus_beta, "bonus_beta", minimum=0.0)
         if self._bonus_on and not callable(getattr(model, "uncertainty", None)):
             raise ValueError(
                 f"bonus={bonus!r} needs a model with uncertainty(states, actions, kind=..., type_sample=...) "
@@ -176,7 +253,7 @@ class LookaheadPolicy:
         ndarray of shape (B, n_actions)
         """
         domain = self.domain
-        states = _check_batch(states, domain)
+        states = check_state_batch(states, domain)
         batch = states.shape[0]
         generators = per_episode_rngs(rngs, batch)
         n_actions, n_rollouts, depth = domain.n_actions, self.n_rollouts, self.depth

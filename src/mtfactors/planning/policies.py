@@ -1,6 +1,7 @@
 """Policies of the experiment (Sec. 5.3): Random and Plain Fitted-Q.
 
-A policy here is any object with ``act(states, rngs) -> actions``:
+A policy here is any object with ``act(states, rngs) -> actions``
+(:class:`mtfactors.domain.Policy`):
 
 * ``states``: full factored states of shape ``(B, n_factors, D)``, one per
   running episode;
@@ -18,34 +19,19 @@ True-Model) lives in :mod:`mtfactors.planning.lookahead`.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, TypeAlias, TypeVar
+from typing import TypeAlias, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validation import check_random_state, check_states
-from ..domain import PlanningDomain, resolve_domain
+from ..domain import PlanningDomain, QFunction
+from ..envs import resolve_domain
 
 #: A policy's randomness: one Generator for the batch, one per episode, or an int / None for a new Generator.
 Rngs: TypeAlias = "np.random.Generator | Sequence[np.random.Generator] | int | None"
 
 _T = TypeVar("_T")
-
-
-class QFunction(Protocol):
-    """What the policies need of a Q-function (a fitted :class:`~mtfactors.planning.FittedQ` is one)."""
-
-    def q_values(self, agent_states: ArrayLike) -> np.ndarray:
-        """``Q(s, a)`` of every action: shape ``agent_states.shape[:-1] + (n_actions,)``."""
-        ...
-
-
-class Policy(Protocol):
-    """What :func:`~mtfactors.planning.evaluate` runs: ``act(states, rngs) -> actions`` (see above)."""
-
-    def act(self, states: np.ndarray, rngs: Sequence[np.random.Generator]) -> ArrayLike:
-        """Int action indices of shape ``(B,)`` for the states ``(B, n_factors, D)``, one Generator per state."""
-        ...
 
 
 class RandomPolicy:
@@ -63,7 +49,7 @@ class RandomPolicy:
 
     def act(self, states: ArrayLike, rngs: Rngs) -> np.ndarray:
         """One uniform action per state: int array of shape (B,)."""
-        states = _check_batch(states, self.domain)
+        states = check_state_batch(states, self.domain)
         generators = per_episode_rngs(rngs, states.shape[0])
         if isinstance(generators, np.random.Generator):
             return generators.integers(0, self.domain.n_actions, size=states.shape[0])
@@ -92,7 +78,7 @@ class GreedyQPolicy:
 
     def act(self, states: ArrayLike, rngs: Rngs = None) -> np.ndarray:
         """Greedy actions, shape (B,); ``rngs`` is accepted and unused."""
-        states = _check_batch(states, self.domain)
+        states = check_state_batch(states, self.domain)
         return self.q_function.q_values(states[:, 0, :]).argmax(axis=-1).astype(np.int64)
 
     def __repr__(self) -> str:
@@ -132,7 +118,8 @@ def check_q_function(q_function: _T) -> _T:
     return q_function
 
 
-def _check_batch(states: ArrayLike, domain: PlanningDomain) -> np.ndarray:
+def check_state_batch(states: ArrayLike, domain: PlanningDomain) -> np.ndarray:
+    """``states`` as a float array of shape ``(B, n_factors, D)`` of the domain, else a ValueError naming the shape."""
     states = check_states(states, domain.n_factors, domain.factor_dim)
     if states.ndim != 3:
         raise ValueError(
