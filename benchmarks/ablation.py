@@ -1,4 +1,4 @@
-"""Why the learned lookaheads lag the True-Model: swap one part of the rollout model at a time (issue 11, part 1).
+"""Why the learned lookaheads lag the True-Model: swap one part of the rollout model at a time.
 
 For every (size, trial) the data, the agent model (ST-factors), the
 Q-function and the MT-factors model are those of the paper grid's trial job

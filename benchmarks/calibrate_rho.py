@@ -1,4 +1,4 @@
-"""The calibration of the lake's open interaction strength ``rho`` (issue 4).
+"""The calibration of the lake's open interaction strength ``rho``.
 
 The True-Model (the lookahead policy on the simulator itself, Q-function
 from 12,000 samples, Sec. 5.4) is run for 3 seeds x 100 episodes on lakes

@@ -1,4 +1,4 @@
-"""Fitted-Q backends side by side: this package's Extra-Trees builder against scikit-learn's (issue 9).
+"""Fitted-Q backends side by side: this package's Extra-Trees builder against scikit-learn's.
 
 Three measurements, on the same 500,000 transitions of the boat alone (the
 agent model: ST-factors, ridge 0.1, fitted on 12,000 uniform samples, as in
@@ -18,6 +18,10 @@ agent model: ST-factors, ridge 0.1, fitted on 12,000 uniform samples, as in
 3. **End to end**: the True-Model lookahead (depth 5, 4 rollouts, the
    simulator) with the Q-function of each backend, 3 x 100 episodes (3 seeds
    of episodes): value, success and mean length of the successful episodes.
+
+Targets: side by side at most 0.25 of the sklearn backend's time; the paper's
+settings in at most 120 s and at most 2 GB peak memory (the ``fitted-q``
+section states each as met or not).
 
 Usage::
 
@@ -218,7 +222,7 @@ def render(results):
     side_ratio = side["ratio_to_sklearn_backend_median"]
     lines += [
         "",
-        "Targets (issue 9): side by side at most 0.25 of the sklearn backend: "
+        "Targets: side by side at most 0.25 of the sklearn backend: "
         + ("met" if side_ratio <= 0.25 else "**not met**") + f" ({side_ratio:.2f}; "
         f"{side['ratio_to_plain_sklearn_median']:.2f} of the plain scikit-learn loop); the paper's settings in at "
         "most 120 s: " + ("met" if numba_full["seconds"] <= 120 else "**not met**")

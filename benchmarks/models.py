@@ -8,7 +8,7 @@ Writes the ``models`` section of ``docs/benchmarks.md`` (machine, date, load
 average) and the co-assignment figure ``docs/figures/coassignment_n8000.png``;
 the raw numbers go to ``--json`` (default ``benchmarks/results/models.json``).
 
-What is measured (issue 3):
+What is measured:
 
 * **Accuracy.** For every training size N and seed: uniform training data
   (``collect_uniform``), both models chosen by ``select_model`` (the paper's

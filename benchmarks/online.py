@@ -1,4 +1,4 @@
-"""The online agent's experiment (issue 14; ``docs/online.md``, "The experiment").
+"""The online agent's experiment (``docs/online.md``, "The experiment").
 
 Learning curves of ``mtfactors.agent.learn`` on the lake: MT- and
 ST-factors, exploration bonus none / count / variance, seeds 0..N-1, each

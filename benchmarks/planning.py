@@ -1,4 +1,4 @@
-"""Speed and memory of the planning code (targets of issue 4).
+"""Speed and memory of the planning code, against its targets (below).
 
 * Fitted-Q at the paper's settings (footnote 5): 500,000 transitions of the
   agent alone, 40 iterations, 15 trees, the leaf size chosen by holdout from

@@ -1,5 +1,4 @@
-"""Does the holdout selection find the lake's four types? The paper's prior against the pooled-centred one
-(issue 11, part 3).
+"""Does the holdout selection find the lake's four types? The paper's prior against the pooled-centred one.
 
 For every (size, data set) the paper's holdout (2/3 train, 1/3 validation,
 C in {2, 4, 6} x lambda in {1, 0.1, 0.01}, then a refit on all data) runs

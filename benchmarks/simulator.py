@@ -5,8 +5,8 @@ Usage: ``python benchmarks/simulator.py [--batch 2000] [--repeats 50] [--no-writ
 Measures ``LakeCrossing.step`` (validation, noise, the fused numba kernel) and
 its parts, on states uniform over the state space (the paper's training
 distribution) with 41 factors, and writes the ``simulator`` section of
-``docs/benchmarks.md`` (machine and date included). Aim of issue 2: under
-20 ms per step of 2000 states.
+``docs/benchmarks.md`` (machine and date included). Aim: under 20 ms per
+step of 2000 states.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main(argv=None):
         f"Machine: {machine()}.",
         "",
         f"Batch of {args.batch} states x {lake.n_factors} factors, uniform over the state space; "
-        f"median (best) of {args.repeats} calls. Aim (issue 2): under 20 ms per step.",
+        f"median (best) of {args.repeats} calls. Aim: under 20 ms per step.",
         "",
         "| part | median ms | best ms |",
         "|---|---|---|",

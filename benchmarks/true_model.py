@@ -1,4 +1,4 @@
-"""Why the True-Model's value is 1.50, not the paper's 1.8: its planner's settings one at a time (issue 11, part 4).
+"""Why the True-Model's value is 1.50, not the paper's 1.8: its planner's settings one at a time.
 
 For each trial, the Q-function of the paper grid's 12,000-sample trial job
 (the same data, agent model and Fitted-Q seeds) and the grid's evaluation
