@@ -1,4 +1,4 @@
-"""The online agent (`mtfactors.agent`, `mtfactors learn`; issue 14): batched episodes that keep every step, the
+"""The online agent (`mtfactors.agent`, `mtfactors learn`): batched episodes that keep every step, the
 round loop, same seed same curve, a resumed run (interrupted, killed, a damaged round file) gives an
 uninterrupted run's curve without redoing finished rounds, refusals before any work, the lock, the bonus path."""
 

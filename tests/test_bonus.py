@@ -1,4 +1,5 @@
-"""The exploration bonus (issue 14, Sec. 6.2): the models' ``uncertainty`` and the lookahead's ``bonus``."""
+"""The exploration bonus (beyond the paper, whose Sec. 6.2 proposes it and leaves the details open): the
+models' ``uncertainty`` and the lookahead's ``bonus``."""
 
 import numpy as np
 import pytest

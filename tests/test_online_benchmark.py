@@ -1,4 +1,4 @@
-"""Issue 14's experiment script (benchmarks/online.py): a tiny run end to end, and the committed tables current."""
+"""The online experiment's script (benchmarks/online.py): a tiny run end to end, and the committed tables current."""
 
 import csv
 import sys

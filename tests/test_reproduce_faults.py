@@ -1,4 +1,4 @@
-"""Faults and concurrency of `mtfactors reproduce` (issue 13), with real processes:
+"""Faults and concurrency of `mtfactors reproduce`, with real processes:
 two `reproduce` processes on one --out (the second refuses while the first holds
 the lock; a dead holder's lock does not block), a Dask worker or a local worker killed mid-job (the
 job runs again, the results are a clean run's), a write failing mid-run (no

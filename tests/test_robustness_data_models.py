@@ -1,4 +1,4 @@
-"""Issue 13, data and models: every bad input refused clearly before work starts.
+"""Data and models: every bad input refused clearly before work starts.
 
 In scikit-learn's bad-input style: each class of bad input found by the
 battery gets a ``pytest.raises(ValueError, match=...)`` naming the argument,
