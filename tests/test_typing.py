@@ -33,7 +33,12 @@ def test_the_learners_conform_to_the_fitted_model_protocol() -> None:
     models: list[FittedModel] = [STFactors(), MTFactors()]
     noise_driven: list[NoiseDrivenModel] = [STFactors(), MTFactors()]
     agent_models: list[AgentModel] = [STFactors(), MTFactors()]
-    assert len(models) == len(noise_driven) == len(agent_models) == 2
+    for fitted in models:
+        check_provides(fitted, FittedModel, "model")
+    for simulator in noise_driven:
+        check_provides(simulator, NoiseDrivenModel, "model")
+    for agent_model in agent_models:
+        check_provides(agent_model, AgentModel, "agent_model")
 
 
 def test_the_policies_conform_to_the_policy_protocol() -> None:
