@@ -89,7 +89,7 @@ class Hybrid:
             learned = self.learned.transition_with_noise(states, actions, noise, type_sample=type_sample)
         if self.boat_alone == "learned" and self.rest == "learned":
             return learned
-        true = self.simulator._transition(states, actions, np.ascontiguousarray(noise))
+        true = self.simulator.transition_with_noise(states, actions, np.ascontiguousarray(noise))
         dependency = self.simulator.dependency(states)
         boat_alone = (dependency[..., 0, :] >= 0).sum(-1) == 1
         use_true = np.full(states.shape[:-1], self.rest == "true")
@@ -103,7 +103,7 @@ def run_unit(size, trial, threads, preset="paper"):
 
     from mtfactors._threads import numba_threads
     from mtfactors.experiments import resolve_config
-    from mtfactors.experiments.jobs import _data, _domain, _evaluate, _fit_q, _select
+    from mtfactors.experiments.jobs import evaluate_policy, fit_q_function, select, trial_data, trial_domain
     from mtfactors.planning import LookaheadPolicy
 
     config = resolve_config(preset)
@@ -112,20 +112,20 @@ def run_unit(size, trial, threads, preset="paper"):
            "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "rows": []}
     start = time.perf_counter()
     with threadpool_limits(limits=1), numba_threads(threads):
-        domain = _domain(config)
-        data = _data(config, domain, "data", size, trial)
-        agent_model = _select(config, data, domain, "st", size, trial, stream="st-fit")
+        domain = trial_domain(config)
+        data = trial_data(config, domain, "data", size, trial)
+        agent_model = select(config, data, domain, "st", size, trial, stream="st-fit")
 
-        q_function = _fit_q(config, agent_model, domain, size, trial, threads)
-        q_true = _fit_q(config, domain, domain, size, trial, threads, stream="q-true")
-        models = {"st": agent_model, "mt": _select(config, data, domain, "mt", size, trial)}
+        q_function = fit_q_function(config, agent_model, domain, size, trial, threads)
+        q_true = fit_q_function(config, domain, domain, size, trial, threads, stream="q-true")
+        models = {"st": agent_model, "mt": select(config, data, domain, "mt", size, trial)}
         out["mt_chosen"] = {"n_components": int(models["mt"].n_components), "ridge": float(models["mt"].ridge)}
         out["st_chosen"] = {"ridge": float(agent_model.ridge)}
 
         def evaluation(name, model_name, policy):
             # The grid's evaluation seeds: stream = the method ("mt", "st", "true-model").
             t = time.perf_counter()
-            result = _evaluate(config, policy, domain, model_name, size, trial)
+            result = evaluate_policy(config, policy, domain, model_name, size, trial)
             success = np.asarray(result["success"], dtype=bool)
             lengths = np.asarray(result["lengths"], dtype=float)
             out["rows"].append({

@@ -80,9 +80,13 @@ from mtfactors._io import atomic_write_text  # noqa: E402
 from mtfactors.envs.lake import LakeCrossing  # noqa: E402
 from mtfactors.experiments.figures import plot_coassignment  # noqa: E402
 from mtfactors.experiments.report import type_blocks  # noqa: E402
-from mtfactors.gaussian import grouped_matmul  # noqa: E402
-from mtfactors.models import MTFactors, STFactors, most_frequent_assignment, select_model  # noqa: E402
-from mtfactors.models.base import build_blocks  # noqa: E402
+from mtfactors.models import (  # noqa: E402
+    MTFactors,
+    STFactors,
+    most_frequent_assignment,
+    select_model,
+    type_recovery,
+)
 
 SIZES = (1000, 2000, 4000, 8000, 12000)
 FIXED = ((4, 1.0), (4, 0.1), (6, 1.0))  # C, lambda of the fixed-C runs at the recovery N
@@ -90,25 +94,6 @@ FIGURE = HERE.parent / "docs" / "figures" / "coassignment_n8000.png"
 
 
 # ------------------------------------------------------------------ helpers
-def predicted_mean(model, states, actions):
-    """Mean next state of every factor under a fitted model: (N, F, D).
-
-    For a model with K type samples, the mean over the samples of the
-    Gaussian means (the mean of a one-step draw of ``sample_next``), with the
-    same fallback for unseen tuples as ``sample_next``.
-    """
-    domain = model._domain()
-    dependency = domain.dependency(states)
-    n = states.shape[0]
-    change = np.zeros_like(states)
-    for k in range(model.n_type_samples):
-        lengths, index = model._resolve(dependency, np.full(n, k))
-        for length, block in build_blocks(model.features_, states, actions, dependency, lengths=lengths).items():
-            rows = (block.sample, block.factor)
-            change[rows] += grouped_matmul(block.phi, index[rows], model.parameters_[length].weights)
-    return states + change / model.n_type_samples
-
-
 def clipped(lake, next_states):
     """True for transitions where some factor's velocity or rotation sits at its bound."""
     p = lake.params
@@ -154,7 +139,7 @@ def accuracy_run(n, seed, test, lake):
         seconds = time.perf_counter() - start
         ll = model.log_likelihood(test)
         touching_test = test.subset(touching)
-        mean = predicted_mean(model, touching_test.states, touching_test.actions)
+        mean = model.predict_mean(touching_test.states, touching_test.actions)
         row[method] = {
             "selected": model.selected_, "select_seconds": seconds, "selection": model.selection_,
             "ll": float(ll.mean()), "ll_unclipped": float(ll[unclipped].mean()) if unclipped.any() else None,
@@ -169,16 +154,14 @@ def accuracy_run(n, seed, test, lake):
                 if len(model.analytic_log_likelihood_) > 1 else None,
             })
     sim_ll = simulator_log_likelihood(lake, test)
-    noise_free = lake._transition(test.states, test.actions, np.zeros(test.states.shape))
+    noise_free = lake.transition_with_noise(test.states, test.actions, np.zeros(test.states.shape))
     row["sim"] = {"ll_unclipped": float(sim_ll[unclipped].mean()) if unclipped.any() else None,
                   "boat_velocity_rmse": boat_velocity_rmse(noise_free, test, touching)}
     return row
 
 
 def ari(model, lake):
-    from sklearn.metrics import adjusted_rand_score
-
-    return float(adjusted_rand_score(lake.object_types[1:], most_frequent_assignment(model.assignments_)))
+    return type_recovery(most_frequent_assignment(model.assignments_), lake.object_types)
 
 
 def prior_run(seed, test, lake, n=4000):

@@ -45,10 +45,8 @@ def _data(size, dataset):
 
 
 def run_unit(size, dataset):
-    from sklearn.metrics import adjusted_rand_score
-
     from mtfactors.envs.lake import LakeCrossing
-    from mtfactors.models import select_model
+    from mtfactors.models import select_model, type_recovery
 
     lake = LakeCrossing()
     data = _data(size, dataset)
@@ -58,7 +56,7 @@ def run_unit(size, dataset):
         model = select_model(data, "mt", random_state=dataset, domain=lake, shrink_to_pooled=shrink)
         out[name] = {
             "C": int(model.selected_["n_components"]), "ridge": float(model.selected_["ridge"]),
-            "ari": float(adjusted_rand_score(lake.object_types[1:], model.assignments_[0])),
+            "ari": type_recovery(model.assignments_[0], lake.object_types),
             "grid": [{k: float(v) for k, v in r.items()} for r in model.selection_],
             "seconds": time.perf_counter() - start,
         }
@@ -126,10 +124,7 @@ def diagnose(size, dataset):
 
     def per_row(model):
         """Log-density of every (transition, factor) of the validation third, and its tuple length."""
-        out = np.zeros((validation.n_samples, lake.n_factors))
-        for sample, factor, density in model._row_log_densities(validation, 0):
-            out[sample, factor] = density
-        return out, (lake.dependency(validation.states) >= 0).sum(-1)
+        return model.row_log_likelihood(validation, 0), (lake.dependency(validation.states) >= 0).sum(-1)
 
     lines = [f"size {size}, data set {dataset}: validation log-likelihood, C = 2, lambda = 1 minus C = 4, lambda = 0.1"]
     for shrink in (False, True):

@@ -48,22 +48,22 @@ VARIANTS = {
 
 def run_unit(trial, preset="paper"):
     from mtfactors.experiments import resolve_config
-    from mtfactors.experiments.jobs import _data, _domain, _evaluate, _fit_q, _select
+    from mtfactors.experiments.jobs import evaluate_policy, fit_q_function, select, trial_data, trial_domain
     from mtfactors.planning import LookaheadPolicy
 
     config = resolve_config(preset)
-    domain = _domain(config)
+    domain = trial_domain(config)
     out = {"trial": trial, "size": SIZE, "machine": machine(), "rows": []}
     start = time.perf_counter()
-    data = _data(config, domain, "data", SIZE, trial)
-    agent_model = _select(config, data, domain, "st", SIZE, trial, stream="st-fit")
-    q_function = _fit_q(config, agent_model, domain, SIZE, trial, 1)
+    data = trial_data(config, domain, "data", SIZE, trial)
+    agent_model = select(config, data, domain, "st", SIZE, trial, stream="st-fit")
+    q_function = fit_q_function(config, agent_model, domain, SIZE, trial, 1)
     out["q_seconds"] = time.perf_counter() - start
     for name, (depth, rollouts, crn, noise) in VARIANTS.items():
         t = time.perf_counter()
         policy = LookaheadPolicy(domain, q_function, depth=depth, n_rollouts=rollouts, domain=domain,
                                  common_random_numbers=crn, noise_scale=noise)
-        result = _evaluate(config, policy, domain, "true-model", SIZE, trial)
+        result = evaluate_policy(config, policy, domain, "true-model", SIZE, trial)
         success = np.asarray(result["success"], dtype=bool)
         lengths = np.asarray(result["lengths"], dtype=float)
         out["rows"].append({"variant": name, "value": float(np.mean(result["returns"])),

@@ -165,7 +165,8 @@ def test_an_interrupted_run_resumes_without_redoing_finished_rounds_and_gives_th
     assert {name: after[name] for name in finished} == finished  # untouched
     assert _curve(agent.curve_) == _curve(clean_agent.curve_)
     assert _csv(out) == _csv(clean_out)
-    resumed, uninterrupted = (load_npz(d / "rounds" / "round-002.npz", ROUND, FORMAT_VERSION)[1] for d in (out, clean_out))
+    resumed, uninterrupted = (load_npz(d / "rounds" / "round-002.npz", ROUND, FORMAT_VERSION)[1]
+                              for d in (out, clean_out))
     assert sorted(resumed) == sorted(uninterrupted)
     for name, array in resumed.items():
         np.testing.assert_array_equal(array, uninterrupted[name])

@@ -1,12 +1,15 @@
-"""The package's layout: no import circle in ``src/`` (function-level imports count), no library code in the CLI."""
+"""The package's layout: no import circle in ``src/`` (function-level imports count), no library code in the CLI,
+no private name of one module used in another, and a contract (``domain.py``) that imports no implementation."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
-SRC = Path(__file__).resolve().parents[1] / "src"
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
 PACKAGE = SRC / "mtfactors"
+BENCHMARKS = ROOT / "benchmarks"
 
 
 def _modules():
@@ -100,3 +103,103 @@ def test_the_cli_holds_no_library_code():
                   if not name.startswith(("_", "add_", "check_")) and not name.endswith("_option")  # *_option: a value
                   and name not in ("run", "main", "build_parser")]
         assert public == [], f"{path.name}: library functions {public} belong in the package, not the CLI"
+
+
+def test_the_cli_builds_no_estimator_or_policy_and_splits_no_data_itself():
+    # the estimators come from the options (cli/_options.py, checked by their classes), the policies from
+    # mtfactors.planning.make_policy, holdouts from select_model: a command that does any of it by hand holds
+    # library code
+    forbidden = {"FittedQ", "LookaheadPolicy", "GreedyQPolicy", "RandomPolicy", "LookaheadSettings", "log_likelihood",
+                 "row_log_likelihood", "collect_episodes"}
+    for path in (PACKAGE / "cli").glob("*.py"):
+        allowed = {"FittedQ", "LookaheadSettings"} if path.name == "_options.py" else set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Call):
+                name = node.func.attr if isinstance(node.func, ast.Attribute) else getattr(node.func, "id", None)
+                assert name not in forbidden - allowed, f"cli/{path.name}:{node.lineno}: calls {name} itself"
+
+
+# --------------------------------------------------------------- private names
+#: The attributes of namedtuples, public despite their underscore.
+_NAMEDTUPLE_API = {"_replace", "_asdict", "_fields", "_make"}
+
+
+def _private(name):
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _is_module(directory, name):
+    return (directory / f"{name}.py").exists() or (directory / name / "__init__.py").exists()
+
+
+def private_uses(path):
+    """``[(line, what)]``: the private names (``_x``, not dunders) of the project's other modules that the module
+    at ``path`` uses: imported by name, or read as an attribute of something other than ``self``, ``cls``,
+    ``super()`` or a module from outside the project, and not defined in the module itself. Underscore modules
+    (``_validation``, ``_kernels``) are package-internal: importing them, and their public names, is fine."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    defined, external = set(), set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            defined.add(node.name)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+            defined.add(node.attr)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            defined.add(node.id)
+        elif isinstance(node, ast.Import):
+            external.update((alias.asname or alias.name).split(".")[0] for alias in node.names
+                            if alias.name.split(".")[0] not in ("mtfactors", "benchmarks"))
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module.split(".")[0] not in (
+                "mtfactors", "benchmarks"):
+            external.update(alias.asname or alias.name for alias in node.names)
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                directory = path.parent
+                for _ in range(node.level - 1):
+                    directory = directory.parent
+            elif node.module.split(".")[0] == "mtfactors":
+                directory = SRC
+            elif node.module.split(".")[0] == "benchmarks":
+                directory = ROOT
+            else:
+                continue
+            directory = directory.joinpath(*(node.module.split(".") if node.module else []))
+            found += [(node.lineno, f"imports {alias.name} from {'.' * node.level}{node.module or ''}")
+                      for alias in node.names if _private(alias.name) and not _is_module(directory, alias.name)]
+        elif isinstance(node, ast.Attribute) and _private(node.attr) and node.attr not in _NAMEDTUPLE_API:
+            value = node.value
+            if isinstance(value, ast.Name) and (value.id in ("self", "cls") or value.id in external):
+                continue
+            if isinstance(value, ast.Call) and getattr(value.func, "id", None) == "super":
+                continue
+            if node.attr not in defined:
+                found.append((node.lineno, f"reads {ast.unparse(node)}"))
+    return found
+
+
+def test_the_private_name_finder_finds_them(tmp_path):
+    module = tmp_path / "module.py"
+    (tmp_path / "_io.py").write_text("")  # an underscore module: importing it is fine
+    module.write_text("import argparse\nfrom mtfactors.experiments.jobs import _select\nfrom . import _io\n"
+                      "class A:\n    def __init__(self, other):\n        self._mine = other._theirs\n"
+                      "        self._mine.x = other._mine + argparse._SubParsersAction + super()._hook()\n")
+    assert private_uses(module) == [(2, "imports _select from mtfactors.experiments.jobs"),
+                                    (6, "reads other._theirs")]
+
+
+def test_no_module_uses_a_private_name_of_another():
+    paths = sorted(PACKAGE.rglob("*.py")) + sorted(BENCHMARKS.rglob("*.py"))
+    found = [f"{path.relative_to(ROOT)}:{line}: {what}" for path in paths for line, what in private_uses(path)]
+    assert found == [], "private names used across modules (make them public or move the code):\n" + "\n".join(found)
+
+
+def test_the_contract_imports_no_implementation():
+    tree = ast.parse((PACKAGE / "domain.py").read_text(encoding="utf-8"))
+    imported = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
+                for alias in node.names}
+    imported |= {("." * node.level) + (node.module or "") for node in ast.walk(tree)
+                 if isinstance(node, ast.ImportFrom)}
+    assert imported <= {"__future__", "functools", "collections.abc", "typing", "numpy", "numpy.typing"}, imported
+

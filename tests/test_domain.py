@@ -114,8 +114,7 @@ def test_domain_from_config_rebuilds_the_beads():
 def test_entry_points_given_no_domain_take_the_model_s_or_the_policy_s():
     from mtfactors import collect_uniform
     from mtfactors.domain import AgentDomain, PlanningDomain
-    from mtfactors.envs import domain_of
-    from mtfactors.envs import BeadsOnAWire
+    from mtfactors.envs import BeadsOnAWire, domain_of
     from mtfactors.models import STFactors
     from mtfactors.planning import FittedQ, LookaheadPolicy, evaluate
 

@@ -20,11 +20,11 @@ import time
 import numpy as np
 import pytest
 
-from mtfactors.cli import main
 from mtfactors import _rundir
+from mtfactors._rundir import LOCK_FILE, RunLockedError
+from mtfactors.cli import main
 from mtfactors.experiments import make_jobs, reproduce, resolve_config
 from mtfactors.experiments.grid import job_name
-from mtfactors._rundir import LOCK_FILE, RunLockedError
 from mtfactors.experiments.store import RunDirectory
 
 CONFIG = resolve_config("tiny")
@@ -110,7 +110,8 @@ def test_the_lock_of_a_killed_holder_does_not_block(tmp_path):
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline() == "locked\n"
-        with pytest.raises(RunLockedError, match=rf"another reproduce run \(pid {holder.pid}\) is writing {directory};"):
+        with pytest.raises(RunLockedError,
+                           match=rf"another reproduce run \(pid {holder.pid}\) is writing {directory};"):
             RunDirectory(directory, CONFIG, lock=True)
         assert RunDirectory(directory, CONFIG).load(JOB) is None  # readers need no lock
         (directory / "jobs" / "tmpkilled.npz.tmp").write_bytes(b"half a job")  # as a killed write leaves it
@@ -387,3 +388,14 @@ def test_a_local_pool_that_keeps_breaking_is_a_job_error(monkeypatch):
     assert BrokenPool.created == 3
     assert lines == [f"a worker process died (killed, or out of memory); running the 2 unfinished jobs again on new "
                      f"workers ({k} of 2)" for k in (1, 2)]
+
+
+def test_the_process_pool_still_lists_its_workers_where_an_interrupted_run_stops_them():
+    # backends.execute terminates the jobs in flight of an interrupted run through the pool's _processes, the
+    # one way concurrent.futures offers; if a Python drops it, an interrupt would wait for the jobs to finish
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        pool.submit(int, 1).result()
+        processes = getattr(pool, "_processes", None)
+        assert isinstance(processes, dict) and processes and all(hasattr(p, "terminate") for p in processes.values())

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from mtfactors import Transitions, collect_episodes, collect_uniform
-from mtfactors import _validation as validation
 from mtfactors import _io as io_module
+from mtfactors import _validation as validation
 from mtfactors._io import atomic_savez, load_npz
 from mtfactors.data import FORMAT, FORMAT_VERSION
 from mtfactors.envs.beads import BeadsOnAWire

@@ -8,11 +8,10 @@ check the same members at run time with the resolver's ``check_provides``.
 
 from __future__ import annotations
 
-from mtfactors.domain import AgentModel, Domain, FittedModel, NoiseDrivenModel, check_provides
+from mtfactors.domain import AgentModel, Domain, FittedModel, NoiseDrivenModel, Policy, QFunction, check_provides
 from mtfactors.envs import BeadsOnAWire, LakeCrossing
 from mtfactors.models import MTFactors, STFactors
 from mtfactors.planning import FittedQ, GreedyQPolicy, LookaheadPolicy, RandomPolicy
-from mtfactors.domain import Policy, QFunction
 
 
 def test_the_lake_conforms_to_the_domain_and_model_protocols() -> None:

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> None:
     from ..data import Transitions
     from ..domain import FactoredDomain
     from ..experiments.figures import plot_coassignment
-    from ..models import MTFactors, load_model, most_frequent_assignment
+    from ..models import MTFactors, load_model, most_frequent_assignment, type_recovery
 
     start = time.perf_counter()
     if not str(args.out).lower().endswith(".png"):
@@ -56,24 +56,23 @@ def run(args: argparse.Namespace) -> None:
     if not isinstance(model, MTFactors):
         raise ValueError(f"{args.model}: an ST-factors model has no object types; give an MT-factors model")
     n_objects = model.assignments_.shape[1]
-    true_types = None
+    true_types = object_types = None
     if args.data is not None:
         data = Transitions.load(args.data)
         if data.object_types is None:
             raise ValueError(f"{args.data}: the transitions carry no object_types")
         if data.n_factors != n_objects + 1:
             raise ValueError(f"{args.data}: {data.n_factors - 1} objects, the model has {n_objects}")
-        true_types = data.object_types[1:]
+        object_types = data.object_types
+        true_types = object_types[1:]
     assignment = most_frequent_assignment(model.assignments_)
     plot_coassignment(model.coassignment_, args.out, true_types=true_types,
                       title=f"MT-factors, C = {model.n_components}, K = {model.assignments_.shape[0]} samples")
     summary = {"model": args.model, "out": args.out, "n_objects": int(n_objects),
                "n_components": int(model.n_components), "n_type_samples": int(model.assignments_.shape[0]),
                "types_used": int(np.unique(assignment).size), "most_frequent_assignment": assignment.tolist()}
-    if true_types is not None:
-        from sklearn.metrics import adjusted_rand_score
-
-        summary["adjusted_rand_index"] = float(adjusted_rand_score(true_types, assignment))
+    if object_types is not None and true_types is not None:
+        summary["adjusted_rand_index"] = type_recovery(assignment, object_types)
         summary["true_types"] = true_types.tolist()
     summary["seconds"] = time.perf_counter() - start
     print(json.dumps(summary))

@@ -98,6 +98,10 @@ def _on_local_pool(jobs: list[dict[str, Any]], config: dict[str, Any], workers: 
             finished = True
         finally:
             if not finished:  # interrupted or failed: stop the jobs in flight now
+                # concurrent.futures has no public way to stop running jobs (shutdown only cancels the queued
+                # ones); its pool keeps its worker processes in ``_processes`` (tested in
+                # tests/test_reproduce_faults.py, so that a Python without it is noticed), and without it the
+                # jobs in flight run to their end before shutdown returns
                 for process in list((getattr(pool, "_processes", None) or {}).values()):
                     process.terminate()
             pool.shutdown(wait=finished, cancel_futures=True)

@@ -50,7 +50,7 @@ def load_preset(preset: StrPath) -> dict[str, Any]:
             f"preset must be a preset name {PRESETS} or a path to a .toml file, got {type(preset).__name__}"
         )
     if isinstance(preset, str) and preset in PRESETS:
-        text = resources.files(__package__).joinpath("presets", f"{preset}.toml").read_text(encoding="utf-8")
+        text = resources.files(__package__).joinpath("presets").joinpath(f"{preset}.toml").read_text(encoding="utf-8")
         source = f"preset {preset!r}"
     else:
         path = Path(preset)

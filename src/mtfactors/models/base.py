@@ -33,11 +33,13 @@ from scipy.special import logsumexp
 
 from .._io import atomic_savez
 from .._params import Parameters, clone
+from .._threads import blas_controller, single_threaded_blas
 from .._validation import (
     RandomState,
     StrPath,
     check_actions,
     check_float,
+    check_int,
     check_memory,
     check_random_state,
     check_states,
@@ -51,6 +53,7 @@ from ..gaussian import (
     GaussianParameters,
     Statistics,
     fit_ridge,
+    grouped_matmul,
     grouped_statistics,
     log_density_assigned,
     predictive_variance,
@@ -186,29 +189,6 @@ def reuse(transitions: Transitions, domain: object, tag: str, compute: Callable[
     if key not in store:
         store[key] = (transitions, compute())  # holding transitions keeps its id unique
     return store[key][1]
-
-
-def single_threaded_blas() -> contextlib.AbstractContextManager[Any]:
-    """Context that limits BLAS to one thread.
-
-    The models' linear algebra is many small products and solves (matrices
-    of 36 to 171 rows), for which OpenBLAS threads cost more than they give:
-    on this project's 2-core machine a 1000 x 91 Gram matrix takes 1.0 ms on
-    one thread and 11.6 ms on two when the other core is busy.
-    """
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
-
-
-@functools.lru_cache(maxsize=1)
-def _blas_controller() -> Any:
-    """A threadpoolctl controller made once (:func:`single_threaded_blas` finds the BLAS libraries
-    anew at every call, about 1 ms: too slow for the lookahead's every step)."""
-    import scipy.linalg  # noqa: F401  (its BLAS is loaded before the controller looks for libraries)
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
 
 
 class FactoredGaussianModel(Parameters):
@@ -543,6 +523,36 @@ class FactoredGaussianModel(Parameters):
         type_sample = self._draw_type_sample(0 if type_sample is None else type_sample, batch_shape, None)
         return self._transition(states, actions, noise, type_sample)
 
+    def predict_mean(self, states: ArrayLike, actions: ArrayLike) -> np.ndarray:
+        """The mean next state of every factor: for a model with ``K`` type samples, the mean over them of the
+        Gaussian means (the mean of a one-step draw of :meth:`sample_next`), with its fallback for unseen tuples.
+
+        Parameters
+        ----------
+        states : array of shape (n, n_factors, D)
+        actions : int array of shape (n,)
+
+        Returns
+        -------
+        ndarray of shape (n, n_factors, D)
+        """
+        self._check_fitted()
+        domain = self._domain()
+        states = check_states(states, domain.n_factors, domain.factor_dim)
+        if states.ndim != 3:
+            raise ValueError(f"states must have shape (n, {domain.n_factors}, {domain.factor_dim}), got "
+                             f"{states.shape}")
+        actions = check_actions(actions, domain.n_actions, states.shape[:1])
+        dependency = domain.dependency(states)
+        n = states.shape[0]
+        change = np.zeros_like(states)
+        for k in range(self.n_type_samples):
+            lengths, index = self._resolve(dependency, np.full(n, k))
+            for length, block in build_blocks(self.features_, states, actions, dependency, lengths=lengths).items():
+                rows = (block.sample, block.factor)
+                change[rows] += grouped_matmul(block.phi, index[rows], self.parameters_[length].weights)
+        return states + change / self.n_type_samples
+
     def _transition(self, states, actions, noise, type_sample):
         domain = self._domain()
         flat = states.reshape((-1,) + states.shape[-2:])
@@ -641,10 +651,10 @@ class FactoredGaussianModel(Parameters):
         batch_shape = states.shape[:-2]
         actions = check_actions(actions, domain.n_actions, batch_shape)
         given = None if type_sample is None else self._draw_type_sample(type_sample, batch_shape, None).reshape(-1)
-        flat = states.reshape((-1,) + states.shape[-2:])
+        flat = states.reshape(-1, *states.shape[-2:])
         out = np.zeros(flat.shape[:2])
         if flat.shape[0]:
-            with _blas_controller().limit(limits=1, user_api="blas"):  # many small solves: see single_threaded_blas
+            with blas_controller().limit(limits=1, user_api="blas"):  # many small solves: see single_threaded_blas
                 self._uncertainty(flat, actions.reshape(-1), kind, given, out)
         return out.reshape(batch_shape + (domain.n_factors,))
 
@@ -741,6 +751,31 @@ class FactoredGaussianModel(Parameters):
         # log (1/K) sum_k exp(ll_k), each distinct sample counted as often as drawn
         return logsumexp(per_sample, axis=0, b=(counts / counts.sum())[:, None])
 
+    def row_log_likelihood(self, transitions: Transitions, type_sample: int = 0) -> np.ndarray:
+        """Log-density of every factor's next state (every row) under one stored type sample.
+
+        Parameters
+        ----------
+        transitions : Transitions
+        type_sample : int, default 0
+            Which stored type sample ``zeta_k`` (``0 <= k < n_type_samples``).
+
+        Returns
+        -------
+        ndarray of shape (n_samples, n_factors)
+            Summed over the factors and averaged over the type samples (in
+            probability), these give :meth:`log_likelihood`.
+        """
+        self._check_fitted()
+        transitions = self._check_transitions(transitions)
+        self._check_scale(transitions)
+        k = check_int(type_sample, "type_sample", minimum=0, maximum=self.n_type_samples - 1)
+        out = np.zeros((transitions.n_samples, transitions.n_factors))
+        with single_threaded_blas():
+            for sample, factor, density in self._row_log_densities(transitions, k):
+                out[sample, factor] = density
+        return out
+
     def _row_log_densities(self, transitions, type_sample):
         """Yield ``(sample, factor, log-density)`` arrays over the rows of
         ``transitions`` (each row once, block by block) under the stored type
@@ -771,12 +806,15 @@ class FactoredGaussianModel(Parameters):
             arrays[f"covariance_{length}"] = params.covariance
         return arrays
 
-    def _restore(self, arrays, meta):
-        """Rebuild the fitted state from a file's arrays and metadata, checking
+    def restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        """Rebuild the fitted state from a model file's arrays and metadata (what
+        :func:`~mtfactors.models.load_model` does after reading the file), checking
         every field against the others (the subclasses check theirs).
 
-        Raises ``ValueError`` naming the field, so that a loaded model either
-        works or is refused at load.
+        Raises
+        ------
+        ValueError
+            Naming the field, so that a loaded model either works or is refused at load.
         """
         self._check_hyperparameters()
         self._prepare()

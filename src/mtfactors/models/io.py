@@ -58,7 +58,7 @@ def load_model(path: StrPath, domain: FactoredDomain | None = None) -> STFactors
         raise ValueError(f"{path}: missing hyperparameters")
     try:
         model = kinds[meta["kind"]](domain, **hyper)
-        model._restore(arrays, meta)
+        model.restore(arrays, meta)
     except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as error:
         raise ValueError(f"{path}: corrupt or inconsistent model file ({type(error).__name__}: {error})") from error
     return model

@@ -31,6 +31,7 @@ their rows.
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.sparse
@@ -661,8 +662,8 @@ class MTFactors(FactoredGaussianModel):
         arrays["analytic_log_likelihood"] = np.asarray(self.analytic_log_likelihood_, dtype=float)
         return arrays
 
-    def _restore(self, arrays, meta):
-        super()._restore(arrays, meta)  # checks the hyperparameters too
+    def restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        super().restore(arrays, meta)  # checks the hyperparameters too
         self._base = self.n_components + 1
         self.fitted_ = {}
         for length, params in self.parameters_.items():

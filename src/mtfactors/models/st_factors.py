@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..gaussian import GaussianParameters
@@ -120,8 +122,8 @@ class STFactors(FactoredGaussianModel):
             arrays[f"n_rows_{length}"] = self.n_rows_[length]
         return arrays
 
-    def _restore(self, arrays, meta):
-        super()._restore(arrays, meta)
+    def restore(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        super().restore(arrays, meta)
         n = self._domain().n_factors
         self.keys_, self.n_rows_ = {}, {}
         for length, params in self.parameters_.items():
