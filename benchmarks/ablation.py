@@ -26,8 +26,8 @@ it finishes; a rerun skips finished units.
 
 Usage::
 
-    python benchmarks/ablation.py [--sizes 4000 12000] [--trials 5] [--workers 2] [--render]
-    python benchmarks/ablation.py --preset tiny --sizes 200 --trials 1 --workers 1 --out /tmp/ablation  # smoke
+    python -m benchmarks.ablation [--sizes 4000 12000] [--trials 5] [--workers 2] [--render]
+    python -m benchmarks.ablation --preset tiny --sizes 200 --trials 1 --workers 1 --out /tmp/ablation  # smoke
 
 ``--render`` writes the table (mean and std over trials of value, success and
 mean length of the successful episodes) into the ``ablation`` section of
@@ -39,16 +39,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from ._report import machine, write_section
+
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "ablation"
-sys.path.insert(0, str(HERE))
-from _report import machine, write_section  # noqa: E402
 
 VARIANTS = ("learned", "boat-alone-true", "rest-true", "noise-off", "simulator-noise", "q-true", "crn")
 REFERENCES = ("true-model", "true-model-q-true")

@@ -11,27 +11,27 @@ MT-factors against ST-factors and Plain Fitted-Q within the run.
 
 Usage::
 
-    python benchmarks/beyond_results.py [--no-write]
+    python -m benchmarks.beyond_results [--no-write]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from mtfactors._io import format_value
+from mtfactors.experiments import make_jobs, report
+from mtfactors.experiments.config import beyond_options
+from mtfactors.experiments.store import RunDirectory
+
+from ._report import write_section
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-sys.path.insert(0, str(HERE))
-from _report import write_section  # noqa: E402
 
-from mtfactors._io import format_value  # noqa: E402
-from mtfactors.experiments import make_jobs, report  # noqa: E402
-from mtfactors.experiments.config import beyond_options  # noqa: E402
-from mtfactors.experiments.store import RunDirectory  # noqa: E402
 
 BEYOND = ROOT / "results" / "beyond"
 PAPER = ROOT / "results" / "paper"
@@ -63,7 +63,7 @@ def _figure5(config, results):
 
 
 def _paper_runs():
-    import paper_results
+    from . import paper_results
 
     config, results = paper_results.load_results(PAPER)
     return report.collect_runs(results)

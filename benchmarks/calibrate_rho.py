@@ -15,7 +15,7 @@ reaches the paper's 95%.
 
 Usage::
 
-    python benchmarks/calibrate_rho.py [--frozen 0] [--out benchmarks/calibration.json] [--quick]
+    python -m benchmarks.calibrate_rho [--frozen 0] [--out benchmarks/calibration.json] [--quick]
 
 About 10 minutes for the Fitted-Q at the paper's settings plus 30 s per
 100-episode evaluation on 2 idle cores. Writes the JSON atomically after

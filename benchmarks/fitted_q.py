@@ -25,8 +25,8 @@ section states each as met or not).
 
 Usage::
 
-    python benchmarks/fitted_q.py [--quick] [--no-write] [--out benchmarks/fitted_q.json]
-    python benchmarks/fitted_q.py --render        # the docs section again from --out
+    python -m benchmarks.fitted_q [--quick] [--no-write] [--out benchmarks/fitted_q.json]
+    python -m benchmarks.fitted_q --render        # the docs section again from --out
 
 Writes the JSON (atomically) and the ``fitted-q`` section of ``docs/benchmarks.md``.
 """
@@ -44,14 +44,15 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from _report import machine, write_section  # noqa: E402
+from mtfactors import LakeCrossing, collect_uniform
+from mtfactors._io import atomic_write_text
+from mtfactors.models import STFactors
+from mtfactors.planning import FittedQ, LookaheadPolicy, agent_alone_transitions, evaluate
 
-from mtfactors import LakeCrossing, collect_uniform  # noqa: E402
-from mtfactors._io import atomic_write_text  # noqa: E402
-from mtfactors.models import STFactors  # noqa: E402
-from mtfactors.planning import FittedQ, LookaheadPolicy, agent_alone_transitions, evaluate  # noqa: E402
+from ._report import machine, write_section
+
+HERE = Path(__file__).resolve().parent
+
 
 THREADS = 2
 
@@ -148,8 +149,9 @@ def worker(backend, quick, seed):
 
 
 def full_settings(backend, quick, seed):
-    command = [sys.executable, __file__, "--worker", backend, "--seed", str(seed)] + (["--quick"] if quick else [])
-    out = subprocess.run(command, check=True, capture_output=True, text=True)
+    command = [sys.executable, "-m", __spec__.name, "--worker", backend, "--seed", str(seed)] + (
+        ["--quick"] if quick else [])
+    out = subprocess.run(command, check=True, capture_output=True, text=True, cwd=HERE.parent)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/models.py [--quick] [--seeds 5] [--sizes 1000 2000 ...] [--no-write]
+    python -m benchmarks.models [--quick] [--seeds 5] [--sizes 1000 2000 ...] [--no-write]
 
 Writes the ``models`` section of ``docs/benchmarks.md`` (machine, date, load
 average) and the co-assignment figure ``docs/figures/coassignment_n8000.png``;
@@ -71,22 +71,23 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from _report import machine, write_section  # noqa: E402
-
-from mtfactors import collect_uniform  # noqa: E402
-from mtfactors._io import atomic_write_text  # noqa: E402
-from mtfactors.envs.lake import LakeCrossing  # noqa: E402
-from mtfactors.experiments.figures import plot_coassignment  # noqa: E402
-from mtfactors.experiments.report import type_blocks  # noqa: E402
-from mtfactors.models import (  # noqa: E402
+from mtfactors import collect_uniform
+from mtfactors._io import atomic_write_text
+from mtfactors.envs.lake import LakeCrossing
+from mtfactors.experiments.figures import plot_coassignment
+from mtfactors.experiments.report import type_blocks
+from mtfactors.models import (
     MTFactors,
     STFactors,
     most_frequent_assignment,
     select_model,
     type_recovery,
 )
+
+from ._report import machine, write_section
+
+HERE = Path(__file__).resolve().parent
+
 
 SIZES = (1000, 2000, 4000, 8000, 12000)
 FIXED = ((4, 1.0), (4, 0.1), (6, 1.0))  # C, lambda of the fixed-C runs at the recovery N
@@ -225,10 +226,10 @@ def measure(kind, n, seed, trace):
 
 
 def run_measure(kind, n, seed=0, trace=False):
-    command = [sys.executable, __file__, "--measure", kind, "--n", str(n), "--seed", str(seed)]
+    command = [sys.executable, "-m", __spec__.name, "--measure", kind, "--n", str(n), "--seed", str(seed)]
     if trace:
         command.append("--trace")
-    out = subprocess.run(command, check=True, capture_output=True, text=True)
+    out = subprocess.run(command, check=True, capture_output=True, text=True, cwd=HERE.parent)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -26,8 +26,8 @@ same rule in ``benchmarks/bonus_weights.py``), given here explicitly.
 
 Usage::
 
-    python benchmarks/online.py [--seeds 5] [--workers 2]      # the runs and the uniform points
-    python benchmarks/online.py --summary                       # tables and figure
+    python -m benchmarks.online [--seeds 5] [--workers 2]      # the runs and the uniform points
+    python -m benchmarks.online --summary                       # tables and figure
 """
 
 from __future__ import annotations
@@ -35,17 +35,16 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from ._report import machine
+
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "online"
 DOCS = HERE.parent / "docs" / "online.md"
-sys.path.insert(0, str(HERE))
-from _report import machine  # noqa: E402
 
 METHODS = ("mt", "st")
 BONUSES = {"none": 0.0, "count": 0.1, "variance": 0.02}
@@ -116,7 +115,8 @@ def uniform_unit(out, method, size, seed):
     return f"{path.name}: success {record['success']:.0%}"
 
 
-def _unit(job, out):
+def run_unit(job, out):
+    """One unit of the experiment: ``(\"online\", method, bonus, seed)`` or ``(\"uniform\", method, size, seed)``."""
     kind, *args = job
     return online_unit(out, *args) if kind == "online" else uniform_unit(out, *args)
 
@@ -134,7 +134,7 @@ def _float(text):
     return float(text) if text not in ("", "None") else float("nan")
 
 
-def _runs(out):
+def finished_runs(out):
     """{(method, bonus, seed): rows of its curve.csv} of the runs with every round finished."""
     runs = {}
     for path in sorted((out / "runs").glob("*-seed*/curve.csv")):
@@ -171,7 +171,7 @@ def render(out=None):
     from scipy import stats
 
     out = Path(out or OUT)
-    runs, uniform = _runs(out), _uniform(out)
+    runs, uniform = finished_runs(out), _uniform(out)
     curves = _curves(runs)
     lines = ["| Method | Bonus (beta) | Seeds | " + " | ".join(f"Round {r}" for r in range(ROUNDS + 1)) + " |",
              "|---|---|---:|" + "---|" * (ROUNDS + 1)]
@@ -232,7 +232,7 @@ def plot(out=None):
     from mtfactors._io import save_figure
 
     out = Path(out or OUT)
-    curves, uniform = _curves(_runs(out)), _uniform(out)
+    curves, uniform = _curves(finished_runs(out)), _uniform(out)
     figure, axes = plt.subplots(1, 2, figsize=(11.0, 4.2))
     colours = {"none": "tab:blue", "count": "tab:orange", "variance": "tab:green"}
     try:
@@ -266,12 +266,12 @@ def plot(out=None):
 
 def summary(out=None):
     """``summary.csv`` (every round of every finished run), ``curves.png`` and the section of docs/online.md."""
-    from _report import write_section
-
     from mtfactors._io import atomic_write
 
+    from ._report import write_section
+
     out = Path(out or OUT)
-    rows = [dict(method=m, bonus=b, seed=s, **r) for (m, b, s), records in sorted(_runs(out).items())
+    rows = [dict(method=m, bonus=b, seed=s, **r) for (m, b, s), records in sorted(finished_runs(out).items())
             for r in records]
     if not rows:
         raise SystemExit(f"{out}: no finished run")
@@ -301,7 +301,7 @@ def main(argv=None):
 
     todo = jobs(args.seeds)
     with ProcessPoolExecutor(args.workers) as pool:
-        futures = [pool.submit(_unit, job, out) for job in todo]
+        futures = [pool.submit(run_unit, job, out) for job in todo]
         for done, future in enumerate(as_completed(futures), 1):
             print(f"[{done}/{len(todo)}] {future.result()}", flush=True)
 

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/paper_results.py [--results results/paper] [--no-write]
+    python -m benchmarks.paper_results [--results results/paper] [--no-write]
 
 Reads the run directory (refused unless it holds every job of the paper
 preset with the code's current configuration), and replaces the sections
@@ -17,21 +17,21 @@ committed CSV files are what this code renders from the committed jobs.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from mtfactors._io import format_value
+from mtfactors.envs.lake import LakeCrossing
+from mtfactors.experiments import make_jobs, report, resolve_config
+from mtfactors.experiments.grid import job_name
+from mtfactors.experiments.store import RunDirectory
+
+from ._report import write_section
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-sys.path.insert(0, str(HERE))
-from _report import write_section  # noqa: E402
 
-from mtfactors._io import format_value  # noqa: E402
-from mtfactors.envs.lake import LakeCrossing  # noqa: E402
-from mtfactors.experiments import make_jobs, report, resolve_config  # noqa: E402
-from mtfactors.experiments.grid import job_name  # noqa: E402
-from mtfactors.experiments.store import RunDirectory  # noqa: E402
 
 RESULTS = ROOT / "results" / "paper"
 RESULTS_MD = ROOT / "docs" / "results.md"

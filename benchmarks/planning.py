@@ -19,7 +19,7 @@ Targets (2 cores): Fitted-Q < 6 min, one 100-episode lookahead evaluation
 
 Usage::
 
-    python benchmarks/planning.py [--quick] [--out benchmarks/planning.json]
+    python -m benchmarks.planning [--quick] [--out benchmarks/planning.json]
 
 Writes a JSON file (atomically) and prints a markdown summary.
 """

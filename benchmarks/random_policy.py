@@ -1,6 +1,6 @@
 """Value and success rate of the uniform random policy on the lake (Sec. 5.4).
 
-Usage: ``python benchmarks/random_policy.py [--episodes 100] [--trials 10] [--seed 0]``
+Usage: ``python -m benchmarks.random_policy [--episodes 100] [--trials 10] [--seed 0]``
 
 Runs ``trials`` x ``episodes`` episodes of the uniform random policy from the
 paper's initial state (boat at (20, 5, 0, 0.5, 0), objects uniform), each at

@@ -3,8 +3,8 @@ paper preset's jobs measured one by one with an estimate for its whole grid.
 
 Usage::
 
-    python benchmarks/reproduce.py quick [--figure docs/reproduce_quick_value.png] [--no-write]
-    python benchmarks/reproduce.py paper [--sizes 1000,12000] [--no-write]
+    python -m benchmarks.reproduce quick [--figure docs/reproduce_quick_value.png] [--no-write]
+    python -m benchmarks.reproduce paper [--sizes 1000,12000] [--no-write]
 
 ``quick`` runs ``mtfactors reproduce --preset quick`` (default workers: the
 CPUs) into a fresh directory and reports its wall time; ``--figure`` copies
@@ -30,19 +30,17 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _report import machine, write_section  # noqa: E402
+from mtfactors.experiments.backends import execute
+from mtfactors.experiments.config import resolve_config
+from mtfactors.experiments.grid import job_name, make_jobs
 
-from mtfactors.experiments.backends import execute  # noqa: E402
-from mtfactors.experiments.config import resolve_config  # noqa: E402
-from mtfactors.experiments.grid import job_name, make_jobs  # noqa: E402
+from ._report import machine, write_section
 
 
 def quick(args):

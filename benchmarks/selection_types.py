@@ -16,24 +16,23 @@ C = 4, lambda = 0.1: by tuple length, for the boat and the objects.
 
 Usage::
 
-    python benchmarks/selection_types.py [--sizes 4000 8000 12000] [--datasets 10] [--workers 2] [--render]
-    python benchmarks/selection_types.py --diagnose [--size 8000] [--dataset 0]
+    python -m benchmarks.selection_types [--sizes 4000 8000 12000] [--datasets 10] [--workers 2] [--render]
+    python -m benchmarks.selection_types --diagnose [--size 8000] [--dataset 0]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from ._report import machine, write_section
+
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "selection_types"
-sys.path.insert(0, str(HERE))
-from _report import machine, write_section  # noqa: E402
 
 SEED = 2026  # data sets: SeedSequence([SEED, size, k]), apart from every grid stream
 

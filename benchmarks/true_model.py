@@ -13,23 +13,22 @@ Each trial is one unit, written atomically to
 
 Usage::
 
-    python benchmarks/true_model.py [--trials 3] [--render]
+    python -m benchmarks.true_model [--trials 3] [--render]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from ._report import machine, write_section
+
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "true_model"
-sys.path.insert(0, str(HERE))
-from _report import machine, write_section  # noqa: E402
 
 SIZE = 12000
 #: name -> LookaheadPolicy settings (depth, n_rollouts, common_random_numbers, noise_scale)

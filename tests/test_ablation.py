@@ -1,17 +1,11 @@
 """The ablation's hybrid rollout model (benchmarks/ablation.py) takes each row from the part it names."""
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-from ablation import Hybrid  # noqa: E402
-
-from mtfactors import LakeCrossing, collect_uniform  # noqa: E402
-from mtfactors.models import STFactors  # noqa: E402
+from benchmarks.ablation import Hybrid
+from mtfactors import LakeCrossing, collect_uniform
+from mtfactors.models import STFactors
 
 
 @pytest.fixture(scope="module")

@@ -1,15 +1,13 @@
 """The online experiment's script (benchmarks/online.py): a tiny run end to end, and the committed tables current."""
 
 import csv
-import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
+from benchmarks import online
 
-import online  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -25,8 +23,8 @@ def tiny(monkeypatch, tmp_path):
 @pytest.mark.slow
 def test_a_tiny_experiment_runs_resumes_and_renders(tiny):
     for job in [("online", "mt", "none", 0), ("online", "mt", "count", 0), ("uniform", "mt", 300, 0)]:
-        online._unit(job, tiny)
-    assert online._unit(("uniform", "mt", 300, 0), tiny).endswith("done")  # a finished point is skipped
+        online.run_unit(job, tiny)
+    assert online.run_unit(("uniform", "mt", 300, 0), tiny).endswith("done")  # a finished point is skipped
     online.summary(tiny)
     with open(tiny / "summary.csv", newline="") as handle:
         rows = list(csv.DictReader(handle))
@@ -44,11 +42,11 @@ def test_an_unfinished_run_is_left_out(tiny):
     run.mkdir(parents=True)
     (run / "curve.csv").write_text("round,steps,value,success,gather_success,types_ari,seconds\n"
                                    "0,0,-0.3,0.0,0.0,,1.0\n")
-    assert online._runs(tiny) == {}
+    assert online.finished_runs(tiny) == {}
 
 
 def test_the_experiment_section_of_docs_online_is_current():
     # the committed runs' curves and uniform points (benchmarks/online/) against the committed tables
     text = (ROOT / "docs" / "online.md").read_text()
     block = f"<!-- online-experiment:begin -->\n{online.render().rstrip()}\n<!-- online-experiment:end -->"
-    assert block in text, "docs/online.md: section online-experiment is stale: python benchmarks/online.py --summary"
+    assert block in text, "docs/online.md: section online-experiment is stale: python -m benchmarks.online --summary"

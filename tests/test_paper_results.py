@@ -6,18 +6,15 @@ grid (``mtfactors reproduce --preset paper --out results/paper``) or undo the
 change.
 """
 
-import sys
 from pathlib import Path
 
 import pytest
 
+from benchmarks import beyond_results, paper_results
+from mtfactors.experiments import report
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results" / "paper"
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import paper_results  # noqa: E402
-
-from mtfactors.experiments import report  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -45,13 +42,12 @@ def test_the_generated_sections_of_docs_results_are_current(committed):
     config, results = committed
     for name, make in paper_results.SECTIONS.items():
         block = f"<!-- {name}:begin -->\n{make(config, results).rstrip()}\n<!-- {name}:end -->"
-        assert block in text, f"docs/results.md: section {name} is stale; run python benchmarks/paper_results.py"
+        assert block in text, f"docs/results.md: section {name} is stale; run python -m benchmarks.paper_results"
 
 
 def test_the_beyond_section_of_docs_results_is_current():
     # the runs with options beyond the paper (results/beyond), against the same trials of the paper grid
-    import beyond_results
 
     text = (ROOT / "docs" / "results.md").read_text()
     block = f"<!-- results-beyond:begin -->\n{beyond_results.render().rstrip()}\n<!-- results-beyond:end -->"
-    assert block in text, "docs/results.md: section results-beyond is stale; run python benchmarks/beyond_results.py"
+    assert block in text, "docs/results.md: section results-beyond is stale; run python -m benchmarks.beyond_results"
