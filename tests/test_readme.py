@@ -63,3 +63,16 @@ def test_nothing_cites_the_internal_issue_tracker():
     if citations:
         pytest.fail("cites the internal tracker, which users cannot see; state the goal or result instead:\n  "
                     + "\n  ".join(citations), pytrace=False)
+
+
+def test_the_readmes_preset_of_ones_own_resolves_to_the_paper_with_what_it_names(tmp_path):
+    from mtfactors.experiments import resolve_config
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    block = re.search(r"```toml\n(.*?)```", text, re.S)
+    assert block is not None, "README.md shows a preset of one's own"
+    (tmp_path / "my.toml").write_text(block.group(1))
+    config, paper = resolve_config(tmp_path / "my.toml"), resolve_config("paper")
+    differ = {f"{section}.{key}" for section, table in config.items() if isinstance(table, dict)
+              for key in table if table[key] != paper[section][key]}
+    assert differ == {"grid.sizes", "grid.trials", "fitted_q.n_samples"} and config["name"] == "my-grid"

@@ -43,7 +43,7 @@ from __future__ import annotations
 import numbers
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -267,17 +267,50 @@ class FittedQ(Parameters):
                          absorbing: ArrayLike, *, n_actions: int, gamma: float, rng: np.random.Generator | None,
                          progress: bool, monitor: ArrayLike | None) -> FittedQ:
         """:meth:`fit_transitions` drawing from ``rng`` (the Generator of :meth:`fit`), or from
-        ``random_state`` when None."""
+        ``random_state`` when None: the Bellman loop of Ernst et al. (2005), targets -> forests -> next value."""
         grid = self.check_params()["min_samples_leaf"]
+        if rng is None:
+            rng = check_random_state(self.random_state)
+        batch = self._prepare(states, actions, rewards, next_states, absorbing, n_actions, gamma, rng, monitor,
+                              grid[0])
+        self.validation_mse_: dict[int, float] = {}
+        self.history_: list[dict[str, Any]] = []
+        self.gamma_, self.n_actions_, self.n_features_ = batch.gamma, batch.n_actions, batch.x.shape[1]
+        leaf = self.min_samples_leaf_ = grid[0]
+        targets = batch.rewards.copy()  # Q_0 = 0: the first regression is of the reward alone
+        next_value = np.zeros(batch.rewards.size)
+        forest: Forests | None = None
+        bar = progress_bar(self.n_iterations + self.n_frozen_iterations, progress, "Fitted-Q", "it")
+        try:
+            for iteration in range(1, self.n_iterations + 1):
+                start = time.perf_counter()
+                if len(grid) > 1 and iteration == self.selection_iteration:
+                    leaf = self.min_samples_leaf_ = self._select_leaf_size(batch, targets, grid, rng)
+                forest = self._build(batch, targets, leaf, batch.rows, rng)
+                new_value = _max_next_value(batch, forest.predict(batch.x_next, batch.threads).max(axis=1))
+                targets, next_value = self._bellman(batch, new_value, next_value, iteration, start, forest,
+                                                    frozen=False)
+                bar.update(1)
+            assert forest is not None  # n_iterations >= 1 (checked): for the type checker
+            if self.n_frozen_iterations:
+                self._frozen_iterations(batch, forest, targets, next_value, bar)
+        finally:
+            bar.close()
+        self.forest_ = forest
+        self.n_nodes_ = forest.n_nodes
+        return self
+
+    def _prepare(self, states, actions, rewards, next_states, absorbing, n_actions, gamma, rng, monitor,
+                 smallest_leaf):
+        """The checked transitions as the loop uses them (:class:`_Batch`), the holdout of the leaf-size
+        selection drawn from ``rng``."""
         n_actions = check_int(n_actions, "n_actions", minimum=1)
         gamma = check_float(gamma, "gamma", minimum=0.0, maximum=1.0)
         if gamma >= 1.0:
             raise ValueError(f"gamma must be < 1, got {gamma}")
         states, actions, rewards, next_states, absorbing = _check_transitions(
-            states, actions, rewards, next_states, absorbing, n_actions, 2 * grid[0]
+            states, actions, rewards, next_states, absorbing, n_actions, 2 * smallest_leaf
         )
-        if rng is None:
-            rng = check_random_state(self.random_state)
         n: int  # declared: with Any (the shape), mypy would pick the float overload of rng.random(n)
         d: int
         n, d = states.shape
@@ -287,86 +320,65 @@ class FittedQ(Parameters):
                 raise ValueError(f"monitor must be finite states of shape (m, {d}), got shape {monitor.shape}")
             monitor = monitor.astype(np.float32)
         x = states.astype(np.float32)
-        continuing = ~absorbing
         # The next states are fixed: sort the non-absorbing ones once so that
         # neighbours in space are evaluated together (a faster descent).
-        bootstrap_rows = np.flatnonzero(continuing)
+        bootstrap_rows = np.flatnonzero(~absorbing)
         bootstrap_rows = bootstrap_rows[locality_order(next_states[bootstrap_rows])]
         x_next = np.ascontiguousarray(next_states[bootstrap_rows], dtype=np.float32)
-        threads = self._threads()
-
         held_out = rng.random((n,)) < self.validation_fraction  # (n,): a bool array for the type checker
         for a in range(n_actions):
             index = np.flatnonzero(actions == a)
             if held_out[index].all() or not held_out[index].any():
                 held_out[index[: max(1, index.size // 3)]] = True
                 held_out[index[max(1, index.size // 3):]] = False
-        all_rows = _ActionRows(x, actions, n_actions)
+        return _Batch(x=x, actions=actions, rewards=rewards, gamma=gamma, n_actions=n_actions,
+                      bootstrap_rows=bootstrap_rows, x_next=x_next, held_out=held_out,
+                      rows=_ActionRows(x, actions, n_actions), monitor=monitor, threads=self._threads())
 
-        def forests(targets, leaf_size, rows):
-            if self.backend == "sklearn":
-                return _sklearn_forests(rows, targets, self.n_estimators, leaf_size, threads, rng)
-            seeds = rng.integers(0, 2**64, size=(n_actions, self.n_estimators), dtype=np.uint64)
-            return build_sorted(rows.keys, targets[rows.order], rows.group_start, n_trees=self.n_estimators,
-                                min_samples_leaf=leaf_size, seeds=seeds, threads=threads)
+    def _build(self, batch, targets, leaf_size, rows, rng):
+        """One forest per action regressing ``targets`` on the states of ``rows`` (:class:`_ActionRows`)."""
+        if self.backend == "sklearn":
+            return _sklearn_forests(rows, targets, self.n_estimators, leaf_size, batch.threads, rng)
+        seeds = rng.integers(0, 2**64, size=(batch.n_actions, self.n_estimators), dtype=np.uint64)
+        return build_sorted(rows.keys, targets[rows.order], rows.group_start, n_trees=self.n_estimators,
+                            min_samples_leaf=leaf_size, seeds=seeds, threads=batch.threads)
 
-        self.validation_mse_ = {}
-        leaf = grid[0]
-        if len(grid) == 1:
-            self.min_samples_leaf_ = leaf
-        targets = rewards.copy()
-        self.history_: list[dict[str, Any]] = []
-        self.gamma_ = gamma
-        self.n_actions_ = n_actions
-        self.n_features_ = d
-        total = self.n_iterations + self.n_frozen_iterations
-        bar = progress_bar(total, progress, "Fitted-Q", "it")
-        next_value = np.zeros(n)
-        forest: Forests | None = None
-        try:
-            for iteration in range(1, self.n_iterations + 1):
-                start = time.perf_counter()
-                if len(grid) > 1 and iteration == self.selection_iteration:
-                    train = np.flatnonzero(~held_out)
-                    train_rows = _ActionRows(x[train], actions[train], n_actions)
-                    test = np.flatnonzero(held_out)
-                    for candidate in grid:
-                        trial = forests(targets[train], candidate, train_rows)
-                        predicted = trial.predict(x[test], threads)[np.arange(test.size), actions[test]]
-                        self.validation_mse_[candidate] = float(np.mean((predicted - targets[test]) ** 2))
-                    best = min(self.validation_mse_.values())
-                    leaf = max(c for c, e in self.validation_mse_.items() if e == best)
-                    self.min_samples_leaf_ = leaf
-                forest = forests(targets, leaf, all_rows)
-                new_value = np.zeros(n)
-                new_value[bootstrap_rows] = forest.predict(x_next, threads).max(axis=1)
-                targets, next_value = _bellman(rewards, gamma, new_value, next_value, iteration, start,
-                                               self.history_, frozen=False)
-                if monitor is not None:
-                    self.history_[-1]["monitor"] = forest.predict(monitor, threads)
-                bar.update(1)
-            assert forest is not None  # n_iterations >= 1 (checked): for the type checker
-            if self.n_frozen_iterations:
-                by_action = [np.flatnonzero(actions == a) for a in range(n_actions)]
-                leaves = [forest.apply(x[index], a, threads) for a, index in enumerate(by_action)]
-                next_leaves = [forest.apply(x_next, a, threads) for a in range(n_actions)]
-                for iteration in range(self.n_iterations + 1, total + 1):
-                    start = time.perf_counter()
-                    for a, index in enumerate(by_action):
-                        forest.refresh(a, leaves[a], targets[index])
-                    new_value = np.zeros(n)
-                    new_value[bootstrap_rows] = np.max([forest.value[ids].mean(axis=1) for ids in next_leaves],
-                                                       axis=0)
-                    targets, next_value = _bellman(rewards, gamma, new_value, next_value, iteration,
-                                                   start, self.history_, frozen=True)
-                    if monitor is not None:
-                        self.history_[-1]["monitor"] = forest.predict(monitor, threads)
-                    bar.update(1)
-        finally:
-            bar.close()
-        self.forest_ = forest
-        self.n_nodes_ = forest.n_nodes
-        return self
+    def _select_leaf_size(self, batch, targets, grid, rng):
+        """The leaf size of the grid whose forests, fitted on the rows not held out, predict this iteration's
+        ``targets`` of the held-out rows best (ties: the larger leaf); records ``validation_mse_``."""
+        train, test = np.flatnonzero(~batch.held_out), np.flatnonzero(batch.held_out)
+        train_rows = _ActionRows(batch.x[train], batch.actions[train], batch.n_actions)
+        for candidate in grid:
+            trial = self._build(batch, targets[train], candidate, train_rows, rng)
+            predicted = trial.predict(batch.x[test], batch.threads)[np.arange(test.size), batch.actions[test]]
+            self.validation_mse_[candidate] = float(np.mean((predicted - targets[test]) ** 2))
+        best = min(self.validation_mse_.values())
+        return max(c for c, e in self.validation_mse_.items() if e == best)
+
+    def _frozen_iterations(self, batch, forest, targets, next_value, bar):
+        """Further iterations with the last trees' structures kept, only their leaf values refreshed (Ernst et
+        al. 2005, Sec. 4.3)."""
+        by_action = [np.flatnonzero(batch.actions == a) for a in range(batch.n_actions)]
+        leaves = [forest.apply(batch.x[index], a, batch.threads) for a, index in enumerate(by_action)]
+        next_leaves = [forest.apply(batch.x_next, a, batch.threads) for a in range(batch.n_actions)]
+        for iteration in range(self.n_iterations + 1, self.n_iterations + self.n_frozen_iterations + 1):
+            start = time.perf_counter()
+            for a, index in enumerate(by_action):
+                forest.refresh(a, leaves[a], targets[index])
+            new_value = _max_next_value(batch, np.max([forest.value[ids].mean(axis=1) for ids in next_leaves],
+                                                      axis=0))
+            targets, next_value = self._bellman(batch, new_value, next_value, iteration, start, forest, frozen=True)
+            bar.update(1)
+
+    def _bellman(self, batch, new_value, old_value, iteration, start, forest, frozen):
+        """The next targets ``y = r + gamma * max_a' Q(s', a')`` (``new_value`` is 0 where ``s'`` is absorbing)
+        and ``new_value``; the iteration's record goes to ``history_``."""
+        record = {"iteration": iteration, "frozen": frozen, "seconds": time.perf_counter() - start,
+                  "delta": float(np.max(np.abs(new_value - old_value))) if new_value.size else 0.0}
+        if batch.monitor is not None:
+            record["monitor"] = forest.predict(batch.monitor, batch.threads)
+        self.history_.append(record)
+        return batch.rewards + batch.gamma * new_value, new_value
 
     # ------------------------------------------------------------- predict
     def _check_fitted(self):
@@ -437,16 +449,12 @@ def agent_alone_transitions(model: AgentModel, domain: AgentDomain, n_samples: i
 
 
 # --------------------------------------------------------------- helpers
-def _bellman(rewards, gamma, new_value, old_value, iteration, start, history, frozen):
-    """``y = r + gamma * max_a' Q(s', a')`` (``new_value`` is 0 where ``s'`` is absorbing)."""
-    targets = rewards + gamma * new_value
-    history.append({
-        "iteration": iteration,
-        "frozen": frozen,
-        "seconds": time.perf_counter() - start,
-        "delta": float(np.max(np.abs(new_value - old_value))) if new_value.size else 0.0,
-    })
-    return targets, new_value
+def _max_next_value(batch, values):
+    """``max_a' Q(s', a')`` of every transition: ``values`` at the non-absorbing ones (in ``bootstrap_rows``
+    order), 0 where ``s'`` is absorbing (no bootstrap from it)."""
+    new_value = np.zeros(batch.rewards.size)
+    new_value[batch.bootstrap_rows] = values
+    return new_value
 
 
 def _check_transitions(states: ArrayLike, actions: ArrayLike, rewards: ArrayLike, next_states: ArrayLike,
@@ -484,6 +492,22 @@ def _check_transitions(states: ArrayLike, actions: ArrayLike, rewards: ArrayLike
     if absorbing.shape != (n,):
         raise ValueError(f"absorbing must have shape ({n},), got shape {absorbing.shape}")
     return states, actions.astype(np.int64), rewards, next_states, absorbing
+
+
+class _Batch(NamedTuple):
+    """The transitions of one :meth:`FittedQ.fit_transitions` as its loop reads them."""
+
+    x: np.ndarray  # float32 states (n, d)
+    actions: np.ndarray  # (n,)
+    rewards: np.ndarray  # (n,)
+    gamma: float
+    n_actions: int
+    bootstrap_rows: np.ndarray  # the transitions whose s' is not absorbing, in locality order
+    x_next: np.ndarray  # float32 s' of bootstrap_rows
+    held_out: np.ndarray  # bool (n,): the holdout of the leaf-size selection
+    rows: Any  # _ActionRows of all transitions
+    monitor: np.ndarray | None  # float32 states whose Q is recorded every iteration
+    threads: int
 
 
 class _ActionRows:
