@@ -197,9 +197,10 @@ def test_no_module_uses_a_private_name_of_another():
 
 def test_the_contract_imports_no_implementation():
     tree = ast.parse((PACKAGE / "domain.py").read_text(encoding="utf-8"))
-    imported = {alias.name.split(".")[0] for node in ast.walk(tree) if isinstance(node, ast.Import)
-                for alias in node.names}
-    imported |= {("." * node.level) + (node.module or "") for node in ast.walk(tree)
-                 if isinstance(node, ast.ImportFrom)}
+    run_time = [node for node in tree.body if not (isinstance(node, ast.If) and ast.unparse(node.test) ==
+                                                   "TYPE_CHECKING")]  # annotations only: not imported at run time
+    nodes = [node for top in run_time for node in ast.walk(top)]
+    imported = {alias.name.split(".")[0] for node in nodes if isinstance(node, ast.Import) for alias in node.names}
+    imported |= {("." * node.level) + (node.module or "") for node in nodes if isinstance(node, ast.ImportFrom)}
     assert imported <= {"__future__", "functools", "collections.abc", "typing", "numpy", "numpy.typing"}, imported
 

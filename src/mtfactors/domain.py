@@ -55,10 +55,16 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:  # for the annotations only: the contract imports no implementation at run time
+    from .data import Transitions
+
+#: What a model's ``rng`` argument accepts: a Generator, or an int / None for a new one.
+RandomState: TypeAlias = "np.random.Generator | int | None"
 
 __all__ = [
     "AgentDomain", "AgentModel", "CollectingDomain", "Domain", "EvaluationDomain", "FactoredDomain", "FittedModel",
@@ -186,8 +192,8 @@ class TransitionModel(Protocol):
     types the model holds (1 when absent); ``type_sample`` picks one.
     """
 
-    def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: Any, *,
-                    type_sample: Any = None) -> np.ndarray:
+    def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: RandomState, *,
+                    type_sample: ArrayLike | None = None) -> np.ndarray:
         """Next states drawn from the model, shape of ``states``."""
         ...
 
@@ -204,7 +210,7 @@ class NoiseDrivenModel(TransitionModel, Protocol):
         ...
 
     def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
-                              type_sample: Any = None) -> np.ndarray:
+                              type_sample: ArrayLike | None = None) -> np.ndarray:
         """The model's step from pre-drawn standard-normal ``noise`` of the shape of ``states``."""
         ...
 
@@ -217,7 +223,7 @@ class UncertainModel(TransitionModel, Protocol):
     """
 
     def uncertainty(self, states: ArrayLike, actions: ArrayLike, *, kind: str = "count",
-                    type_sample: Any = None) -> np.ndarray:
+                    type_sample: ArrayLike | None = None) -> np.ndarray:
         """Non-negative uncertainty of every factor's row of each transition, shape
         ``states.shape[:-2] + (n_factors,)``; ``kind`` "count" or "variance"."""
         ...
@@ -226,7 +232,7 @@ class UncertainModel(TransitionModel, Protocol):
 class AgentModel(Protocol):
     """What Fitted-Q needs of a model: the agent's next state without interactions."""
 
-    def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: Any) -> np.ndarray:
+    def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
         """Next agent states, shape of ``agent_states`` (..., factor_dim)."""
         ...
 
@@ -234,7 +240,7 @@ class AgentModel(Protocol):
 class FittedModel(NoiseDrivenModel, AgentModel, Protocol):
     """A learned model (ST- or MT-factors): a transition model with a held-out log-likelihood."""
 
-    def log_likelihood(self, transitions: Any) -> np.ndarray:
+    def log_likelihood(self, transitions: Transitions) -> np.ndarray:
         """Log-density of each transition's next state under the model, shape ``(n_samples,)``."""
         ...
 

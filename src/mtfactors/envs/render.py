@@ -225,7 +225,7 @@ def save_gif(frames: Sequence[np.ndarray], path: StrPath, fps: float = 10) -> No
 def _to_palette(frames):
     """Palette images for the GIF. Frames drawn by :func:`render_frame` hold
     only the module's few colours, which map straight to a fixed palette
-    (Pillow's own quantisation would cost ~8 ms a frame); any other frame is
+    (cheaper than Pillow's own quantisation of every frame); any other frame is
     quantised by Pillow."""
     from PIL import Image
 

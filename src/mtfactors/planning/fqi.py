@@ -91,8 +91,9 @@ class FittedQ(Parameters):
         leaf values refreshed (Ernst et al. 2005, Sec. 4.3). 0 is the paper.
     backend : {"numba", "sklearn"}, default "numba"
         Who builds the trees: this package's Extra-Trees builder
-        (:func:`mtfactors.planning.trees.build_forests`, several times
-        faster) or scikit-learn's ``ExtraTreesRegressor`` (the reference).
+        (:func:`mtfactors.planning.trees.build_forests`, faster: measured
+        in ``docs/benchmarks.md``) or scikit-learn's ``ExtraTreesRegressor``
+        (the reference).
         Both follow the same rules (``max_features=1.0``, no bootstrap,
         scikit-learn's stopping rules); the trees are equal in
         distribution, not bit for bit.
