@@ -31,9 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from mtfactors._io import atomic_write_text
+from mtfactors.domain import UNCERTAINTY_KINDS
 from mtfactors.envs import KNOWN_DOMAINS
 from mtfactors.models import MTFactors
-from mtfactors.planning import BONUS_KINDS, RandomPolicy, evaluate
+from mtfactors.planning import RandomPolicy, evaluate
 
 OUT = Path(__file__).resolve().parent / "bonus_weights"
 
@@ -52,7 +53,7 @@ def measure(domain_name, seed, episodes):
     goal = float(getattr(getattr(domain, "params", domain), "goal_reward", 10.0))
     record = {"domain": domain_name, "seed": seed, "episodes": episodes, "transitions": int(data.n_samples),
               "goal_reward": goal, "per_unit_beta": {}, "spread_over_actions": {}, "weights": {}}
-    for kind in BONUS_KINDS:
+    for kind in UNCERTAINTY_KINDS:
         per_action = np.stack([model.uncertainty(data.states, np.full(data.n_samples, action), kind=kind).sum(axis=-1)
                                for action in range(domain.n_actions)], axis=-1)
         per_step = float(per_action.mean())
@@ -73,7 +74,7 @@ def main(argv=None):
         record = measure(name, args.seed, args.episodes)
         atomic_write_text(OUT / f"{name}.json", json.dumps(record, indent=1) + "\n")
         shown = ", ".join(f"{kind} {record['per_unit_beta'][kind]:.3g} per unit of beta -> {record['weights'][kind]:g}"
-                          for kind in BONUS_KINDS)
+                          for kind in UNCERTAINTY_KINDS)
         print(f"{name} ({record['transitions']} transitions): {shown}")
 
 

@@ -63,13 +63,17 @@ from numpy.typing import ArrayLike
 if TYPE_CHECKING:  # for the annotations only: the contract imports no implementation at run time
     from .data import Transitions
 
+#: The forms of :meth:`UncertainModel.uncertainty` (``kind``), which are the forms of the lookahead's
+#: exploration bonus (``LookaheadSettings(bonus=...)``).
+UNCERTAINTY_KINDS = ("count", "variance")
+
 #: What a model's ``rng`` argument accepts: a Generator, or an int / None for a new one.
 RandomState: TypeAlias = "np.random.Generator | int | None"
 
 __all__ = [
     "AgentDomain", "AgentModel", "CollectingDomain", "Domain", "EvaluationDomain", "FactoredDomain", "FittedModel",
-    "NoiseDrivenModel", "PlanningDomain", "Policy", "QFunction", "TransitionModel", "UncertainModel",
-    "check_provides", "protocol_members",
+    "NoiseDrivenModel", "PlanningDomain", "Policy", "QFunction", "TransitionModel", "UNCERTAINTY_KINDS",
+    "UncertainModel", "check_provides", "protocol_members",
 ]
 
 

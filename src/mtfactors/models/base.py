@@ -45,7 +45,7 @@ from .._validation import (
     check_states,
 )
 from ..data import Transitions
-from ..domain import FactoredDomain
+from ..domain import UNCERTAINTY_KINDS, FactoredDomain
 from ..envs import resolve_domain
 from ..features import FeatureMap
 from ..gaussian import (
@@ -65,8 +65,6 @@ from ..gaussian import (
 MODEL_FORMAT = "mtfactors.model"
 MODEL_VERSION = 1
 
-#: The forms of :meth:`FactoredGaussianModel.uncertainty` (the lookahead's exploration bonus).
-UNCERTAINTY_KINDS = ("count", "variance")
 
 #: Largest bound on a sum of squared features or changes that :meth:`FactoredGaussianModel.fit` accepts: the
 #: statistics, their products in the ridge fit and the log-densities then stay far from float64's 1.8e308.

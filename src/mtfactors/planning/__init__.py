@@ -3,13 +3,12 @@ lookahead policy, the baselines, and running policies on the lake."""
 
 from .evaluate import evaluate, summary
 from .fqi import BACKENDS, DEFAULT_LEAF_GRID, FittedQ, agent_alone_transitions
-from .lookahead import BONUS_KINDS, LookaheadPolicy, LookaheadSettings
+from .lookahead import LookaheadPolicy, LookaheadSettings
 from .methods import POLICIES, make_policy
 from .policies import GreedyQPolicy, RandomPolicy
 
 __all__ = [
     "BACKENDS",
-    "BONUS_KINDS",
     "DEFAULT_LEAF_GRID",
     "FittedQ",
     "GreedyQPolicy",

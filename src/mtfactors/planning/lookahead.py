@@ -67,12 +67,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validation import check_bool, check_choice, check_float, check_int
-from ..domain import PlanningDomain, QFunction, TransitionModel, check_provides
+from ..domain import UNCERTAINTY_KINDS, PlanningDomain, QFunction, TransitionModel, check_provides
 from ..envs import domain_of, resolve_domain
 from .policies import Rngs, check_q_function, check_state_batch, per_episode_rngs
-
-#: The forms of the exploration bonus (``LookaheadPolicy(bonus=...)``; None is off).
-BONUS_KINDS = ("count", "variance")
 
 
 @dataclass(frozen=True)
@@ -104,12 +101,12 @@ class LookaheadSettings:
         set_("n_rollouts", check_int(self.n_rollouts, "n_rollouts", minimum=1))
         set_("common_random_numbers", check_bool(self.common_random_numbers, "common_random_numbers"))
         set_("noise_scale", check_float(self.noise_scale, "noise_scale", minimum=0.0))
-        check_choice(self.bonus, "bonus", (None, *BONUS_KINDS))
+        check_choice(self.bonus, "bonus", (None, *UNCERTAINTY_KINDS))
         if self.bonus_beta is not None:
             set_("bonus_beta", check_float(self.bonus_beta, "bonus_beta", minimum=0.0))
             if self.bonus is None and self.bonus_beta != 0.0:
                 raise ValueError(f"bonus_beta must be None or 0 without a bonus, got {self.bonus_beta:g} (it weighs "
-                                 f"the exploration bonus: give bonus, one of {BONUS_KINDS}, too)")
+                                 f"the exploration bonus: give bonus, one of {UNCERTAINTY_KINDS}, too)")
 
     def bonus_weight(self, domain: object) -> float:
         """The bonus's weight on ``domain``: ``bonus_beta`` when given, else the domain's for the form
