@@ -23,14 +23,22 @@ def _modules():
     return modules
 
 
+def _run_time_nodes(tree):
+    """Every node of ``tree`` but those under ``if TYPE_CHECKING:`` (imports for annotations only)."""
+    skipped = {id(inner) for node in ast.walk(tree) if isinstance(node, ast.If)
+               and ast.unparse(node.test) == "TYPE_CHECKING" for inner in ast.walk(node)}
+    return [node for node in ast.walk(tree) if id(node) not in skipped]
+
+
 def import_graph():
-    """Each module's imports of the package's own modules, at any level of the code."""
+    """Each module's imports of the package's own modules, at any level of the code (not those for
+    annotations only, under ``if TYPE_CHECKING:``)."""
     modules = _modules()
     graph = {}
     for name, path in modules.items():
         package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
         targets = set()
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        for node in _run_time_nodes(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Import):
                 candidates = [alias.name for alias in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -196,10 +204,7 @@ def test_no_module_uses_a_private_name_of_another():
 
 
 def test_the_contract_imports_no_implementation():
-    tree = ast.parse((PACKAGE / "domain.py").read_text(encoding="utf-8"))
-    run_time = [node for node in tree.body if not (isinstance(node, ast.If) and ast.unparse(node.test) ==
-                                                   "TYPE_CHECKING")]  # annotations only: not imported at run time
-    nodes = [node for top in run_time for node in ast.walk(top)]
+    nodes = _run_time_nodes(ast.parse((PACKAGE / "domain.py").read_text(encoding="utf-8")))
     imported = {alias.name.split(".")[0] for node in nodes if isinstance(node, ast.Import) for alias in node.names}
     imported |= {("." * node.level) + (node.module or "") for node in nodes if isinstance(node, ast.ImportFrom)}
     assert imported <= {"__future__", "functools", "collections.abc", "typing", "numpy", "numpy.typing"}, imported
