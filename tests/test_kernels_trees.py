@@ -1,4 +1,4 @@
-"""The numba kernels of the trees (mtfactors.planning._kernels) against their numpy references."""
+"""The numba kernels of the trees (planning._tree_bits, _tree_build, _tree_eval) against their numpy references."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.ensemble import ExtraTreesRegressor
 
-from mtfactors.planning import _kernels, trees
+from mtfactors.planning import _tree_bits, _tree_build, _tree_eval, trees
 from mtfactors.planning.trees import Forests, build_forests, locality_order
 
 N_ROWS = 20_000  # more than trees._SERIAL_ROWS: predict and apply take the parallel path with threads > 1
@@ -50,14 +50,14 @@ def test_the_parallel_path_is_taken_beyond_the_serial_limit():
 def test_predict_serial_and_parallel_equal_the_numpy_reference(forest, rows):
     forest, fitted = forest
     arrays = (forest.roots, forest.depth, forest.feature, forest.threshold, forest.child, forest.value)
-    expected = _kernels.predict_reference(rows, forest.roots, forest.feature, forest.threshold, forest.child,
-                                          forest.value)
+    expected = _tree_eval.predict_reference(rows, forest.roots, forest.feature, forest.threshold, forest.child,
+                                            forest.value)
     serial = forest.predict(rows, threads=1)
     np.testing.assert_array_equal(serial, expected)
     np.testing.assert_array_equal(forest.predict(rows, threads=2), expected)  # the parallel path
     # The kernels called directly with five blocks (whatever the number of cores of the machine).
-    np.testing.assert_array_equal(_kernels.predict_parallel(rows, *arrays, 4096), expected)
-    np.testing.assert_array_equal(_kernels.predict_serial(rows, *arrays, 4096), expected)
+    np.testing.assert_array_equal(_tree_eval.predict_parallel(rows, *arrays, 4096), expected)
+    np.testing.assert_array_equal(_tree_eval.predict_serial(rows, *arrays, 4096), expected)
     # Below the serial limit, a last partial group of lanes, one row, no row.
     for part in (slice(0, 100), slice(0, 37), slice(5, 6), slice(0, 0)):
         np.testing.assert_array_equal(forest.predict(rows[part], threads=2), expected[part])
@@ -69,13 +69,13 @@ def test_predict_serial_and_parallel_equal_the_numpy_reference(forest, rows):
 def test_apply_serial_and_parallel_equal_the_numpy_reference(forest, rows):
     forest, fitted = forest
     for g in range(forest.n_groups):
-        expected = _kernels.apply_reference(rows, forest.roots[g], forest.feature, forest.threshold, forest.child)
+        expected = _tree_eval.apply_reference(rows, forest.roots[g], forest.feature, forest.threshold, forest.child)
         assert forest.is_leaf()[expected].all()
         np.testing.assert_array_equal(forest.apply(rows, g, threads=1), expected)
         np.testing.assert_array_equal(forest.apply(rows, g, threads=2), expected)  # the parallel path
         arrays = (forest.roots[g], forest.depth[g], forest.feature, forest.threshold, forest.child)
-        np.testing.assert_array_equal(_kernels.apply_parallel(rows, *arrays, 4096), expected)
-        np.testing.assert_array_equal(_kernels.apply_serial(rows, *arrays, 4096), expected)
+        np.testing.assert_array_equal(_tree_eval.apply_parallel(rows, *arrays, 4096), expected)
+        np.testing.assert_array_equal(_tree_eval.apply_serial(rows, *arrays, 4096), expected)
         np.testing.assert_array_equal(forest.apply(rows[:37], g, threads=2), expected[:37])
         if fitted is not None:  # scikit-learn's leaves partition the rows alike
             theirs = fitted[g].apply(rows)
@@ -87,7 +87,7 @@ def test_apply_serial_and_parallel_equal_the_numpy_reference(forest, rows):
 def test_reference_follows_the_layouts_rule_row_by_row(forest):
     forest, _ = forest
     x = np.random.default_rng(5).random((50, 4)).astype(np.float32)
-    leaves = _kernels.apply_reference(x, forest.roots[1], forest.feature, forest.threshold, forest.child)
+    leaves = _tree_eval.apply_reference(x, forest.roots[1], forest.feature, forest.threshold, forest.child)
     for i, row in enumerate(x):
         for t, root in enumerate(forest.roots[1]):
             node = int(root)
@@ -103,8 +103,8 @@ def test_morton_codes_equal_the_numpy_reference(n_features, bits):
     x[10:20] = x.max(axis=0)  # the highest cell: clipped to 2**bits - 1
     low = x.min(axis=0)
     scale = (1 << bits) / (x.max(axis=0) - low)
-    codes = _kernels.morton_codes(x, low, scale, bits)
-    np.testing.assert_array_equal(codes, _kernels.morton_codes_reference(x, low, scale, bits))
+    codes = _tree_bits.morton_codes(x, low, scale, bits)
+    np.testing.assert_array_equal(codes, _tree_bits.morton_codes_reference(x, low, scale, bits))
     assert codes[:10].max() == 0 and np.all(codes[10:20] == np.uint64(2 ** (bits * n_features) - 1))
 
 
@@ -113,7 +113,7 @@ def test_locality_order_is_the_stable_order_of_the_reference_codes():
     x[:, 2] = 0.5  # a constant feature (span 0)
     low, span = x.min(axis=0), np.ptp(x, axis=0)
     span[span == 0] = 1.0
-    expected = np.argsort(_kernels.morton_codes_reference(x, low, (1 << 10) / span, 10), kind="stable")
+    expected = np.argsort(_tree_bits.morton_codes_reference(x, low, (1 << 10) / span, 10), kind="stable")
     np.testing.assert_array_equal(locality_order(x), expected)
 
 
@@ -125,24 +125,24 @@ def test_key_conversions_equal_the_numpy_reference():
     rng = np.random.default_rng(8)
     values = np.r_[rng.normal(size=500) * 10.0 ** rng.integers(-40, 38, 500), 0.0, -0.0, 1e-45, -1e-45,
                    np.finfo(np.float32).max, -np.finfo(np.float32).max, np.inf, -np.inf].astype(np.float32)
-    keys = _kernels.float_keys(values)
-    low, high = _kernels.float_keys(np.array([-np.inf, np.inf], dtype=np.float32))
+    keys = _tree_bits.float_keys(values)
+    low, high = _tree_bits.float_keys(np.array([-np.inf, np.inf], dtype=np.float32))
     random_keys = rng.integers(low, high, size=500, endpoint=True).astype(np.int32)  # every non-NaN key
     for value, key in zip(values, keys, strict=True):
-        assert _kernels.float_to_key(value) == key
+        assert _tree_bits.float_to_key(value) == key
     for key in np.r_[keys, random_keys, np.int32(-1)]:  # -1 is the key of -0.0
-        assert _bits(_kernels.key_to_float(key)) == _bits(_kernels.keys_to_floats(key))
+        assert _bits(_tree_bits.key_to_float(key)) == _bits(_tree_bits.keys_to_floats(key))
     # keys_to_floats inverts float_keys (-0.0 comes back as +0.0) and keys order like the floats.
-    np.testing.assert_array_equal(_bits(_kernels.keys_to_floats(keys)), _bits(values + np.float32(0.0)))
+    np.testing.assert_array_equal(_bits(_tree_bits.keys_to_floats(keys)), _bits(values + np.float32(0.0)))
     order = np.argsort(random_keys)
-    assert np.all(np.diff(_kernels.keys_to_floats(random_keys[order])) >= 0)
+    assert np.all(np.diff(_tree_bits.keys_to_floats(random_keys[order])) >= 0)
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.floats(allow_nan=False, allow_infinity=False, min_value=-3e38, max_value=3e38))
 def test_float32_at_most_equals_the_numpy_reference(t):
-    t32 = _kernels.float32_at_most(t)
-    assert _bits(t32) == _bits(_kernels.float32_at_most_reference(t))
+    t32 = _tree_bits.float32_at_most(t)
+    assert _bits(t32) == _bits(_tree_bits.float32_at_most_reference(t))
     # The largest float32 <= t: it sends every float32 input the same way as t.
     assert np.float64(t32) <= t
     assert np.float64(np.nextafter(np.float32(t32), np.float32(np.inf))) > t
@@ -154,15 +154,15 @@ def test_float32_below_is_nextafter():
     values = bits.view(np.float32)
     values = np.r_[values[np.isfinite(values)], 0.0, -0.0, 1e-45, -1e-45, np.finfo(np.float32).max].astype(np.float32)
     for value in values:
-        assert _bits(_kernels.float32_below(value)) == _bits(np.nextafter(value, np.float32(-np.inf)))
+        assert _bits(_tree_bits.float32_below(value)) == _bits(np.nextafter(value, np.float32(-np.inf)))
 
 
 def test_next_uniform_is_splitmix64():
     seeds = np.array([0, 1, 2**63 + 12345, 2**64 - 1], dtype=np.uint64)
-    expected = _kernels.splitmix64_reference(seeds, 100)
+    expected = _tree_bits.splitmix64_reference(seeds, 100)
     for seed, row in zip(seeds, expected, strict=True):
         state = np.array([seed], dtype=np.uint64)
-        draws = [_kernels.next_uniform(state) for _ in range(100)]
+        draws = [_tree_bits.next_uniform(state) for _ in range(100)]
         np.testing.assert_array_equal(draws, row)
     assert expected.min() >= 0.0 and expected.max() < 1.0
 
@@ -180,7 +180,7 @@ def test_partition_is_a_stable_partition(n, source):
     rows = np.arange(start, start + n)
     left = keys[source, feature, rows] <= cut
     order = np.r_[rows[left], rows[~left]]  # the reference: left rows, then right rows, each in order
-    _kernels.partition(keys, ys, source, start, start + n, feature, cut, int(left.sum()),
+    _tree_build.partition(keys, ys, source, start, start + n, feature, cut, int(left.sum()),
                        np.empty(n, dtype=np.uint32))
     target = 1 - source
     np.testing.assert_array_equal(keys[target][:, rows], before_keys[source][:, order])

@@ -66,9 +66,12 @@ keeps them together (Fitted-Q sorts its fixed next states by it once).
 Each row's sum runs over the trees in a fixed order, so the result does not
 depend on the number of threads.
 
-The numba loops of both halves live in :mod:`mtfactors.planning._kernels`,
-each beside the numpy reference the tests hold it to (for the builder,
-scikit-learn); this module holds the rules, the layout and the checks.
+The numba loops live in three private modules, each kernel beside the
+numpy reference the tests hold it to: :mod:`mtfactors.planning._tree_bits`
+(float keys, the random stream, Morton codes), :mod:`mtfactors.planning._tree_build`
+(the builder; its reference is scikit-learn) and
+:mod:`mtfactors.planning._tree_eval` (the evaluator); this module holds the
+rules, the layout and the checks.
 """
 
 from __future__ import annotations
@@ -80,8 +83,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._threads import numba_threads
-from . import _kernels
-from ._kernels import EPSILON, float_keys
+from . import _tree_build, _tree_eval
+from ._tree_bits import float_keys, morton_codes
+from ._tree_build import EPSILON
 
 __all__ = ["EPSILON", "Forests", "build_forests", "build_sorted", "float_keys", "locality_order"]
 
@@ -151,7 +155,7 @@ class Forests:
         feature = np.concatenate([tree.feature for row in trees for tree in row]).astype(np.int64)
         threshold = np.concatenate([tree.threshold for row in trees for tree in row]).astype(np.float64)
         value = np.concatenate([tree.value.reshape(tree.node_count) for row in trees for tree in row])
-        out = _kernels.from_node_lists(starts, left, right, feature, threshold, value.astype(np.float64))
+        out = _tree_build.from_node_lists(starts, left, right, feature, threshold, value.astype(np.float64))
         roots, depth, feature, threshold, child, value = out
         return cls(roots.reshape(sizes.shape), depth.reshape(sizes.shape), feature, threshold, child, value)
 
@@ -172,7 +176,7 @@ class Forests:
         x = np.ascontiguousarray(x, dtype=np.float32)
         block, parallel = _block_size(x.shape[0], threads)
         with numba_threads(threads):
-            kernel = _kernels.predict_parallel if parallel else _kernels.predict_serial
+            kernel = _tree_eval.predict_parallel if parallel else _tree_eval.predict_serial
             return kernel(x, self.roots, self.depth, self.feature, self.threshold, self.child, self.value, block)
 
     def apply(self, x: ArrayLike, group: int, threads: int = 1) -> np.ndarray:
@@ -180,7 +184,7 @@ class Forests:
         x = np.ascontiguousarray(x, dtype=np.float32)
         block, parallel = _block_size(x.shape[0], threads)
         with numba_threads(threads):
-            kernel = _kernels.apply_parallel if parallel else _kernels.apply_serial
+            kernel = _tree_eval.apply_parallel if parallel else _tree_eval.apply_serial
             return kernel(x, self.roots[group], self.depth[group], self.feature, self.threshold, self.child, block)
 
     def refresh(self, group: int, leaves: np.ndarray, targets: ArrayLike) -> None:
@@ -273,9 +277,9 @@ def build_sorted(keys: np.ndarray, targets: np.ndarray, group_start: np.ndarray,
     if offsets[-1] >= _MAX_NODES:
         raise ValueError(f"the forests could need {offsets[-1]} nodes, more than the layout's {_MAX_NODES}")
     with numba_threads(threads):
-        out = _kernels.build_trees(keys, targets, group_start, tree_group, seeds.ravel(), int(min_samples_leaf),
-                                   offsets)
-        roots, depth, feature, threshold, child, value = _kernels.compact(offsets, *out)
+        out = _tree_build.build_trees(keys, targets, group_start, tree_group, seeds.ravel(), int(min_samples_leaf),
+                                      offsets)
+        roots, depth, feature, threshold, child, value = _tree_build.compact(offsets, *out)
     shape = (n_groups, n_trees)
     return Forests(roots.reshape(shape), depth.reshape(shape), feature, threshold, child, value)
 
@@ -301,7 +305,7 @@ def locality_order(x: ArrayLike, bits: int = 10) -> np.ndarray:
     low = x.min(axis=0)
     span = x.max(axis=0) - low
     span[span == 0] = 1.0
-    return np.argsort(_kernels.morton_codes(x, low, (1 << bits) / span, bits), kind="stable")
+    return np.argsort(morton_codes(x, low, (1 << bits) / span, bits), kind="stable")
 
 
 def _block_size(n, threads):
