@@ -3,19 +3,20 @@
 :mod:`mtfactors.planning.trees` states the builder's rules (scikit-learn's
 ``ExtraTreesRegressor`` with ``max_features=1.0``, no bootstrap) and checks
 the inputs; this module holds the loops. Its roles are scikit-learn's
-(``sklearn/tree/_splitter.pyx``, ``_tree.pyx``):
+(``sklearn/tree/_splitter.pyx``, ``_tree.pyx``), one function each:
 
 * **the splitter and criterion** (:func:`_draw_split`): one uniform
   threshold per non-constant feature, the largest variance reduction wins;
 * **the partitioner** (:func:`partition`): reference a stable sort of the
   rows by side (``tests/test_kernels_trees.py``);
-* **the tree builder** (:func:`build_trees`, every tree of every forest in
-  one parallel region, each depth first from an explicit stack of pending
-  nodes), then :func:`compact` (the trees' reserved node ranges closed up
-  into the flat layout of :class:`~mtfactors.planning.trees.Forests`):
-  reference scikit-learn's ``ExtraTreesRegressor``, the same rules with
-  other random numbers (``tests/test_trees.py``: held-out error and exact
-  properties of the trees);
+* **the tree builder** (:func:`_grow_tree`, one tree depth first from an
+  explicit stack of pending nodes) and :func:`build_trees` (every tree of
+  every forest in one parallel region), then :func:`compact` (the trees'
+  reserved node ranges closed up into the flat layout of
+  :class:`~mtfactors.planning.trees.Forests`): reference
+  scikit-learn's ``ExtraTreesRegressor``, the same rules with other random
+  numbers (``tests/test_trees.py``: held-out error and exact properties of
+  the trees);
 * **the converter** (:func:`from_node_lists`, scikit-learn's trees in the
   same layout): reference scikit-learn's own ``predict`` and ``apply`` of
   the converted trees (``tests/test_trees.py``, ``tests/test_kernels_trees.py``).
@@ -43,9 +44,13 @@ _SMALL_NODE = 32
 # vectorise them; no assumption about NaN or infinity). The functions that
 # use them are not inlined at numba's level, which would drop the flags.
 _REDUCTION_MATH = {"reassoc", "nsz", "contract"}
+# The columns of the builder's stack of pending nodes (numba folds these
+# globals into constants): the node's rows start:stop, its index in the
+# tree, its depth, and the buffer (0 or 1) that holds its rows.
+_START, _STOP, _NODE, _DEPTH, _BUFFER = range(5)
 
 
-# ---------------------------------------------------------------- builder
+# ---------------------------------------------------------------- splitter and criterion
 @numba.njit(fastmath=_REDUCTION_MATH, cache=True)
 def _mean(y):
     total = 0.0
@@ -93,9 +98,31 @@ def _draw_split(keys, y, start, stop, total, min_leaf, state, lows, highs, cuts,
 
     Ties (common in small nodes: with two rows every split separates them
     alike) go to a uniformly random one of the tied features (reservoir
-    sampling), as scikit-learn's random visiting order does. Returns
-    ``(feature, threshold, n_left)``, feature -1 when no drawn split leaves
-    ``min_leaf`` rows on each side.
+    sampling), as scikit-learn's random visiting order does.
+
+    Parameters
+    ----------
+    keys : int32 array of shape (n_features, n)
+        The rows of one buffer, one row of keys per feature.
+    y : float64 array of shape (n,)
+    start, stop : int
+        The node's rows.
+    total : float
+        Sum of ``y[start:stop]``.
+    min_leaf : int
+    state : uint64 array of shape (1,)
+        The tree's random stream (:func:`~mtfactors.planning._tree_bits.next_uniform`).
+    lows, highs, cuts, counts, sums : arrays of shape (n_features,)
+        Work arrays, overwritten: each feature's smallest and largest key in
+        the node and the key of its drawn threshold (int32), its rows left
+        of the cut (int64) and their target sum (float64). Separate arrays,
+        not one NamedTuple: bundled (and unpacked at every node), they made
+        the builder measurably slower.
+
+    Returns
+    -------
+    ``(feature, threshold key, n_left)``; feature -1 when no drawn split
+    leaves ``min_leaf`` rows on each side.
     """
     n_features = keys.shape[0]
     n = stop - start
@@ -181,6 +208,7 @@ def _small_left_counts_and_sums(keys, y, start, stop, cuts, counts, sums):
                 sums[k] += y[i]
 
 
+# ---------------------------------------------------------------- partitioner
 @numba.njit(inline="always")
 def partition(keys, ys, source, start, stop, feature, cut, n_left, destination):
     """Stable partition of rows start:stop by ``key[feature] <= cut``, from buffer ``source`` into the other."""
@@ -220,11 +248,117 @@ def _scatter(source, target, destination):
         target[destination[i]] = source[i]
 
 
+# ---------------------------------------------------------------- builder
 @numba.njit(inline="always")
 def _node_arrays(n):
     """feature (0: a leaf's), threshold, child, value of ``n`` nodes."""
     return (np.zeros(n, dtype=np.uint32), np.empty(n, dtype=np.float32), np.empty(n, dtype=np.uint32),
             np.empty(n, dtype=np.float64))
+
+
+@numba.njit(inline="always")
+def _grow_tree(keys, targets, lo, n, seed, min_leaf, base, feature, threshold, child, value):
+    """Grow one tree depth first on rows lo:lo+n, into the nodes from ``base``; returns ``(n_nodes, depth)``.
+
+    Parameters
+    ----------
+    keys : int32 array of shape (n_features, n_rows)
+        :func:`~mtfactors.planning._tree_bits.float_keys` of all the inputs.
+    targets : float64 array of shape (n_rows,)
+    lo, n : int
+        The tree's rows, ``lo:lo + n``.
+    seed : uint64
+        Seed of the tree's random stream.
+    min_leaf : int
+    base : int
+        The first node of the tree's reserved range (its root).
+    feature, threshold, child, value : arrays of shape (n_nodes,)
+        Written in place from ``base`` on; ``child`` holds indices local to
+        the tree (``child[base + i] = j``: node ``base + j``).
+
+    Returns
+    -------
+    n_nodes : int
+        Nodes used, at most the reserved range's size.
+    depth : int
+        Depth of the deepest leaf.
+
+    Notes
+    -----
+    The arrays are whole, with indices ``lo`` and ``base``, not slices:
+    slices (a strided 2-D view of ``keys``) make the builder a little slower.
+    """
+    n_features = keys.shape[0]
+    min_split = max(2, 2 * min_leaf)
+    # Two buffers: a node's rows live in one, its children's in the other.
+    cols = np.empty((2, n_features, n), dtype=np.int32)
+    ys = np.empty((2, n), dtype=np.float64)
+    for k in range(n_features):
+        for i in range(n):
+            cols[0, k, i] = keys[k, lo + i]
+    for i in range(n):
+        ys[0, i] = targets[lo + i]
+    destination = np.empty(n, dtype=np.uint32)
+    lows = np.empty(n_features, dtype=np.int32)
+    highs = np.empty(n_features, dtype=np.int32)
+    cuts = np.empty(n_features, dtype=np.int32)
+    counts = np.empty(n_features, dtype=np.int64)
+    sums = np.empty(n_features, dtype=np.float64)
+    state = np.empty(1, dtype=np.uint64)
+    state[0] = seed
+    # Pending nodes, depth first: at most one per leaf still to come.
+    stack = np.empty((n // min_leaf + 2, 5), dtype=np.int64)
+    stack[0, _START] = 0
+    stack[0, _STOP] = n
+    stack[0, _NODE] = 0
+    stack[0, _DEPTH] = 0
+    stack[0, _BUFFER] = 0
+    top = 1
+    used = 1
+    deepest = 0
+    while top > 0:
+        top -= 1
+        start = stack[top, _START]
+        stop = stack[top, _STOP]
+        local = stack[top, _NODE]
+        level = stack[top, _DEPTH]
+        source = stack[top, _BUFFER]
+        deepest = max(deepest, level)
+        node = base + local
+        best = -1
+        cut = np.int32(0)
+        n_left = 0
+        if stop - start < min_split:
+            value[node] = _mean(ys[source, start:stop])
+        else:
+            mean, variance = _mean_and_variance(ys[source, start:stop])
+            value[node] = mean
+            if variance > EPSILON:
+                best, cut, n_left = _draw_split(cols[source], ys[source], start, stop, mean * (stop - start),
+                                                min_leaf, state, lows, highs, cuts, counts, sums)
+        if best < 0:
+            feature[node] = 0
+            threshold[node] = np.inf
+            child[node] = local
+            continue
+        feature[node] = best
+        threshold[node] = key_to_float(cut)
+        child[node] = used
+        # The right child takes this slot, the left child the next (popped first).
+        partition(cols, ys, source, start, stop, best, cut, n_left, destination)
+        stack[top, _START] = start + n_left
+        stack[top, _STOP] = stop
+        stack[top, _NODE] = used + 1
+        stack[top, _DEPTH] = level + 1
+        stack[top, _BUFFER] = 1 - source
+        stack[top + 1, _START] = start
+        stack[top + 1, _STOP] = start + n_left
+        stack[top + 1, _NODE] = used
+        stack[top + 1, _DEPTH] = level + 1
+        stack[top + 1, _BUFFER] = 1 - source
+        top += 2
+        used += 2
+    return used, deepest
 
 
 @numba.njit(parallel=True, cache=True)
@@ -234,7 +368,7 @@ def build_trees(keys, targets, group_start, tree_group, seeds, min_leaf, offsets
     Parameters
     ----------
     keys : int32 array of shape (n_features, n)
-        :func:`float_keys` of the inputs, rows sorted by group.
+        :func:`~mtfactors.planning._tree_bits.float_keys` of the inputs, rows sorted by group.
     targets : float64 array of shape (n,)
     group_start : int64 array of shape (n_groups + 1,)
         Group ``g`` holds rows ``group_start[g]:group_start[g + 1]``.
@@ -250,86 +384,15 @@ def build_trees(keys, targets, group_start, tree_group, seeds, min_leaf, offsets
     n_nodes (n_all_trees,) int64, depth (n_all_trees,) int32, and feature,
     threshold, child (local to the tree), value of shape (offsets[-1],)
     """
-    n_features = keys.shape[0]
-    n_total = offsets[-1]
     n_all_trees = tree_group.size
-    feature, threshold, child, value = _node_arrays(n_total)
+    feature, threshold, child, value = _node_arrays(offsets[-1])
     n_nodes = np.zeros(n_all_trees, dtype=np.int64)
     depth = np.zeros(n_all_trees, dtype=np.int32)
-    min_split = max(2, 2 * min_leaf)
     for t in numba.prange(n_all_trees):
-        g = tree_group[t]
-        lo = group_start[g]
-        n = group_start[g + 1] - lo
-        base = offsets[t]
-        # Two buffers: a node's rows live in one, its children's in the other.
-        cols = np.empty((2, n_features, n), dtype=np.int32)
-        ys = np.empty((2, n), dtype=np.float64)
-        for k in range(n_features):
-            for i in range(n):
-                cols[0, k, i] = keys[k, lo + i]
-        for i in range(n):
-            ys[0, i] = targets[lo + i]
-        destination = np.empty(n, dtype=np.uint32)
-        lows = np.empty(n_features, dtype=np.int32)
-        highs = np.empty(n_features, dtype=np.int32)
-        cuts = np.empty(n_features, dtype=np.int32)
-        counts = np.empty(n_features, dtype=np.int64)
-        sums = np.empty(n_features, dtype=np.float64)
-        state = np.empty(1, dtype=np.uint64)
-        state[0] = seeds[t]
-        # Pending nodes, depth first: at most one per leaf still to come.
-        stack = np.empty((n // min_leaf + 2, 5), dtype=np.int64)  # start, stop, node, depth, buffer
-        stack[0, 0] = 0
-        stack[0, 1] = n
-        stack[0, 2] = 0
-        stack[0, 3] = 0
-        stack[0, 4] = 0
-        top = 1
-        used = 1
-        deepest = 0
-        while top > 0:
-            top -= 1
-            start = stack[top, 0]
-            stop = stack[top, 1]
-            local = stack[top, 2]
-            level = stack[top, 3]
-            source = stack[top, 4]
-            deepest = max(deepest, level)
-            node = base + local
-            best = -1
-            cut = np.int32(0)
-            n_left = 0
-            if stop - start < min_split:
-                value[node] = _mean(ys[source, start:stop])
-            else:
-                mean, variance = _mean_and_variance(ys[source, start:stop])
-                value[node] = mean
-                if variance > EPSILON:
-                    best, cut, n_left = _draw_split(cols[source], ys[source], start, stop, mean * (stop - start),
-                                                    min_leaf, state, lows, highs, cuts, counts, sums)
-            if best < 0:
-                feature[node] = 0
-                threshold[node] = np.inf
-                child[node] = local
-                continue
-            feature[node] = best
-            threshold[node] = key_to_float(cut)
-            child[node] = used
-            # The right child takes this slot, the left child the next (popped first).
-            partition(cols, ys, source, start, stop, best, cut, n_left, destination)
-            stack[top, 0] = start + n_left
-            stack[top, 1] = stop
-            stack[top, 2] = used + 1
-            stack[top, 3] = level + 1
-            stack[top, 4] = 1 - source
-            stack[top + 1, 0] = start
-            stack[top + 1, 1] = start + n_left
-            stack[top + 1, 2] = used
-            stack[top + 1, 3] = level + 1
-            stack[top + 1, 4] = 1 - source
-            top += 2
-            used += 2
+        lo = group_start[tree_group[t]]
+        n = group_start[tree_group[t] + 1] - lo
+        used, deepest = _grow_tree(keys, targets, lo, n, seeds[t], min_leaf, offsets[t], feature, threshold, child,
+                                   value)
         n_nodes[t] = used
         depth[t] = deepest
     return n_nodes, depth, feature, threshold, child, value
