@@ -49,15 +49,13 @@ def test_the_parallel_path_is_taken_beyond_the_serial_limit():
 
 def test_predict_serial_and_parallel_equal_the_numpy_reference(forest, rows):
     forest, fitted = forest
-    arrays = (forest.roots, forest.depth, forest.feature, forest.threshold, forest.child, forest.value)
-    expected = _tree_eval.predict_reference(rows, forest.roots, forest.feature, forest.threshold, forest.child,
-                                            forest.value)
+    expected = _tree_eval.predict_reference(rows, forest.arrays)
     serial = forest.predict(rows, threads=1)
     np.testing.assert_array_equal(serial, expected)
     np.testing.assert_array_equal(forest.predict(rows, threads=2), expected)  # the parallel path
     # The kernels called directly with five blocks (whatever the number of cores of the machine).
-    np.testing.assert_array_equal(_tree_eval.predict_parallel(rows, *arrays, 4096), expected)
-    np.testing.assert_array_equal(_tree_eval.predict_serial(rows, *arrays, 4096), expected)
+    np.testing.assert_array_equal(_tree_eval.predict_parallel(rows, forest.arrays, 4096), expected)
+    np.testing.assert_array_equal(_tree_eval.predict_serial(rows, forest.arrays, 4096), expected)
     # Below the serial limit, a last partial group of lanes, one row, no row.
     for part in (slice(0, 100), slice(0, 37), slice(5, 6), slice(0, 0)):
         np.testing.assert_array_equal(forest.predict(rows[part], threads=2), expected[part])
@@ -69,13 +67,12 @@ def test_predict_serial_and_parallel_equal_the_numpy_reference(forest, rows):
 def test_apply_serial_and_parallel_equal_the_numpy_reference(forest, rows):
     forest, fitted = forest
     for g in range(forest.n_groups):
-        expected = _tree_eval.apply_reference(rows, forest.roots[g], forest.feature, forest.threshold, forest.child)
+        expected = _tree_eval.apply_reference(rows, forest.arrays, g)
         assert forest.is_leaf()[expected].all()
         np.testing.assert_array_equal(forest.apply(rows, g, threads=1), expected)
         np.testing.assert_array_equal(forest.apply(rows, g, threads=2), expected)  # the parallel path
-        arrays = (forest.roots[g], forest.depth[g], forest.feature, forest.threshold, forest.child)
-        np.testing.assert_array_equal(_tree_eval.apply_parallel(rows, *arrays, 4096), expected)
-        np.testing.assert_array_equal(_tree_eval.apply_serial(rows, *arrays, 4096), expected)
+        np.testing.assert_array_equal(_tree_eval.apply_parallel(rows, forest.arrays, g, 4096), expected)
+        np.testing.assert_array_equal(_tree_eval.apply_serial(rows, forest.arrays, g, 4096), expected)
         np.testing.assert_array_equal(forest.apply(rows[:37], g, threads=2), expected[:37])
         if fitted is not None:  # scikit-learn's leaves partition the rows alike
             theirs = fitted[g].apply(rows)
@@ -87,7 +84,7 @@ def test_apply_serial_and_parallel_equal_the_numpy_reference(forest, rows):
 def test_reference_follows_the_layouts_rule_row_by_row(forest):
     forest, _ = forest
     x = np.random.default_rng(5).random((50, 4)).astype(np.float32)
-    leaves = _tree_eval.apply_reference(x, forest.roots[1], forest.feature, forest.threshold, forest.child)
+    leaves = _tree_eval.apply_reference(x, forest.arrays, 1)
     for i, row in enumerate(x):
         for t, root in enumerate(forest.roots[1]):
             node = int(root)

@@ -161,11 +161,10 @@ def test_evaluator_paths_match_each_other_and_scikit_learn(sklearn_forests):
     fitted, forest = sklearn_forests
     x = np.random.default_rng(2).random((20_000, 4)).astype(np.float32)  # more than the serial limit
     expected = np.column_stack([f.predict(x) for f in fitted])
-    arrays = (forest.roots, forest.depth, forest.feature, forest.threshold, forest.child, forest.value)
     # The parallel kernel with 5 blocks and the serial kernel, called directly
     # (whatever the number of cores of the machine running the test).
-    parallel = _tree_eval.predict_parallel(x, *arrays, 4096)
-    serial = _tree_eval.predict_serial(x, *arrays, 4096)
+    parallel = _tree_eval.predict_parallel(x, forest.arrays, 4096)
+    serial = _tree_eval.predict_serial(x, forest.arrays, 4096)
     np.testing.assert_array_equal(parallel, serial)
     np.testing.assert_allclose(parallel, expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(forest.predict(x, 2), serial)
@@ -180,10 +179,8 @@ def test_apply_matches_scikit_learn_apply(sklearn_forests):
     x = np.random.default_rng(3).random((20_000, 4)).astype(np.float32)
     for g, reference in enumerate(fitted):
         theirs = reference.apply(x)
-        parallel = _tree_eval.apply_parallel(x, forest.roots[g], forest.depth[g], forest.feature, forest.threshold,
-                                             forest.child, 4096)
-        serial = _tree_eval.apply_serial(x, forest.roots[g], forest.depth[g], forest.feature, forest.threshold,
-                                         forest.child, 4096)
+        parallel = _tree_eval.apply_parallel(x, forest.arrays, g, 4096)
+        serial = _tree_eval.apply_serial(x, forest.arrays, g, 4096)
         np.testing.assert_array_equal(parallel, serial)
         np.testing.assert_array_equal(forest.apply(x, g, 2), serial)
         assert forest.is_leaf()[serial].all()
@@ -212,8 +209,7 @@ def test_refresh_from_the_parallel_paths_leaves_keeps_counts_and_unreached_leave
     before = forest.value.copy()
     rows = np.random.default_rng(5).random((20_000, x.shape[1])).astype(np.float32) * 0.5  # half the space
     leaves = forest.apply(rows, 1, threads=2)  # the parallel path (more than the serial limit)
-    np.testing.assert_array_equal(leaves, _tree_eval.apply_reference(rows, forest.roots[1], forest.feature,
-                                                                     forest.threshold, forest.child))
+    np.testing.assert_array_equal(leaves, _tree_eval.apply_reference(rows, forest.arrays, 1))
     targets = np.cos(3 * rows[:, 0].astype(np.float64))
     forest.refresh(1, leaves, targets)
     expected = before.copy()
@@ -227,8 +223,7 @@ def test_refresh_from_the_parallel_paths_leaves_keeps_counts_and_unreached_leave
     # A second call with the same rows reuses the counts of the first.
     forest.refresh(1, leaves, 2.0 * targets)
     np.testing.assert_allclose(forest.value[reached], 2.0 * expected[reached], rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(forest.predict(rows, threads=2), _tree_eval.predict_reference(
-        rows, forest.roots, forest.feature, forest.threshold, forest.child, forest.value))
+    np.testing.assert_array_equal(forest.predict(rows, threads=2), _tree_eval.predict_reference(rows, forest.arrays))
 
 
 finite_floats = st.floats(allow_nan=False, allow_infinity=False, width=32)

@@ -13,7 +13,7 @@ the inputs; this module holds the loops. Its roles are scikit-learn's
   explicit stack of pending nodes) and :func:`build_trees` (every tree of
   every forest in one parallel region), then :func:`compact` (the trees'
   reserved node ranges closed up into the flat layout of
-  :class:`~mtfactors.planning.trees.Forests`): reference
+  :class:`~mtfactors.planning.trees.ForestArrays`): reference
   scikit-learn's ``ExtraTreesRegressor``, the same rules with other random
   numbers (``tests/test_trees.py``: held-out error and exact properties of
   the trees);

@@ -14,10 +14,12 @@ hold it to:
 The references descend every tree node by node with vectorised numpy and
 sum over the trees in the kernels' order: the results are equal bit for bit.
 
-Arrays are the layout's: ``feature`` uint32, ``threshold`` float32,
-``child`` uint32, ``value`` float64, all of shape (n_nodes,); ``roots``
-int64 and ``depth`` int32 of shape (n_groups, n_trees); inputs ``x``
-float32 of shape (n, n_features), C-contiguous.
+Every function takes the forests as one
+:class:`~mtfactors.planning.trees.ForestArrays` (``roots`` int64 and
+``depth`` int32 of shape (n_groups, n_trees); ``feature`` uint32,
+``threshold`` float32, ``child`` uint32, ``value`` float64 of shape
+(n_nodes,)); inputs ``x`` are float32 of shape (n, n_features),
+C-contiguous.
 """
 
 from __future__ import annotations
@@ -31,7 +33,6 @@ _LANES = 16
 _CHECK_EVERY = 8
 
 
-# ---------------------------------------------------------------- evaluator
 @numba.njit(inline="always")
 def _descend(x, first, root, steps, feature, threshold, child, nodes):
     """Move the ``_LANES`` rows from ``first`` down one tree to their leaves, branch-free.
@@ -67,9 +68,11 @@ def _leaf_of(x, i, root, feature, threshold, child):
     return node
 
 
+# ---------------------------------------------------------------- predict
 @numba.njit(inline="always")
-def _predict_block(x, start, stop, roots, depth, feature, threshold, child, value, out):
+def _predict_block(x, start, stop, forest, out):
     """Rows start:stop of :func:`predict_parallel` into ``out`` (n, n_groups): trees outside, rows inside."""
+    roots, depth, feature, threshold, child, value = forest
     nodes = np.empty(_LANES, dtype=np.uint64)
     n_groups, n_trees = roots.shape
     full = start + (stop - start) // _LANES * _LANES
@@ -87,15 +90,14 @@ def _predict_block(x, start, stop, roots, depth, feature, threshold, child, valu
 
 
 @numba.njit(parallel=True, cache=True)
-def predict_parallel(x, roots, depth, feature, threshold, child, value, block):
+def predict_parallel(x, forest, block):
     """Mean over the trees of each forest, one block of ``block`` rows per parallel iteration.
 
     Parameters
     ----------
     x : float32 array of shape (n, n_features)
-    roots : int64 array of shape (n_groups, n_trees)
-    depth : int32 array of shape (n_groups, n_trees)
-    feature, threshold, child, value : arrays of shape (n_nodes,)
+    forest : ForestArrays
+        ``n_groups`` forests of ``n_trees`` trees.
     block : int
 
     Returns
@@ -103,26 +105,57 @@ def predict_parallel(x, roots, depth, feature, threshold, child, value, block):
     float64 array of shape (n, n_groups)
     """
     n = x.shape[0]
-    out = np.zeros((n, roots.shape[0]))
+    out = np.zeros((n, forest.roots.shape[0]))
     n_blocks = (n + block - 1) // block
     for b in numba.prange(n_blocks):
-        _predict_block(x, b * block, min(n, (b + 1) * block), roots, depth, feature, threshold, child, value, out)
+        _predict_block(x, b * block, min(n, (b + 1) * block), forest, out)
     return out
 
 
 @numba.njit(cache=True)
-def predict_serial(x, roots, depth, feature, threshold, child, value, block):
+def predict_serial(x, forest, block):
     """:func:`predict_parallel` without a parallel region (the blocks one after the other)."""
     n = x.shape[0]
-    out = np.zeros((n, roots.shape[0]))
+    out = np.zeros((n, forest.roots.shape[0]))
     for start in range(0, n, block):
-        _predict_block(x, start, min(n, start + block), roots, depth, feature, threshold, child, value, out)
+        _predict_block(x, start, min(n, start + block), forest, out)
     return out
 
 
+def predict_reference(x, forest):
+    """Mean over the trees of each forest of the leaf values, from :func:`apply_reference`.
+
+    The reference of :func:`predict_serial` and :func:`predict_parallel`:
+    the sum runs over the trees in their order, then is divided by
+    ``n_trees``, as there (the results are equal bit for bit).
+
+    Parameters
+    ----------
+    x : float32 array of shape (n, n_features)
+    forest : ForestArrays
+        ``n_groups`` forests of ``n_trees`` trees.
+
+    Returns
+    -------
+    float64 array of shape (n, n_groups)
+    """
+    n_groups, n_trees = np.shape(forest.roots)
+    out = np.zeros((np.shape(x)[0], n_groups))
+    for g in range(n_groups):
+        leaves = apply_reference(x, forest, g)
+        for t in range(n_trees):
+            out[:, g] += forest.value[leaves[:, t]]
+        out[:, g] /= n_trees
+    return out
+
+
+# ---------------------------------------------------------------- apply
 @numba.njit(inline="always")
-def _apply_block(x, start, stop, roots, depth, feature, threshold, child, out):
+def _apply_block(x, start, stop, forest, group, out):
     """Rows start:stop of :func:`apply_parallel` into ``out`` (n, n_trees): trees outside, rows inside."""
+    roots = forest.roots[group]
+    depth = forest.depth[group]
+    feature, threshold, child = forest.feature, forest.threshold, forest.child
     nodes = np.empty(_LANES, dtype=np.uint64)
     full = start + (stop - start) // _LANES * _LANES
     for t in range(roots.size):
@@ -136,15 +169,15 @@ def _apply_block(x, start, stop, roots, depth, feature, threshold, child, out):
 
 
 @numba.njit(parallel=True, cache=True)
-def apply_parallel(x, roots, depth, feature, threshold, child, block):
+def apply_parallel(x, forest, group, block):
     """The leaf each row reaches in each tree of one forest, one block of rows per parallel iteration.
 
     Parameters
     ----------
     x : float32 array of shape (n, n_features)
-    roots : int64 array of shape (n_trees,)
-    depth : int32 array of shape (n_trees,)
-    feature, threshold, child : arrays of shape (n_nodes,)
+    forest : ForestArrays
+    group : int
+        The forest, in ``[0, n_groups)``.
     block : int
 
     Returns
@@ -152,25 +185,25 @@ def apply_parallel(x, roots, depth, feature, threshold, child, block):
     int64 array of shape (n, n_trees)
     """
     n = x.shape[0]
-    out = np.empty((n, roots.size), dtype=np.int64)
+    out = np.empty((n, forest.roots.shape[1]), dtype=np.int64)
     n_blocks = (n + block - 1) // block
     for b in numba.prange(n_blocks):
-        _apply_block(x, b * block, min(n, (b + 1) * block), roots, depth, feature, threshold, child, out)
+        _apply_block(x, b * block, min(n, (b + 1) * block), forest, group, out)
     return out
 
 
 @numba.njit(cache=True)
-def apply_serial(x, roots, depth, feature, threshold, child, block):
+def apply_serial(x, forest, group, block):
     """:func:`apply_parallel` without a parallel region (the blocks one after the other)."""
     n = x.shape[0]
-    out = np.empty((n, roots.size), dtype=np.int64)
+    out = np.empty((n, forest.roots.shape[1]), dtype=np.int64)
     for start in range(0, n, block):
-        _apply_block(x, start, min(n, start + block), roots, depth, feature, threshold, child, out)
+        _apply_block(x, start, min(n, start + block), forest, group, out)
     return out
 
 
-def apply_reference(x, roots, feature, threshold, child):
-    """The leaf each row reaches in each tree, descending node by node in numpy.
+def apply_reference(x, forest, group):
+    """The leaf each row reaches in each tree of one forest, descending node by node in numpy.
 
     The reference of :func:`apply_serial` and :func:`apply_parallel`: every
     row not yet at a leaf moves to ``child[node]`` when ``x[feature[node]] <=
@@ -180,17 +213,20 @@ def apply_reference(x, roots, feature, threshold, child):
     Parameters
     ----------
     x : float32 array of shape (n, n_features)
-    roots : int array of shape (n_trees,)
-    feature, threshold, child : arrays of shape (n_nodes,)
+    forest : ForestArrays
+    group : int
+        The forest, in ``[0, n_groups)``.
 
     Returns
     -------
     int64 array of shape (n, n_trees)
     """
     x = np.asarray(x, dtype=np.float32)
-    child = np.asarray(child).astype(np.int64)
-    out = np.empty((x.shape[0], np.size(roots)), dtype=np.int64)
-    for t, root in enumerate(np.ravel(roots)):
+    feature, threshold = forest.feature, forest.threshold
+    child = np.asarray(forest.child).astype(np.int64)
+    roots = np.ravel(forest.roots[group])
+    out = np.empty((x.shape[0], roots.size), dtype=np.int64)
+    for t, root in enumerate(roots):
         nodes = np.full(x.shape[0], root, dtype=np.int64)
         moving = np.flatnonzero(child[nodes] != nodes)
         while moving.size:
@@ -198,31 +234,4 @@ def apply_reference(x, roots, feature, threshold, child):
             nodes[moving] = child[at] + (x[moving, feature[at]] > threshold[at])
             moving = moving[child[nodes[moving]] != nodes[moving]]
         out[:, t] = nodes
-    return out
-
-
-def predict_reference(x, roots, feature, threshold, child, value):
-    """Mean over the trees of each forest of the leaf values, from :func:`apply_reference`.
-
-    The reference of :func:`predict_serial` and :func:`predict_parallel`:
-    the sum runs over the trees in their order, then is divided by
-    ``n_trees``, as there (the results are equal bit for bit).
-
-    Parameters
-    ----------
-    x : float32 array of shape (n, n_features)
-    roots : int array of shape (n_groups, n_trees)
-    feature, threshold, child, value : arrays of shape (n_nodes,)
-
-    Returns
-    -------
-    float64 array of shape (n, n_groups)
-    """
-    n_groups, n_trees = np.shape(roots)
-    out = np.zeros((np.shape(x)[0], n_groups))
-    for g in range(n_groups):
-        leaves = apply_reference(x, roots[g], feature, threshold, child)
-        for t in range(n_trees):
-            out[:, g] += value[leaves[:, t]]
-        out[:, g] /= n_trees
     return out

@@ -70,14 +70,15 @@ The numba loops live in three private modules, each kernel beside the
 numpy reference the tests hold it to: :mod:`mtfactors.planning._tree_bits`
 (float keys, the random stream, Morton codes), :mod:`mtfactors.planning._tree_build`
 (the builder; its reference is scikit-learn) and
-:mod:`mtfactors.planning._tree_eval` (the evaluator); this module holds the
-rules, the layout and the checks.
+:mod:`mtfactors.planning._tree_eval` (the evaluator). The kernels take the
+layout as one :class:`ForestArrays`; this module holds the rules, the layout
+and the checks.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -87,7 +88,7 @@ from . import _tree_build, _tree_eval
 from ._tree_bits import float_keys, morton_codes
 from ._tree_build import EPSILON
 
-__all__ = ["EPSILON", "Forests", "build_forests", "build_sorted", "float_keys", "locality_order"]
+__all__ = ["EPSILON", "ForestArrays", "Forests", "build_forests", "build_sorted", "float_keys", "locality_order"]
 
 # Inputs of at most this many rows are evaluated without a parallel region.
 _SERIAL_ROWS = 8192
@@ -98,14 +99,49 @@ _MIN_BLOCK = 4096
 _SERIAL_BLOCK = 131072
 
 
+class ForestArrays(NamedTuple):
+    """The flat arrays of ``n_groups`` forests of ``n_trees`` trees each, as the kernels take them.
+
+    The layout is described in the module docstring; the kernels of
+    :mod:`mtfactors.planning._tree_eval` take one of these instead of six
+    arrays (as pynndescent's kernels take its ``FlatTree``).
+
+    Attributes
+    ----------
+    roots : int64 array of shape (n_groups, n_trees)
+        Root node of each tree.
+    depth : int32 array of shape (n_groups, n_trees)
+        Depth of each tree's deepest leaf.
+    feature : uint32 array of shape (n_nodes,)
+    threshold : float32 array of shape (n_nodes,)
+    child : uint32 array of shape (n_nodes,)
+        The left child; the right child is ``child + 1``; a leaf is its own child.
+    value : float64 array of shape (n_nodes,)
+    """
+
+    roots: np.ndarray
+    depth: np.ndarray
+    feature: np.ndarray
+    threshold: np.ndarray
+    child: np.ndarray
+    value: np.ndarray
+
+
 class Forests:
     """The trees of ``n_groups`` forests of ``n_trees`` trees each, in flat arrays.
 
     Build with :func:`build_forests` or :meth:`from_sklearn`; the layout is
     described in the module docstring.
 
+    Parameters
+    ----------
+    roots, depth, feature, threshold, child, value : ndarray
+        The fields of :class:`ForestArrays`.
+
     Attributes
     ----------
+    arrays : ForestArrays
+        The six arrays below, as one tuple (what the kernels take).
     roots : int64 array of shape (n_groups, n_trees)
     depth : int32 array of shape (n_groups, n_trees)
     feature : uint32 array of shape (n_nodes,)
@@ -116,13 +152,32 @@ class Forests:
 
     def __init__(self, roots: np.ndarray, depth: np.ndarray, feature: np.ndarray, threshold: np.ndarray,
                  child: np.ndarray, value: np.ndarray) -> None:
-        self.roots = roots
-        self.depth = depth
-        self.feature = feature
-        self.threshold = threshold
-        self.child = child
-        self.value = value
+        self.arrays = ForestArrays(roots, depth, feature, threshold, child, value)
         self._counts: dict[int, np.ndarray] = {}
+
+    @property
+    def roots(self) -> np.ndarray:
+        return self.arrays.roots
+
+    @property
+    def depth(self) -> np.ndarray:
+        return self.arrays.depth
+
+    @property
+    def feature(self) -> np.ndarray:
+        return self.arrays.feature
+
+    @property
+    def threshold(self) -> np.ndarray:
+        return self.arrays.threshold
+
+    @property
+    def child(self) -> np.ndarray:
+        return self.arrays.child
+
+    @property
+    def value(self) -> np.ndarray:
+        return self.arrays.value
 
     @property
     def n_nodes(self) -> int:
@@ -177,7 +232,7 @@ class Forests:
         block, parallel = _block_size(x.shape[0], threads)
         with numba_threads(threads):
             kernel = _tree_eval.predict_parallel if parallel else _tree_eval.predict_serial
-            return kernel(x, self.roots, self.depth, self.feature, self.threshold, self.child, self.value, block)
+            return kernel(x, self.arrays, block)
 
     def apply(self, x: ArrayLike, group: int, threads: int = 1) -> np.ndarray:
         """The leaf each row reaches in each tree of one forest: int64 array of shape (n, n_trees)."""
@@ -185,7 +240,7 @@ class Forests:
         block, parallel = _block_size(x.shape[0], threads)
         with numba_threads(threads):
             kernel = _tree_eval.apply_parallel if parallel else _tree_eval.apply_serial
-            return kernel(x, self.roots[group], self.depth[group], self.feature, self.threshold, self.child, block)
+            return kernel(x, self.arrays, group, block)
 
     def refresh(self, group: int, leaves: np.ndarray, targets: ArrayLike) -> None:
         """Leaf values of one forest := the mean target of the rows in them.
