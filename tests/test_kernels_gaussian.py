@@ -1,9 +1,9 @@
-"""The sampling kernel of the Gaussian factor model (mtfactors._kernels) against its numpy reference."""
+"""The sampling kernel of the Gaussian factor model (mtfactors._gaussian_kernels) against its numpy reference."""
 
 import numpy as np
 import pytest
 
-from mtfactors import LakeCrossing, _kernels
+from mtfactors import LakeCrossing, _gaussian_kernels
 from mtfactors._threads import numba_threads
 from mtfactors.features import FeatureMap
 from mtfactors.gaussian import GaussianParameters, sample_factors
@@ -50,11 +50,11 @@ def _lake_case(model_counts, extra, n=40, seed=0):
 def test_kernel_and_public_function_equal_the_numpy_reference(model_counts, extra):
     features, params, args = _lake_case(model_counts, extra)
     assert set(np.unique(args[3])) == set(model_counts)  # every length with parameters is used
-    expected = _kernels.sample_factors_reference(*args)
+    expected = _gaussian_kernels.sample_factors_reference(*args)
     runs = []
     for threads in (1, 2):
         with numba_threads(threads):
-            runs.append(_kernels.sample_factors(*args))
+            runs.append(_gaussian_kernels.sample_factors(*args))
     np.testing.assert_array_equal(runs[1], runs[0])  # the result does not depend on the number of threads
     np.testing.assert_allclose(runs[0], expected, rtol=1e-12, atol=1e-12)
     states, actions, dependency, lengths, model, noise = args[:6]
@@ -66,7 +66,7 @@ def test_kernel_and_public_function_equal_the_numpy_reference(model_counts, extr
 def test_reference_is_the_feature_maps_formula_row_by_row():
     features, params, args = _lake_case({1: 2, 2: 2, 3: 2}, extra=True, n=5, seed=1)
     states, actions, dependency, lengths, model, noise = args[:6]
-    out = _kernels.sample_factors_reference(*args)
+    out = _gaussian_kernels.sample_factors_reference(*args)
     for s in range(states.shape[0]):
         for f in range(states.shape[1]):
             length, m = lengths[s, f], model[s, f]
@@ -78,5 +78,5 @@ def test_reference_is_the_feature_maps_formula_row_by_row():
 def test_an_empty_batch():
     _, _, args = _lake_case({1: 2, 2: 2, 3: 2}, extra=False, n=3)
     empty = tuple(a[:0] if i < 6 or i == 10 else a for i, a in enumerate(args))
-    assert _kernels.sample_factors(*empty).shape == (0, LAKE.n_factors, 5)
-    assert _kernels.sample_factors_reference(*empty).shape == (0, LAKE.n_factors, 5)
+    assert _gaussian_kernels.sample_factors(*empty).shape == (0, LAKE.n_factors, 5)
+    assert _gaussian_kernels.sample_factors_reference(*empty).shape == (0, LAKE.n_factors, 5)

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import _kernels
+from . import _gaussian_kernels
 
 DEFAULT_COVARIANCE_FLOOR = 1e-6
 #: Largest weight and variance of a usable model (:meth:`GaussianParameters.problems`): far beyond any fit of
@@ -427,7 +427,7 @@ def sample_factors(states: ArrayLike, actions: ArrayLike, dependency: ArrayLike,
 
     Notes
     -----
-    The numba kernel and its numpy reference are in :mod:`mtfactors._kernels`.
+    The numba kernel and its numpy reference are in :mod:`mtfactors._gaussian_kernels`.
     """
     states = np.asarray(states)
     d = states.shape[-1]
@@ -486,7 +486,7 @@ def sample_factors(states: ArrayLike, actions: ArrayLike, dependency: ArrayLike,
                     for k in range(1, top + 1))
     cholesky = tuple(np.ascontiguousarray(params[k].cholesky, dtype=np.float64) if k in params else empty_c
                      for k in range(1, top + 1))
-    return _kernels.sample_factors(
+    return _gaussian_kernels.sample_factors(
         np.ascontiguousarray(states, dtype=np.float64), np.ascontiguousarray(actions, dtype=np.int64),
         np.ascontiguousarray(dependency, dtype=np.int64), np.ascontiguousarray(lengths, dtype=np.int64),
         np.ascontiguousarray(model, dtype=np.int64), np.ascontiguousarray(noise, dtype=np.float64),
