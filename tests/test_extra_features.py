@@ -61,7 +61,7 @@ def test_the_boat_alone_is_exact_with_extras_and_not_without(lake, extra_feature
     actions = rng.integers(0, lake.n_actions, 3000)
     alone = np.full((3000, 1, lake.max_dependencies), -1)
     alone[..., 0] = 0
-    target = (lake._expected_next(boat, actions, alone, lake._pair_weight[:1, :1]) - boat)[:, 0]
+    target = (lake._expected_next_reference(boat, actions, alone, lake._constants.pair_weight[:1, :1]) - boat)[:, 0]
     assert _least_squares_residual(extra_features.transform(boat, actions), target) < 1e-6
     quadratic = FeatureMap.for_domain(lake).transform(boat, actions)
     assert _least_squares_residual(quadratic, target) > 1e-2  # the paper's features only approximate it
@@ -78,7 +78,7 @@ def test_interactions_of_one_type_tuple_are_exact(lake, extra_features, factor, 
     dependency[..., 0] = np.arange(lake.n_factors)
     tuple_ = (factor, *neighbours)
     dependency[:, factor, :len(tuple_)] = tuple_
-    target = lake._expected_next(states, actions, dependency)[:, factor] - states[:, factor]
+    target = lake._expected_next_reference(states, actions, dependency)[:, factor] - states[:, factor]
     phi = extra_features.transform(states[:, list(tuple_)], actions)
     assert _least_squares_residual(phi, target) < 1e-6
 

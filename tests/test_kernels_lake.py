@@ -24,10 +24,20 @@ def test_nearest_within_equals_the_numpy_reference(max_neighbours, grid):
         np.testing.assert_array_equal(out, _kernels.nearest_within_reference(positions, 25.0, max_neighbours))
 
 
-def _kernel_args(lake, states, actions, noise, with_noise):
-    p = lake.params
-    return (states, actions, noise, with_noise, lake._pair_weight, lake.action_table, lake._noise_std, p.radius**2,
-            p.max_neighbours, lake._inertia[0], p.max_speed, p.max_rotation, p.size, p.object_shore == "reflect")
+def test_the_lakes_constants_are_its_parameters():
+    p = LakeParams(rho=0.3, radius=4.0, max_neighbours=3, object_shore="reflect", noise_std=(1, 2, 3, 4, 5))
+    lake = LakeCrossing(p)
+    constants = lake._constants
+    assert isinstance(constants, _kernels.LakeConstants)
+    types = lake.object_types
+    inertia = np.asarray(p.inertia)
+    expected = np.where(types[:, None] == types[None, :], 1.0, 0.3) * inertia[types][None, :]
+    np.testing.assert_array_equal(constants.pair_weight, expected)
+    np.testing.assert_array_equal(constants.action_table, lake.action_table)
+    np.testing.assert_array_equal(constants.noise_std, [1, 2, 3, 4, 5])
+    assert (constants.radius2, constants.max_neighbours, constants.boat_inertia) == (16.0, 3, p.inertia[0])
+    assert (constants.max_speed, constants.max_rotation, constants.size) == (p.max_speed, p.max_rotation, p.size)
+    assert constants.reflect and not LakeCrossing()._constants.reflect
 
 
 @pytest.mark.parametrize("object_shore", ["none", "reflect"])
@@ -43,7 +53,7 @@ def test_transition_equals_the_numpy_reference(object_shore, max_neighbours):
     actions = lake.sample_actions(rng, (64,)).astype(np.int64)
     noise = rng.standard_normal(states.shape) * 20  # large: clipping and the shore
     for with_noise in (False, True):
-        args = _kernel_args(lake, states, actions, noise if with_noise else np.empty((0, 0, 0)), with_noise)
+        args = (states, actions, noise if with_noise else np.empty((0, 0, 0)), with_noise, lake._constants)
         np.testing.assert_allclose(_kernels.transition(*args), _kernels.transition_reference(*args), rtol=1e-12,
                                    atol=1e-12)
 
@@ -54,11 +64,12 @@ def test_reference_takes_any_batch_shape():
     states = lake.sample_uniform(rng, (2, 3))
     actions = lake.sample_actions(rng, (2, 3))
     noise = rng.standard_normal(states.shape) * 5
-    batched = _kernels.transition_reference(*_kernel_args(lake, states, actions, noise, True))
-    flat = _kernels.transition_reference(*_kernel_args(lake, states.reshape(6, -1, 5), actions.reshape(6),
-                                                       noise.reshape(6, -1, 5), True))
+    constants = lake._constants
+    batched = _kernels.transition_reference(states, actions, noise, True, constants)
+    flat = _kernels.transition_reference(states.reshape(6, -1, 5), actions.reshape(6), noise.reshape(6, -1, 5), True,
+                                         constants)
     np.testing.assert_array_equal(batched.reshape(flat.shape), flat)
-    single = _kernels.transition_reference(*_kernel_args(lake, states[1, 2], actions[1, 2], noise[1, 2], True))
+    single = _kernels.transition_reference(states[1, 2], actions[1, 2], noise[1, 2], True, constants)
     np.testing.assert_array_equal(single, batched[1, 2])
 
 
@@ -68,11 +79,14 @@ def test_the_lakes_methods_run_the_kernels_and_the_references():
     states = lake.sample_uniform(rng, (8,))
     actions = lake.sample_actions(rng, (8,))
     noise = rng.standard_normal(states.shape)
+    constants = lake._constants
     np.testing.assert_array_equal(lake.transition_with_noise(states, actions, noise),
-                                  _kernels.transition(*_kernel_args(lake, states, actions, noise, True)))
+                                  _kernels.transition(states, actions, noise, True, constants))
     np.testing.assert_array_equal(lake.expected_next(states, actions),
-                                  _kernels.transition(*_kernel_args(lake, states, actions, noise, False)))
-    np.testing.assert_array_equal(lake._transition_reference(states, actions, noise),
-                                  _kernels.transition_reference(*_kernel_args(lake, states, actions, noise, True)))
+                                  _kernels.transition(states, actions, noise, False, constants))
+    np.testing.assert_array_equal(lake.transition_with_noise_reference(states, actions, noise),
+                                  _kernels.transition_reference(states, actions, noise, True, constants))
+    np.testing.assert_array_equal(lake._expected_next_reference(states, actions, lake.dependency(states)),
+                                  _kernels.transition_reference(states, actions, noise, False, constants))
     np.testing.assert_array_equal(lake.dependency(states),
                                   _kernels.nearest_within_reference(states[..., :2], 25.0, 2))

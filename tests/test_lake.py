@@ -223,9 +223,10 @@ def test_kernel_equals_numpy_reference(seed, max_neighbours, dense, object_shore
     actions = lake.sample_actions(rng, (16,))
     noise = rng.standard_normal(states.shape) * 20  # large: exercise clipping and the shore
     np.testing.assert_allclose(lake._transition(states, actions, noise),
-                               lake._transition_reference(states, actions, noise), rtol=1e-12, atol=1e-12)
+                               lake.transition_with_noise_reference(states, actions, noise), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(lake.expected_next(states, actions),
-                               lake._expected_next(states, actions, lake.dependency(states)), rtol=1e-12, atol=1e-12)
+                               lake._expected_next_reference(states, actions, lake.dependency(states)), rtol=1e-12,
+                               atol=1e-12)
 
 
 @settings(max_examples=25, deadline=None)
@@ -463,3 +464,17 @@ def test_transition_with_noise_is_step_with_the_same_draws():
                                   lake.step(states, actions, np.random.default_rng(7)))
     with pytest.raises(ValueError, match="noise must have the shape of states"):
         lake.transition_with_noise(states, actions, noise[:2])
+
+
+def test_transition_with_noise_reference_checks_its_input_and_equals_the_kernel():
+    lake = LakeCrossing()
+    rng = np.random.default_rng(12)
+    states = lake.sample_uniform(rng, (5,))
+    actions = lake.sample_actions(rng, (5,))
+    noise = rng.standard_normal(states.shape)
+    np.testing.assert_allclose(lake.transition_with_noise_reference(states, actions, noise),
+                               lake.transition_with_noise(states, actions, noise), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="noise must have the shape of states"):
+        lake.transition_with_noise_reference(states, actions, noise[:2])
+    with pytest.raises(ValueError, match="actions must"):
+        lake.transition_with_noise_reference(states, actions + 5, noise)

@@ -10,6 +10,10 @@ numpy that the tests hold them to:
   :func:`transition_reference`, built from :func:`expected_next_reference`
   (the paper's equations), :func:`add_noise_and_clip` and the shore rule.
 
+The step's kernel and references take the lake's constants as one
+:class:`LakeConstants`, built once by
+:class:`~mtfactors.envs.lake.LakeCrossing`.
+
 The references are readable, not fast; :func:`expected_next_reference` and
 :func:`add_noise_and_clip` also run the boat's dynamics in an empty lake
 (:meth:`LakeCrossing.sample_agent_alone <mtfactors.envs.LakeCrossing.sample_agent_alone>`),
@@ -19,9 +23,47 @@ where there is no pair scan to speed up.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba
 import numpy as np
+
+
+class LakeConstants(NamedTuple):
+    """The constants of the lake's step, as :func:`transition` and the references take them.
+
+    Attributes
+    ----------
+    pair_weight : float64 array of shape (F, F)
+        ``rho[type_f, type_f'] * inertia[type_f']``, the unnormalised weights.
+    action_table : float64 array of shape (n_actions, 2)
+        ``(a1, a2)`` of each action.
+    noise_std : float64 array of shape (5,)
+        Standard deviation of the noise on each entry of a factor.
+    radius2 : float
+        Squared interaction radius.
+    max_neighbours : int
+        At most this many other factors in a dependency tuple.
+    boat_inertia : float
+        ``I_0``.
+    max_speed, max_rotation : float
+        The clipping bounds of velocity components and rotation speeds.
+    size : float
+        The lake is ``[0, size]^2``.
+    reflect : bool
+        Objects bounce at the shore (``object_shore="reflect"``).
+    """
+
+    pair_weight: np.ndarray
+    action_table: np.ndarray
+    noise_std: np.ndarray
+    radius2: float
+    max_neighbours: int
+    boat_inertia: float
+    max_speed: float
+    max_rotation: float
+    size: float
+    reflect: bool
 
 
 # ---------------------------------------------------------------- dependency
@@ -112,15 +154,14 @@ def nearest_within_reference(positions, radius2, max_neighbours):
 
 # ---------------------------------------------------------------- transition
 @numba.njit(cache=True, nogil=True)
-def transition(states, actions, noise, with_noise, pair_weight, action_table, noise_std,
-               radius2, max_neighbours, boat_inertia, max_speed, max_rotation, size, reflect):
+def transition(states, actions, noise, with_noise, constants):
     """The whole transition of one batch in one pass (Sec. 5.1).
 
     The same equations as :func:`expected_next_reference` (and, with
     ``with_noise``, :func:`transition_reference`), state by state, without
     the temporary (N, F, L, 2) arrays numpy needs:
 
-    - ``w_f' = pair_weight[f, f'] / sum`` over ``f' in g_f(s)``;
+    - ``w_f' = pair_weight[f, f'] / sum`` over ``f' in g_f(s)`` (the fields of ``constants``);
     - ``(db', dd')_f = sum_f' w_f' R(nu_f') (db, dd)_f'``, ``(b', d') = (b, d) + (db, dd)``,
       ``nu' = nu``;
     - the boat adds ``(a1 - v) I_0 (db, dd) / v`` (0 at ``v = 0``) and
@@ -136,21 +177,14 @@ def transition(states, actions, noise, with_noise, pair_weight, action_table, no
         Standard normal; unused (any shape) without ``with_noise``.
     with_noise : bool
         Add the noise, clip, apply the shore rule; else the noise-free step only.
-    pair_weight : float64 array of shape (F, F)
-        ``rho[type_f, type_f'] * inertia[type_f']``, the unnormalised weights.
-    action_table : float64 array of shape (n_actions, 2)
-    noise_std : float64 array of shape (5,)
-    radius2 : float
-        Squared interaction radius.
-    max_neighbours : int
-    boat_inertia, max_speed, max_rotation, size : float
-    reflect : bool
-        Objects bounce at the shore (``object_shore="reflect"``).
+    constants : LakeConstants
 
     Returns
     -------
     float64 array of shape (N, F, 5)
     """
+    (pair_weight, action_table, noise_std, radius2, max_neighbours, boat_inertia, max_speed, max_rotation, size,
+     reflect) = constants
     n_states, n, dim = states.shape
     out = np.empty_like(states)
     rotated = np.empty((n, 2))
@@ -212,7 +246,7 @@ def transition(states, actions, noise, with_noise, pair_weight, action_table, no
     return out
 
 
-def expected_next_reference(states, actions, dependency, pair_weight, action_table, boat_inertia, max_speed):
+def expected_next_reference(states, actions, dependency, constants):
     """The paper's noise-free step (Sec. 5.1) in numpy, for any batch shape.
 
     Positions advance by the velocity; the velocity becomes the mean of the
@@ -227,14 +261,16 @@ def expected_next_reference(states, actions, dependency, pair_weight, action_tab
     actions : int array of shape (...)
     dependency : int array of shape (..., F, L)
         ``g_f(s)``, padded with -1.
-    pair_weight : float64 array of shape (F, F)
-    action_table : float64 array of shape (n_actions, 2)
-    boat_inertia, max_speed : float
+    constants : LakeConstants
+        Its ``pair_weight`` (of shape (F, F)), ``action_table``,
+        ``boat_inertia`` and ``max_speed`` are used.
 
     Returns
     -------
     float64 array of shape (..., F, 5)
     """
+    pair_weight, action_table = constants.pair_weight, constants.action_table
+    boat_inertia, max_speed = constants.boat_inertia, constants.max_speed
     db, dd, nu = states[..., 2], states[..., 3], states[..., 4]
     cos, sin = np.cos(nu), np.sin(nu)
     rotated = np.stack([db * cos - dd * sin, db * sin + dd * cos], axis=-1)  # (..., F, 2)
@@ -264,7 +300,7 @@ def expected_next_reference(states, actions, dependency, pair_weight, action_tab
     return out
 
 
-def add_noise_and_clip(out, noise, noise_std, max_speed, max_rotation):
+def add_noise_and_clip(out, noise, constants):
     """``out + noise * noise_std`` with velocities and rotation speeds clipped to the state space, in place.
 
     Parameters
@@ -273,21 +309,21 @@ def add_noise_and_clip(out, noise, noise_std, max_speed, max_rotation):
         Modified in place.
     noise : float64 array of shape (..., F, 5)
         Standard normal.
-    noise_std : float64 array of shape (5,)
-    max_speed, max_rotation : float
+    constants : LakeConstants
+        Its ``noise_std``, ``max_speed`` and ``max_rotation`` are used.
 
     Returns
     -------
     ``out``
     """
-    out += noise * noise_std
+    max_speed, max_rotation = constants.max_speed, constants.max_rotation
+    out += noise * constants.noise_std
     np.clip(out[..., 2:4], -max_speed, max_speed, out=out[..., 2:4])
     np.clip(out[..., 4], -max_rotation, max_rotation, out=out[..., 4])
     return out
 
 
-def transition_reference(states, actions, noise, with_noise, pair_weight, action_table, noise_std,
-                         radius2, max_neighbours, boat_inertia, max_speed, max_rotation, size, reflect):
+def transition_reference(states, actions, noise, with_noise, constants):
     """:func:`transition` in numpy, step by step, for any batch shape.
 
     The dependency tuples (:func:`nearest_within_reference`), the equations
@@ -306,14 +342,15 @@ def transition_reference(states, actions, noise, with_noise, pair_weight, action
     """
     n = states.shape[-2]
     positions = states.reshape((-1, n, states.shape[-1]))[..., :2]
-    dependency = nearest_within_reference(positions, radius2, max_neighbours)
+    dependency = nearest_within_reference(positions, constants.radius2, constants.max_neighbours)
     dependency = dependency.reshape(states.shape[:-2] + dependency.shape[-2:])
-    out = expected_next_reference(states, actions, dependency, pair_weight, action_table, boat_inertia, max_speed)
+    out = expected_next_reference(states, actions, dependency, constants)
     if not with_noise:
         return out
-    out = add_noise_and_clip(out, noise, noise_std, max_speed, max_rotation)
-    if not reflect:
+    out = add_noise_and_clip(out, noise, constants)
+    if not constants.reflect:
         return out
+    size = constants.size
     # object_shore="reflect": objects bounce off the shore; the boat (factor 0) does not.
     objects = out[..., 1:, :]
     for axis in (0, 1):

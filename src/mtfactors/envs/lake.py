@@ -12,8 +12,9 @@ shape ``(..., n_factors, 5)``. The hot path (:meth:`LakeCrossing.step`,
 numba kernel over the batch (about 5 ms for 2000 states x 41 factors, see
 ``docs/benchmarks.md``); the kernels and the same equations in plain numpy,
 the readable reference the tests hold them to, are in
-:mod:`mtfactors.envs._kernels` (:meth:`LakeCrossing._expected_next` and
-:meth:`LakeCrossing._transition_reference` call the references).
+:mod:`mtfactors.envs._kernels`
+(:meth:`LakeCrossing.transition_with_noise_reference` and
+:meth:`LakeCrossing._expected_next_reference` call the references).
 
 Every constant of the paper's Table 1 and every choice the paper leaves open
 is a field of :class:`LakeParams`; ``docs/lake.md`` gives the reason for each.
@@ -33,6 +34,7 @@ from numpy.typing import ArrayLike
 
 from .._validation import MAX_FACTORS, RandomState, check_actions, check_int, check_random_state, check_states
 from . import _kernels
+from ._kernels import LakeConstants
 
 _OBJECT_SHORE_RULES = ("none", "reflect")
 
@@ -274,11 +276,21 @@ class LakeCrossing:
         self.state_scale = np.array([p.size, p.size, p.max_speed, p.max_speed, p.max_rotation])
         self.action_scale: np.ndarray = np.maximum(np.abs(self.action_table).max(axis=0), 1e-12)
         inertia = np.asarray(p.inertia)[self.object_types]
-        self._inertia = inertia
-        # pair_weight[f, g] = rho[type_f, type_g] * inertia[type_g] (unnormalised w).
         rho = np.asarray(p.rho)
-        self._pair_weight = rho[self.object_types[:, None], self.object_types[None, :]] * inertia[None, :]
-        self._noise_std = np.asarray(p.noise_std)
+        # What the kernel of the step and its references take, built once.
+        self._constants = LakeConstants(
+            # pair_weight[f, g] = rho[type_f, type_g] * inertia[type_g] (unnormalised w).
+            pair_weight=rho[self.object_types[:, None], self.object_types[None, :]] * inertia[None, :],
+            action_table=self.action_table,
+            noise_std=np.asarray(p.noise_std),
+            radius2=float(p.radius**2),
+            max_neighbours=int(p.max_neighbours),
+            boat_inertia=float(inertia[0]),
+            max_speed=float(p.max_speed),
+            max_rotation=float(p.max_rotation),
+            size=float(p.size),
+            reflect=p.object_shore == "reflect",
+        )
 
     # ------------------------------------------------------------------ config
     def to_config(self) -> dict[str, Any]:
@@ -403,19 +415,20 @@ class LakeCrossing:
         ndarray of shape (..., n_factors, 5)
         """
         states, actions = self._check(states, actions)
-        return self._kernel(states, actions, None)
+        return self._transition(states, actions, None)
 
-    def _expected_next(self, states, actions, dependency, pair_weight=None):
+    def _expected_next_reference(self, states, actions, dependency, pair_weight=None):
         """Numpy reference of the paper's equations (readable, not the hot path):
         :func:`mtfactors.envs._kernels.expected_next_reference` with this lake's constants.
 
         :meth:`expected_next` and :meth:`step` run the numba kernel
         :func:`mtfactors.envs._kernels.transition`; the tests check it against
-        this function and :meth:`_transition_reference`.
+        this function and :meth:`transition_with_noise_reference`.
+        ``pair_weight`` replaces the lake's (the boat in an empty lake uses
+        its ``[:1, :1]`` corner).
         """
-        pair_weight = self._pair_weight if pair_weight is None else pair_weight
-        return _kernels.expected_next_reference(states, actions, dependency, pair_weight, self.action_table,
-                                                self._inertia[0], self.params.max_speed)
+        constants = self._constants if pair_weight is None else self._constants._replace(pair_weight=pair_weight)
+        return _kernels.expected_next_reference(states, actions, dependency, constants)
 
     def step(self, states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
         """One noisy step of the true dynamics, then the shore rules.
@@ -458,11 +471,32 @@ class LakeCrossing:
         -------
         ndarray of shape (..., n_factors, 5), as :meth:`step`.
         """
-        states, actions = self._check(states, actions)
-        noise = check_states(noise, self.n_factors, self.factor_dim, "noise")
-        if noise.shape != states.shape:
-            raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
+        states, actions, noise = self._check_noisy_step(states, actions, noise)
         return self._transition(states, actions, noise)
+
+    def transition_with_noise_reference(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike) -> np.ndarray:
+        """The numpy reference of :meth:`transition_with_noise`: readable and slow, used by no step.
+
+        The same inputs, checks and result as :meth:`transition_with_noise`
+        (equal to about 1e-12), computed step by step in numpy by
+        :func:`mtfactors.envs._kernels.transition_reference`: the dependency
+        tuples, the paper's equations, the noise, the clipping and the shore
+        rule. The tests hold the numba kernel to it; ``benchmarks/simulator.py``
+        times it beside the kernel.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, 5)
+        actions : int array of shape (...)
+        noise : array of shape (..., n_factors, 5)
+            Standard normal.
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, 5)
+        """
+        states, actions, noise = self._check_noisy_step(states, actions, noise)
+        return _kernels.transition_reference(states, actions, noise, True, self._constants)
 
     def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: RandomState, *,
                     type_sample: int | None = None) -> np.ndarray:
@@ -471,18 +505,23 @@ class LakeCrossing:
 
     n_type_samples = 1
 
+    def _check_noisy_step(self, states, actions, noise):
+        states, actions = self._check(states, actions)
+        noise = check_states(noise, self.n_factors, self.factor_dim, "noise")
+        if noise.shape != states.shape:
+            raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
+        return states, actions, noise
+
     def _transition(self, states, actions, noise):
         """Next state from valid states, actions and standard-normal ``noise``
-        (same shape as ``states``): the numba kernel of :meth:`step`.
+        (same shape as ``states``): the numba kernel of :meth:`step`, with no
+        check but of the shape of ``noise``. ``noise=None``: the noise-free
+        step of :meth:`expected_next` (no clipping, no shore rule).
 
         The noise is an argument so that a caller can draw it from several
         generators (one per Gymnasium sub-environment) and still step the whole
         batch at once.
         """
-        return self._kernel(states, actions, noise)
-
-    def _kernel(self, states, actions, noise):
-        p = self.params
         batch = states.shape[:-2]
         flat = np.ascontiguousarray(states.reshape((-1, self.n_factors, self.factor_dim)))
         flat_actions = np.ascontiguousarray(np.asarray(actions, dtype=np.int64).reshape(-1))
@@ -494,22 +533,8 @@ class LakeCrossing:
             noise = np.ascontiguousarray(noise.reshape(flat.shape))
         else:
             noise = np.empty((0, 0, 0))
-        out = _kernels.transition(
-            flat, flat_actions, noise, with_noise, self._pair_weight, self.action_table, self._noise_std,
-            p.radius**2, p.max_neighbours, self._inertia[0], p.max_speed, p.max_rotation, p.size,
-            p.object_shore == "reflect",
-        )
+        out = _kernels.transition(flat, flat_actions, noise, with_noise, self._constants)
         return out.reshape(batch + (self.n_factors, self.factor_dim))
-
-    def _transition_reference(self, states, actions, noise):
-        """Numpy reference of :meth:`_transition`: the equations, the noise,
-        the clipping and the shore rules, step by step
-        (:func:`mtfactors.envs._kernels.transition_reference`)."""
-        p = self.params
-        return _kernels.transition_reference(
-            states, actions, noise, True, self._pair_weight, self.action_table, self._noise_std, p.radius**2,
-            p.max_neighbours, self._inertia[0], p.max_speed, p.max_rotation, p.size, p.object_shore == "reflect",
-        )
 
     # ------------------------------------------------------- the agent alone
     def sample_agent_alone(self, agent_states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
@@ -531,14 +556,13 @@ class LakeCrossing:
         rng = check_random_state(rng, "rng")
         alone = np.zeros(agent_states.shape[:-2] + (1, 1 + self.params.max_neighbours), dtype=np.int64) - 1
         alone[..., 0] = 0
-        out = self._expected_next(agent_states, actions, alone, self._pair_weight[:1, :1])
+        out = self._expected_next_reference(agent_states, actions, alone, self._constants.pair_weight[:1, :1])
         return self._add_noise_and_clip(out, rng.standard_normal(out.shape))[..., 0, :]
 
     def _add_noise_and_clip(self, out, noise):
         """``out + noise * noise_std`` with velocities and rotation speeds
         clipped to the state space, in place; returns ``out``."""
-        p = self.params
-        return _kernels.add_noise_and_clip(out, noise, self._noise_std, p.max_speed, p.max_rotation)
+        return _kernels.add_noise_and_clip(out, noise, self._constants)
 
     def agent_reward(self, next_agent_states: ArrayLike) -> np.ndarray:
         """Reward from the boat's next state alone, shape (...) (the lake's
