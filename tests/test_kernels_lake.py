@@ -88,5 +88,9 @@ def test_the_lakes_methods_run_the_kernels_and_the_references():
                                   _kernels.transition_reference(states, actions, noise, True, constants))
     np.testing.assert_array_equal(lake._expected_next_reference(states, actions, lake.dependency(states)),
                                   _kernels.transition_reference(states, actions, noise, False, constants))
+    next_states, reward, terminal = lake.step_unchecked(states, actions, noise)
+    np.testing.assert_array_equal(next_states, _kernels.transition(states, actions, noise, True, constants))
+    np.testing.assert_array_equal(reward, lake.reward(states, actions, next_states))
+    np.testing.assert_array_equal(terminal, lake.terminal(next_states))
     np.testing.assert_array_equal(lake.dependency(states),
                                   _kernels.nearest_within_reference(states[..., :2], 25.0, 2))

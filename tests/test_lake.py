@@ -466,6 +466,21 @@ def test_transition_with_noise_is_step_with_the_same_draws():
         lake.transition_with_noise(states, actions, noise[:2])
 
 
+@pytest.mark.parametrize("batch", [(), (3,), (2, 3)])
+def test_step_unchecked_is_the_checked_methods_of_one_step(batch):
+    lake = LakeCrossing(LakeParams(object_shore="reflect"))
+    rng = np.random.default_rng(11)
+    states = lake.sample_uniform(rng, batch)
+    states[..., 0, :2] = rng.choice([1.0, 150.0, 199.0], batch + (2,))  # near the shore and the goal
+    actions = np.asarray(lake.sample_actions(rng, batch))
+    noise = rng.standard_normal(states.shape) * 5
+    next_states, reward, terminal = lake.step_unchecked(states, actions, noise)
+    np.testing.assert_array_equal(next_states, lake.transition_with_noise(states, actions, noise))
+    np.testing.assert_array_equal(reward, lake.reward(states, actions, next_states))
+    np.testing.assert_array_equal(terminal, lake.terminal(next_states))
+    assert reward.shape == terminal.shape == batch and terminal.dtype == bool
+
+
 def test_transition_with_noise_reference_checks_its_input_and_equals_the_kernel():
     lake = LakeCrossing()
     rng = np.random.default_rng(12)

@@ -235,12 +235,12 @@ class LakeCrossingEnv(gym.Env):
             raise RuntimeError("the episode has ended (terminated or truncated); call reset() before step()")
         action = _check_action(action, self.domain.n_actions)
         noise = self.np_random.standard_normal(self.state.shape)
-        domain = self.domain
-        next_state = domain._transition(self.state, np.asarray(action), noise)
-        reward = float(domain._reward(next_state))
-        terminated = bool(domain._terminal(next_state))
+        # The state and the action are valid (checked above and at reset): the step without the checks.
+        next_state, reward_array, terminal_array = self.domain.step_unchecked(self.state, np.asarray(action), noise)
+        reward = float(reward_array)
+        terminated = bool(terminal_array)
         self.steps += 1
-        truncated = self.steps >= domain.max_steps
+        truncated = self.steps >= self.domain.max_steps
         self.state = next_state
         self._done = terminated or truncated
         return next_state.copy(), reward, terminated, truncated, self._info()
@@ -386,9 +386,9 @@ class LakeCrossingVectorEnv(VectorEnv):
             # The first reset() sets every generator (a partial reset needs one first).
             noise = np.stack([self._rngs[i].standard_normal(self.states.shape[1:])  # type: ignore[union-attr]
                               for i in index])
-            next_states = domain._transition(self.states[index], actions[index].astype(np.int64), noise)
-            rewards[index] = domain._reward(next_states)
-            terminated[index] = domain._terminal(next_states)
+            # The states and the actions are valid (checked above and at reset): the step without the checks.
+            next_states, rewards[index], terminated[index] = domain.step_unchecked(
+                self.states[index], actions[index].astype(np.int64), noise)
             self.steps[index] += 1
             truncated[index] = self.steps[index] >= domain.max_steps
             self.states[index] = next_states

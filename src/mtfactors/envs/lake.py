@@ -498,6 +498,39 @@ class LakeCrossing:
         states, actions, noise = self._check_noisy_step(states, actions, noise)
         return _kernels.transition_reference(states, actions, noise, True, self._constants)
 
+    def step_unchecked(self, states: np.ndarray, actions: np.ndarray,
+                       noise: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`transition_with_noise`, :meth:`reward` and :meth:`terminal` of one step, without their checks.
+
+        For wrappers that step batches they keep valid themselves, such as
+        the Gymnasium environments (``mtfactors.envs.gym_env``): on a small
+        batch the checks of the public methods, repeated at every step, cost
+        a large share of the step (measured in ``docs/benchmarks.md``). The
+        caller guarantees what those methods check: the inputs as below,
+        finite, with actions in ``[0, n_actions)``. Other inputs give wrong
+        results or a crash, not a clear error (only the shape of ``noise`` is
+        checked).
+
+        Parameters
+        ----------
+        states : float64 ndarray of shape (..., n_factors, 5)
+        actions : int ndarray of shape (...)
+        noise : float64 ndarray of shape (..., n_factors, 5)
+            Standard normal.
+
+        Returns
+        -------
+        next_states : ndarray of shape (..., n_factors, 5)
+            As :meth:`transition_with_noise`.
+        reward : ndarray of shape (...)
+            As :meth:`reward`.
+        terminal : bool ndarray of shape (...)
+            As :meth:`terminal`.
+        """
+        next_states = self._transition(np.asarray(states, dtype=np.float64), actions, noise)
+        at_goal, shore = self._goal_and_shore(next_states)  # once for both the reward and the end
+        return next_states, self._reward_of(at_goal, shore), at_goal | shore
+
     def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: RandomState, *,
                     type_sample: int | None = None) -> np.ndarray:
         """TransitionModel interface: the simulator itself (True-Model)."""
@@ -595,7 +628,9 @@ class LakeCrossing:
         return self._reward(next_states)
 
     def _reward(self, next_states):
-        at_goal, shore = self._goal_and_shore(next_states)
+        return self._reward_of(*self._goal_and_shore(next_states))
+
+    def _reward_of(self, at_goal, shore):
         return np.where(at_goal, self.params.goal_reward, np.where(shore, self.params.shore_reward, 0.0))
 
     def terminal(self, next_states: ArrayLike) -> np.ndarray:
