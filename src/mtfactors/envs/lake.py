@@ -9,10 +9,9 @@ weights ``rho[type_f, type_f'] * inertia[type_f']`` normalised to sum to one.
 The boat gets an extra action term. Every function works on any leading batch
 shape ``(..., n_factors, 5)``. The hot path (:meth:`LakeCrossing.step`,
 :meth:`LakeCrossing.expected_next`, :meth:`LakeCrossing.dependency`) is one
-numba kernel over the batch (about 5 ms for 2000 states x 41 factors, see
-``docs/benchmarks.md``); the kernels and the same equations in plain numpy,
-the readable reference the tests hold them to, are in
-:mod:`mtfactors.envs._kernels`
+numba kernel over the batch (its speed: ``docs/benchmarks.md``); the kernels
+and the same equations in plain numpy, the readable reference the tests hold
+them to, are in :mod:`mtfactors.envs._kernels`
 (:meth:`LakeCrossing.transition_with_noise_reference` and
 :meth:`LakeCrossing._expected_next_reference` call the references).
 
@@ -62,10 +61,10 @@ class LakeParams:
         between any two different types (inertia stays the only difference
         between the types, as the paper describes them). The default 0.1 is
         calibrated: with all ones a heavy object captures the boat and the
-        True-Model reaches 61% success against the paper's 95%; 0.1 is the
-        largest strength of the sweep at which it reaches the paper's
-        success rate (``docs/lake.md``, "Calibration of rho"). Stored as the
-        full matrix.
+        True-Model falls far short of the paper's success rate; 0.1 is the
+        largest strength of the sweep at which it reaches it (the measured
+        rates: ``docs/lake.md``, "Calibration of rho"). Stored as the full
+        matrix.
     radius : float, default 5.0
         Two factors interact when their distance is strictly below it (eq. 5).
     max_neighbours : int, default 2
@@ -93,9 +92,8 @@ class LakeParams:
         episode ends there); "reflect": they bounce (position mirrored into
         the lake, that velocity component reversed). A bounce is a jump no
         Gaussian model with quadratic features can represent: with "reflect"
-        the fitted noise std of the objects' positions grows from 0.05 to
-        0.45 and of their velocities from 0.18 to 0.77 (see docs/lake.md),
-        so "none" is the default.
+        the fitted noise std of the objects' positions and velocities grows
+        several-fold (measured in ``docs/lake.md``), so "none" is the default.
     max_steps : int, default 200
         Episode length before truncation (Sec. 5.4).
     gamma : float, default 0.98
