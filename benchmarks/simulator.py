@@ -3,10 +3,12 @@
 Usage: ``python benchmarks/simulator.py [--batch 2000] [--repeats 50] [--no-write]``
 
 Measures ``LakeCrossing.step`` (validation, noise, the fused numba kernel) and
-its parts, on states uniform over the state space (the paper's training
-distribution) with 41 factors, and writes the ``simulator`` section of
-``docs/benchmarks.md`` (machine and date included). Aim: under 20 ms per
-step of 2000 states.
+its parts through public methods only (``transition_with_noise`` with its
+checks, ``step_unchecked`` without them, ``dependency``, and the numpy
+reference ``transition_with_noise_reference``), on states uniform over the
+state space (the paper's training distribution) with 41 factors, and writes
+the ``simulator`` section of ``docs/benchmarks.md`` (machine and date
+included). Aim: under 20 ms per step of 2000 states.
 """
 
 from __future__ import annotations
@@ -49,11 +51,12 @@ def main(argv=None):
     lake.step(states, actions, rng)  # compile / load the numba kernels
     parts = {
         "step (total)": lambda: lake.step(states, actions, rng),
-        "validation": lambda: lake._check(states, actions),
         "noise draw": lambda: rng.standard_normal(states.shape),
-        "transition kernel": lambda: lake._transition(states, actions, noise),
-        "dependency alone": lambda: lake._dependency(states),
-        "numpy reference (not used by step)": lambda: lake._transition_reference(states, actions, noise),
+        "transition_with_noise (validation + kernel)": lambda: lake.transition_with_noise(states, actions, noise),
+        "step_unchecked (kernel + reward + terminal, no validation)": lambda: lake.step_unchecked(states, actions,
+                                                                                                 noise),
+        "dependency (validation + scan)": lambda: lake.dependency(states),
+        "numpy reference (not used by step)": lambda: lake.transition_with_noise_reference(states, actions, noise),
     }
     results = {name: best_time(function, args.repeats) for name, function in parts.items()}
     median_step = results["step (total)"][0]
