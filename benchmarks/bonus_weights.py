@@ -17,7 +17,8 @@ of ``beta``. The weight is
 domains' ``bonus_weights`` hold it (``LookaheadPolicy(bonus=...)`` without a
 ``bonus_beta`` takes it).
 
-Writes ``benchmarks/bonus_weights/<domain>.json`` and prints the weights.
+Writes ``benchmarks/bonus_weights/<domain>.json`` and the ``bonus-weights``
+section of ``docs/benchmarks.md`` (``--no-write``: only the JSON).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ from mtfactors.domain import UNCERTAINTY_KINDS
 from mtfactors.envs import KNOWN_DOMAINS
 from mtfactors.models import MTFactors
 from mtfactors.planning import RandomPolicy, evaluate
+
+from ._report import machine, write_section
 
 OUT = Path(__file__).resolve().parent / "bonus_weights"
 
@@ -69,13 +72,38 @@ def main(argv=None):
     parser.add_argument("--domain", nargs="+", default=sorted(KNOWN_DOMAINS), choices=sorted(KNOWN_DOMAINS))
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--no-write", action="store_true", help="do not touch docs/")
     args = parser.parse_args(argv)
     for name in args.domain:
         record = measure(name, args.seed, args.episodes)
+        record["machine"] = machine()
         atomic_write_text(OUT / f"{name}.json", json.dumps(record, indent=1) + "\n")
         shown = ", ".join(f"{kind} {record['per_unit_beta'][kind]:.3g} per unit of beta -> {record['weights'][kind]:g}"
                           for kind in UNCERTAINTY_KINDS)
         print(f"{name} ({record['transitions']} transitions): {shown}")
+    if not args.no_write:
+        write_section("bonus-weights", render())
+
+
+def render():
+    """The ``bonus-weights`` section of ``docs/benchmarks.md`` from the JSON files."""
+    records = [json.loads(path.read_text()) for path in sorted(OUT.glob("*.json"))]
+    lines = ["## The exploration bonus's default weights (`benchmarks/bonus_weights.py`)", "",
+             "The rule, fixed before any result: `beta` makes the mean summed bonus at the first simulated step of "
+             "the lookahead (every state of 20 random episodes of seed 100, every action) 1% of the goal's reward, "
+             "for MT-factors (C = the number of object types, lambda = 0.1) fitted on those episodes; rounded to one "
+             "significant digit. The domains' `bonus_weights` hold the result.", "",
+             "| domain | transitions | goal reward | count: per unit of beta | count: beta | variance: per unit of "
+             "beta | variance: beta | variance: spread over the actions |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in records:
+        lines.append(f"| {r['domain']} | {r['transitions']} | {r['goal_reward']:g} | {r['per_unit_beta']['count']:.3g} "
+                     f"| {r['weights']['count']:g} | {r['per_unit_beta']['variance']:.3g} | "
+                     f"{r['weights']['variance']:g} | {r['spread_over_actions']['variance']:.3g} |")
+    machines = sorted({r.get("machine", "") for r in records})
+    lines += ["", f"Machine: {'; '.join(machines)}. The count form does not depend on the action (a row's tuple is "
+              "set by the state): it steers only through the states the rollouts reach."]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

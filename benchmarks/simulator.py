@@ -1,6 +1,6 @@
 """Speed of the lake simulator's ``step`` on a batch of 2000 states.
 
-Usage: ``python benchmarks/simulator.py [--batch 2000] [--repeats 50] [--no-write]``
+Usage: ``python -m benchmarks.simulator [--batch 2000] [--repeats 50] [--no-write]``
 
 Measures ``LakeCrossing.step`` (validation, noise, the fused numba kernel) and
 its parts through public methods only (``transition_with_noise`` with its
@@ -15,15 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
-from _report import machine, write_section  # noqa: E402
+from mtfactors.envs.lake import LakeCrossing
 
-from mtfactors.envs.lake import LakeCrossing  # noqa: E402
+from ._report import machine, write_section
 
 
 def best_time(function, repeats):

@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mtfactors.envs import BeadsOnAWire
 from mtfactors.envs.lake import DEFAULT_RHO, LakeCrossing, LakeParams
 
 PAPER = LakeCrossing()
@@ -257,6 +258,16 @@ def test_any_batch_shape():
     np.testing.assert_array_equal(PAPER.step(states, actions, 0).reshape(6, 41, 5), flat)
     single = PAPER.expected_next(states[1, 2], actions[1, 2])
     np.testing.assert_array_equal(single, PAPER.expected_next(states, actions)[1, 2])
+
+
+@pytest.mark.parametrize("domain", [PAPER, BeadsOnAWire()], ids=["lake", "beads"])
+def test_both_domains_read_a_batch_shape_alike(domain):
+    rng = np.random.default_rng(0)
+    assert domain.sample_actions(rng, 3).shape == domain.sample_actions(rng, (3,)).shape == (3,)
+    assert domain.sample_uniform(rng, np.int64(2)).shape[0] == 2
+    for bad, error in ((True, TypeError), ((2.5,), TypeError), ("3", TypeError), ((-1,), ValueError)):
+        with pytest.raises(error, match="batch_shape must be"):
+            domain.sample_actions(rng, bad)
 
 
 # ---------------------------------------------------------------- step

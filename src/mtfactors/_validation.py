@@ -88,6 +88,21 @@ def check_choice(value: object, name: str, choices: Sequence[object]) -> Any:
     return value
 
 
+def check_batch_shape(batch_shape: object, name: str = "batch_shape") -> tuple[int, ...]:
+    """A batch shape (an int, or a sequence of non-negative ints) as a tuple; ``True`` and floats are refused."""
+    if isinstance(batch_shape, numbers.Integral) and not isinstance(batch_shape, bool):
+        batch_shape = (int(batch_shape),)
+    if isinstance(batch_shape, (str, bytes)):
+        raise TypeError(f"{name} must be an int or a tuple of ints, got {batch_shape!r}")
+    try:
+        shape = tuple(check_int(v, name) for v in batch_shape)  # type: ignore[attr-defined]
+    except TypeError:
+        raise TypeError(f"{name} must be an int or a tuple of ints, got {batch_shape!r}") from None
+    if any(v < 0 for v in shape):
+        raise ValueError(f"{name} must be non-negative, got {shape}")
+    return shape
+
+
 def as_float_array(value: ArrayLike, name: str) -> np.ndarray:
     """Convert to a float64 array, with a clear error for non-numeric input."""
     try:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._validation import check_actions, check_float, check_int, check_random_state, check_states
+from .._validation import check_actions, check_batch_shape, check_float, check_int, check_random_state, check_states
 
 __all__ = ["BeadsOnAWire"]
 
@@ -508,13 +508,13 @@ class BeadsOnAWire:
         ndarray of shape ``batch_shape + (n_factors, 3)``
         """
         rng = check_random_state(rng, "rng")
-        unit = rng.random(_batch_shape(batch_shape) + (self.n_factors, self.factor_dim))
+        unit = rng.random(check_batch_shape(batch_shape) + (self.n_factors, self.factor_dim))
         return self.state_low + unit * (self.state_high - self.state_low)
 
     def sample_actions(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
         """Action indices uniform over the action table: int array of shape ``batch_shape``."""
         rng = check_random_state(rng, "rng")
-        return rng.integers(0, self.n_actions, size=_batch_shape(batch_shape))
+        return rng.integers(0, self.n_actions, size=check_batch_shape(batch_shape))
 
     # ------------------------------------------------------------- validation
     def _check(self, states, actions):
@@ -534,18 +534,3 @@ def _int_tuple(value, name):
     except TypeError:
         raise TypeError(f"{name} must be a sequence of ints, got {type(value).__name__}") from None
     return tuple(check_int(item, name) for item in items)
-
-
-def _batch_shape(batch_shape):
-    """A batch shape (an int or a tuple of non-negative ints) as a tuple."""
-    if isinstance(batch_shape, numbers.Integral) and not isinstance(batch_shape, bool):
-        batch_shape = (int(batch_shape),)
-    if isinstance(batch_shape, (str, bytes)):
-        raise TypeError(f"batch_shape must be an int or a tuple of ints, got {batch_shape!r}")
-    try:
-        batch_shape = tuple(check_int(v, "batch_shape") for v in batch_shape)
-    except TypeError:
-        raise TypeError(f"batch_shape must be an int or a tuple of ints, got {batch_shape!r}") from None
-    if any(v < 0 for v in batch_shape):
-        raise ValueError(f"batch_shape must be non-negative, got {batch_shape}")
-    return batch_shape

@@ -23,8 +23,6 @@ from numpy.typing import ArrayLike
 from .._validation import check_int, check_states
 from .lake import LakeCrossing, LakeParams
 
-ENV_ID = "mtfactors/LakeCrossing-v0"
-
 
 def _make_domain(params):
     if params is None:

@@ -31,7 +31,15 @@ from typing import Any, overload
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._validation import MAX_FACTORS, RandomState, check_actions, check_int, check_random_state, check_states
+from .._validation import (
+    MAX_FACTORS,
+    RandomState,
+    check_actions,
+    check_batch_shape,
+    check_int,
+    check_random_state,
+    check_states,
+)
 from . import _kernels
 from ._kernels import LakeConstants
 
@@ -452,7 +460,7 @@ class LakeCrossing:
         return self._transition(states, actions, noise)
 
     def transition_with_noise(self, states: ArrayLike, actions: ArrayLike, noise: ArrayLike, *,
-                              type_sample: int | None = None) -> np.ndarray:
+                              type_sample: ArrayLike | None = None) -> np.ndarray:
         """:meth:`step` driven by pre-drawn standard-normal ``noise``.
 
         Parameters
@@ -530,7 +538,7 @@ class LakeCrossing:
         return next_states, self._reward_of(at_goal, shore), at_goal | shore
 
     def sample_next(self, states: ArrayLike, actions: ArrayLike, rng: RandomState, *,
-                    type_sample: int | None = None) -> np.ndarray:
+                    type_sample: ArrayLike | None = None) -> np.ndarray:
         """TransitionModel interface: the simulator itself (True-Model)."""
         return self.step(states, actions, rng)
 
@@ -661,30 +669,16 @@ class LakeCrossing:
         Returns an array of shape ``batch_shape + (n_factors, 5)``.
         """
         rng = check_random_state(rng, "rng")
-        batch_shape = _check_batch_shape(batch_shape)
+        batch_shape = check_batch_shape(batch_shape)
         unit = rng.random(batch_shape + (self.n_factors, self.factor_dim))
         return self.state_low + unit * (self.state_high - self.state_low)
 
     def sample_actions(self, rng: RandomState, batch_shape: tuple[int, ...] = ()) -> np.ndarray:
         """Action indices uniform over the action table: int array of ``batch_shape``."""
         rng = check_random_state(rng, "rng")
-        return rng.integers(0, self.n_actions, size=_check_batch_shape(batch_shape))
+        return rng.integers(0, self.n_actions, size=check_batch_shape(batch_shape))
 
 
 def _as_full(agent_states, factor_dim):
     """(..., D) boat states as (..., 1, D) factored states (reward helpers)."""
     return check_states(np.asarray(agent_states, dtype=float)[..., None, :], 1, factor_dim, "next_agent_states")
-
-
-def _check_batch_shape(batch_shape):
-    if isinstance(batch_shape, (int, np.integer)):
-        batch_shape = (int(batch_shape),)
-    if isinstance(batch_shape, (str, bytes)):
-        raise TypeError(f"batch_shape must be a tuple of ints, got {batch_shape!r}")
-    try:
-        batch_shape = tuple(int(v) for v in batch_shape)
-    except (TypeError, ValueError) as error:
-        raise TypeError(f"batch_shape must be a tuple of ints, got {batch_shape!r}") from error
-    if any(v < 0 for v in batch_shape):
-        raise ValueError(f"batch_shape must be non-negative, got {batch_shape}")
-    return batch_shape
