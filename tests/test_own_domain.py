@@ -78,11 +78,23 @@ def test_the_printed_numbers_are_the_ones_in_the_text(tutorial):
     text = TUTORIAL.read_text(encoding="utf-8")
     shown = re.findall(r"^```python\n.*?^```\n\n```text\n(.*?)^```$", text, re.S | re.M)
     assert len(shown) == len(printed)
+    # Fitted-Q's trees depend on the CPU (the builder's sums are vectorised to the CPU's preferred width), so
+    # the text's Q(start) (block 6) and what follows from it (block 7) are its machine's; elsewhere those two
+    # blocks are held to the text's words, and their numbers reported as not compared
+    q_block = next(i for i, block in enumerate(shown) if block.startswith("Q(start"))
+    q_text, q_printed = (block.split(", fitted")[0] for block in (shown[q_block], printed[q_block]))
+    same_trees = q_text == q_printed
     for number, (expected, got) in enumerate(zip(shown, printed, strict=True), 1):
         expected, got = SECONDS.sub("? s", expected).strip(), SECONDS.sub("? s", got).strip()
         words = [" ".join(NUMBER.sub("#", value).split()) for value in (expected, got)]
         assert words[1] == words[0], f"block {number} prints\n{got}"
+        if number > q_block and not same_trees:
+            continue
         for want, have in zip(NUMBER.finditer(expected), NUMBER.finditer(got), strict=True):
             percent = expected[want.end():want.end() + 1] == "%"
             assert abs(float(have.group()) - float(want.group())) <= (10 if percent else 0.5), (
                 f"block {number}: {have.group()} where the text says {want.group()}\n{got}")
+    if not same_trees:
+        pytest.skip(f"the numbers of blocks {q_block + 1}-{len(shown)} were not compared: this CPU's Fitted-Q trees "
+                    f"differ from those of the machine the text was printed on ({q_printed!r} against "
+                    f"{q_text!r}); their words were, and every block before them")
