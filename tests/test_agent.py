@@ -333,6 +333,18 @@ def test_the_cli_refuses_at_once_with_one_line(tmp_path, capsys, argv, message):
     assert not (tmp_path / "run").exists()
 
 
+def test_the_cli_bonus_takes_the_domains_weight_and_an_explicit_beta_overrides_it(tmp_path, capsys):
+    import json
+
+    assert CLI_TINY[:2] == ["--rounds", "2"]
+    tiny = ["--rounds", "0", *CLI_TINY[2:]]  # the random round alone: the configuration is what is checked
+    for extra, beta in ((["--bonus", "count"], 0.1), (["--bonus", "variance", "--beta", "0.3"], 0.3)):
+        out = tmp_path / extra[1]
+        assert main(["learn", "--out", str(out)] + tiny + extra) == 0, capsys.readouterr().err
+        look = json.loads((out / "config.json").read_text())["config"]["lookahead"]
+        assert look["bonus"] == extra[1] and look["bonus_beta"] == beta
+
+
 def test_the_cli_runs_resumes_and_refuses_another_configuration(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["learn", "--out", str(out), "--seed", "2"] + CLI_TINY) == 0
