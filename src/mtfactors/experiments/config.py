@@ -131,9 +131,10 @@ ESTIMATORS: dict[str, tuple[str, ...]] = {
 SECTIONS: dict[str, tuple[str, ...]] = {
     name: tuple(EXPERIMENT[name]) if name in EXPERIMENT else ESTIMATORS[name]
     for name in ("grid", "evaluation", "selection", "fitted_q", "mt_factors", "lookahead", "types")}
-#: Options beyond the paper (``[beyond]``): key -> the class that checks it. Their defaults are the classes'
-#: (the paper); the resolved configuration has the section only when one differs from its default, so the
-#: paper's configuration, and the digest of its committed run, are the same with or without the table.
+#: Options beyond the paper (``[beyond]``), checked by MT-factors and the lookahead's settings. Their
+#: defaults are the classes' (the paper); the resolved configuration has the section only when one differs
+#: from its default, so the paper's configuration, and the digest of its committed run, are the same with or
+#: without the table.
 #: ``extra_features``: ST-/MT-factors (and the agent model of Fitted-Q) use the domain's per-factor extra
 #: features after the quadratic ones; ``shrink_to_pooled``: MT-factors' ridge prior of every type tuple centred
 #: on the pooled model of its tuple length instead of 0 (ST-factors keeps the paper's prior);

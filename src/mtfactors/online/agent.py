@@ -135,7 +135,8 @@ class OnlineAgent(Parameters):
         Episode length before truncation, for gathering and evaluation; by
         default the domain's ``max_steps`` (200 for the lake), else 200.
     n_jobs : int, optional
-        Threads of Fitted-Q (the results do not depend on it).
+        Threads of Fitted-Q (the results do not depend on it); by default the
+        template's ``n_jobs``.
     random_state : None, int or numpy.random.Generator
         The seed of every stream (:func:`round_seed`). A Generator or None
         gives a seed drawn from it (or from fresh entropy); a run with
@@ -248,6 +249,8 @@ class OnlineAgent(Parameters):
             raise TypeError(f"model_grid must be a dict {{name: values}}, 'paper' or None, got {type(grid).__name__}")
         out = {}
         for name, values in grid.items():
+            if isinstance(values, np.ndarray):
+                values = values.tolist()
             if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or len(values) == 0:
                 raise ValueError(f"model_grid[{name!r}] must be a non-empty sequence of values, got {values!r}")
             out[name] = list(values)
@@ -399,7 +402,8 @@ class OnlineAgent(Parameters):
         bar.set_postfix(round=round_index, phase="fitted-q")
         q_start = time.perf_counter()
         template = FittedQ() if self.q_function is None else self.q_function
-        q_function = clone(template, n_jobs=self.n_jobs, random_state=_rng(config, round_index, "fitted-q"))
+        threads = template.n_jobs if self.n_jobs is None else self.n_jobs
+        q_function = clone(template, n_jobs=threads, random_state=_rng(config, round_index, "fitted-q"))
         q_function.fit(model, domain=domain)
         record["fqi_seconds"] = time.perf_counter() - q_start
         initial = domain.sample_initial(_rng(config, 0, "q-start"))
