@@ -81,8 +81,9 @@ def round_seed(seed: int, round_index: int, purpose: str) -> np.random.SeedSeque
 
     ``purpose`` (``"gather"``, ``"model"``, ``"fitted-q"``, ``"evaluate"``)
     enters through its CRC-32, the same in every process; the constant key
-    ``"mtfactors.agent"`` keeps these streams apart from the experiment's
-    (:func:`mtfactors.experiments.grid.job_seed`).
+    ``"mtfactors.agent"`` (the loop's first module name, kept so that a seed
+    gives the streams it always gave) keeps these streams apart from the
+    experiment's (:func:`mtfactors.experiments.grid.job_seed`).
     """
     seed = check_int(seed, "seed", minimum=0)
     round_index = check_int(round_index, "round_index", minimum=0)
