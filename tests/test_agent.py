@@ -345,6 +345,27 @@ def test_the_cli_bonus_takes_the_domains_weight_and_an_explicit_beta_overrides_i
         assert look["bonus"] == extra[1] and look["bonus_beta"] == beta
 
 
+def test_plot_curves_draws_several_runs_and_refuses_what_is_not_one(clean, tmp_path, capsys):
+    import json
+
+    clean_out, _ = clean
+    other = tmp_path / "other"
+    shutil.copytree(clean_out, other)
+    assert main(["plot-curves", str(clean_out), str(other), "--out", str(tmp_path / "both.png")]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["runs"] == ["clean: st, no bonus, seed 0", "other: st, no bonus, seed 0"]
+    assert set(printed["rounds"].values()) == {3}
+    assert (tmp_path / "both.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "empty").mkdir()
+    for argv, message in ((["plot-curves", str(tmp_path / "empty"), "--out", str(tmp_path / "x.png")],
+                           "not a learn run"),
+                          (["plot-curves", str(clean_out), "--out", str(tmp_path / "x.gif")],
+                           "--out must end with .png")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.splitlines()) == 1
+
+
 def test_the_cli_runs_resumes_and_refuses_another_configuration(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["learn", "--out", str(out), "--seed", "2"] + CLI_TINY) == 0

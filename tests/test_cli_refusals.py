@@ -69,19 +69,23 @@ def test_a_bare_mtfactors_lists_every_command_with_one_line(capsys):
     err = capsys.readouterr().err
     assert err.startswith("usage: mtfactors")
     for command in COMMANDS:
-        name = command.__name__.rsplit(".", 1)[1]
+        name = command.__name__.rsplit(".", 1)[1].replace("_", "-")
         assert f"\n    {name}" in err, name
 
 
 def test_every_option_has_help_and_says_its_default():
+    # every option but the flags (off unless given) says what it is when left out, None defaults included
+    import argparse
+
     from mtfactors.cli import build_parser
 
     parser = build_parser()
-    commands = next(a for a in parser._actions if isinstance(a, __import__("argparse")._SubParsersAction))
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     for name, sub in commands.choices.items():
         for action in sub._actions:
             if action.dest == "help":
                 continue
             assert action.help, f"{name} {action.option_strings}: no help text"
-            if action.default not in (None, False) and not action.required:
+            flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+            if action.option_strings and not action.required and not flag:
                 assert "default" in action.help, f"{name} {action.option_strings}: help does not give the default"

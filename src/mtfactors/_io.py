@@ -155,6 +155,11 @@ def format_value(value: Any, spec: str = ".2f", missing: str = "n/a") -> str:
     return format(value, spec)
 
 
+def plural(count: int, noun: str, many: str | None = None) -> str:
+    """``"1 trial"``, ``"3 trials"``: a count with its noun in the right number (``many``: an irregular plural)."""
+    return f"{count} {noun if count == 1 else (many or noun + 's')}"
+
+
 def csv_text(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
     """The text of a CSV file: a header of ``columns``, then a line per row (missing keys empty; :func:`csv_cell`)."""
     buffer = io.StringIO()

@@ -16,9 +16,9 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 from ..experiments.backends import JobError
-from . import collect, evaluate, fit, learn, render, reproduce, types
+from . import collect, evaluate, fit, learn, plot_curves, render, reproduce, types
 
-COMMANDS = (collect, render, fit, types, reproduce, evaluate, learn)
+COMMANDS = (collect, render, fit, types, reproduce, evaluate, learn, plot_curves)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -42,7 +42,8 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
                         help="mt / st: the lookahead with MT- or ST-factors; plain-fqi: greedy on the Q-function; "
                         "true-model: the lookahead on the simulator; random")
     parser.add_argument("--model", help="a fitted model (.npz from `mtfactors fit`): the lookahead model and "
-                        "the agent model behind the Q-function")
+                        "the agent model behind the Q-function (default: none, models fitted on --samples uniform "
+                        "transitions)")
     parser.add_argument("--samples", type=int, default=12000,
                         help="uniform training transitions collected when no --model is given (default 12000)")
     parser.add_argument("--episodes", type=int, default=100, help="episodes (default 100)")

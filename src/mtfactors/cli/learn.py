@@ -47,7 +47,9 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
                         help="random episodes of round 0 (default 10)")
     parser.add_argument("--eval-episodes", type=int, default=20,
                         help="evaluation episodes of every round's policy, without bonus, not gathered (default 20)")
-    parser.add_argument("--max-steps", type=int, default=200, help="steps per episode at most (default 200)")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="steps per episode at most (default: the domain's episode length, max_steps: 200 for the "
+                        "lake, 150 for the beads)")
     parser.add_argument("--bonus", choices=("none", "count", "variance"), default="none",
                         help="exploration bonus of the gathering lookahead (default none)")
     parser.add_argument("--beta", type=float, default=None,
@@ -77,6 +79,7 @@ AGENT_OPTIONS = {"rounds": "--rounds", "episodes_per_round": "--episodes-per-rou
 
 
 def run(args: argparse.Namespace) -> int:
+    from .._io import plural
     from .._validation import parameters_named
     from ..domain import Domain
     from ..models import PAPER_GRID, MTFactors, STFactors
@@ -106,6 +109,6 @@ def run(args: argparse.Namespace) -> int:
     agent.run(args.out, progress=not args.quiet)
     last = agent.curve_[-1]
     done = f"{len(agent.rounds_run_)} run, {len(agent.rounds_loaded_)} already done"
-    print(f"{args.out}: {len(agent.curve_)} rounds ({done}); last round: {last['steps']} steps, value "
+    print(f"{args.out}: {plural(len(agent.curve_), 'round')} ({done}); last round: {last['steps']} steps, value "
           f"{last['value']:.3f}, success {100 * last['success']:.0f}%; {agent.seconds_:.1f} s", file=sys.stdout)
     return 0

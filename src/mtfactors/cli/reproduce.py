@@ -33,15 +33,19 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
                         help=f"one of {', '.join(PRESETS)} or a path to a .toml preset (default quick)")
     parser.add_argument("--out", required=True,
                         help="output directory (created; the same one resumes a run; locked while a run writes it)")
-    parser.add_argument("--sizes", type=_sizes, help="override the training sizes, e.g. 1000,2000")
-    parser.add_argument("--trials", type=int, help="override the number of trials per size")
-    parser.add_argument("--episodes", type=int, help="override the evaluation episodes per policy")
-    parser.add_argument("--seed", type=int, help="override the preset's seed")
+    parser.add_argument("--sizes", type=_sizes,
+                        help="override the training sizes, e.g. 1000,2000 (default: the preset's grid.sizes)")
+    parser.add_argument("--trials", type=int,
+                        help="override the number of trials per size (default: the preset's grid.trials)")
+    parser.add_argument("--episodes", type=int,
+                        help="override the evaluation episodes per policy (default: the preset's evaluation.episodes)")
+    parser.add_argument("--seed", type=int, help="override the preset's seed (default: the preset's seed)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int,
                        help="local worker processes (default: the number of CPUs; 1 runs in this process)")
     where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run the jobs on a running Dask cluster, e.g. tcp://host:8786")
+                       help="run the jobs on a running Dask cluster, e.g. tcp://host:8786 (default: none, local "
+                       "processes)")
     parser.add_argument("--domain", default="lake",
                         help="the task: lake (the paper's, default) or beads (docs/own-domain.md); the paper's "
                         "claims in report.md are about the lake")
@@ -50,6 +54,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> None:
+    from .._io import plural
     from ..envs import KNOWN_DOMAINS
     from ..experiments.config import resolve_config
     from ..experiments.reproduce import reproduce
@@ -62,5 +67,5 @@ def run(args: argparse.Namespace) -> None:
                             domain=domain)
     summary = reproduce(config, args.out, workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
     if args.quiet:
-        print(f"{summary['out']}: {summary['jobs']} jobs ({summary['ran']} run, {summary['skipped']} already done) "
-              f"in {summary['seconds']:.1f} s")
+        print(f"{summary['out']}: {plural(summary['jobs'], 'job')} ({summary['ran']} run, {summary['skipped']} "
+              f"already done) in {summary['seconds']:.1f} s")

@@ -37,7 +37,8 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     )
     parser.add_argument("model", help="an MT-factors model (.npz from `mtfactors fit --method mt`)")
     parser.add_argument("--out", required=True, help="output figure (.png)")
-    parser.add_argument("--data", help="transitions (.npz) whose object_types are the true types")
+    parser.add_argument("--data", help="transitions (.npz) whose object_types are the true types "
+                        "(default: none, no adjusted Rand index)")
     add_domain_option(parser, default=None, where="the model file")
     parser.set_defaults(run=run)
 

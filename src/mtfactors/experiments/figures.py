@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._io import save_figure
+from .._io import plural, save_figure
 from .._validation import StrPath
 
 LABELS = {
@@ -55,7 +55,7 @@ def plot_curves(summary: Sequence[Mapping[str, Any]], column: str, ylabel: str, 
     axes.set_ylabel(ylabel)
     axes.set_title(title)
     axes.grid(alpha=0.3)
-    over = f"{trials[0]} trials" if len(trials) == 1 else "the trials"
+    over = plural(trials[0], "trial") if len(trials) == 1 else "the trials"
     axes.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
                 title=f"mean ± std over {over}", title_fontsize=8)
     try:

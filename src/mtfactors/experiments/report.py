@@ -17,7 +17,7 @@ from typing import Any, TypeAlias
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._io import atomic_write_text, format_value, write_csv
+from .._io import atomic_write_text, format_value, plural, write_csv
 from .._validation import StrPath
 from ..envs import domain_from_config
 from .config import resolve_config
@@ -64,7 +64,8 @@ def paired_t_test(a: ArrayLike, b: ArrayLike) -> float:
 def summarize(runs: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """The rows of ``summary.csv``: mean and standard deviation (ddof=1, over
     trials) per method and size, and on the MT-factors rows the paired t-test
-    p-values of MT vs ST and MT vs Plain Fitted-Q on the value."""
+    p-values of MT vs ST and MT vs Plain Fitted-Q on the value (None, an empty
+    cell, where a test is undefined: fewer than two paired trials)."""
     by_key: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
     for row in runs:
         by_key.setdefault((row["method"], row["size"]), []).append(row)
@@ -81,8 +82,8 @@ def summarize(runs: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
         if method == "mt":
             for other, column in (("st", "p_mt_vs_st"), ("plain-fqi", "p_mt_vs_plain")):
                 pairs = _paired(rows, by_key.get((other, size), []))
-                if pairs is not None:
-                    entry[column] = paired_t_test(*pairs)
+                p = math.nan if pairs is None else paired_t_test(*pairs)
+                entry[column] = None if math.isnan(p) else p
         summary.append(entry)
     return summary
 
@@ -177,7 +178,7 @@ def claims(config: Mapping[str, Any], summary: Sequence[Mapping[str, Any]], matr
         close = abs(row["value_mean"] - value) <= 0.3 and abs(row["success_mean"] - success) <= 0.1
         lines.append(
             f"| {LABELS[method]}: value {value}, success {success:.0%} | value {format_value(row['value_mean'])}, "
-            f"success {row['success_mean']:.0%} ({row['trials']} trials) | {_verdict(close, why['level'])} "
+            f"success {row['success_mean']:.0%} ({plural(row['trials'], 'trial')}) | {_verdict(close, why['level'])} "
             f"(criterion: value within 0.3, success within 10 points) |"
         )
     true_model = _entry(summary, "true-model")
@@ -225,15 +226,15 @@ def _smaller_than_paper(config):
     grid, evaluation, fitted_q, types = config["grid"], config["evaluation"], config["fitted_q"], config["types"]
     out = {}
     if grid["trials"] < paper["grid"]["trials"]:
-        out["trials"] = f"{grid['trials']} trials (the paper: {paper['grid']['trials']})"
+        out["trials"] = f"{plural(grid['trials'], 'trial')} (the paper: {paper['grid']['trials']})"
         out["baseline_trials"] = out["trials"]
     if evaluation["episodes"] < paper["evaluation"]["episodes"]:
-        out["episodes"] = f"{evaluation['episodes']} episodes (the paper: {paper['evaluation']['episodes']})"
+        out["episodes"] = f"{plural(evaluation['episodes'], 'episode')} (the paper: {paper['evaluation']['episodes']})"
     if fitted_q["n_samples"] < paper["fitted_q"]["n_samples"]:
         out["fitted_q"] = (f"Fitted-Q on {fitted_q['n_samples']} samples (the paper: "
                            f"{paper['fitted_q']['n_samples']})")
     if types["runs"] < paper["types"]["runs"]:
-        out["types"] = f"{types['runs']} runs (the paper: {paper['types']['runs']})"
+        out["types"] = f"{plural(types['runs'], 'run')} (the paper: {paper['types']['runs']})"
     return out
 
 
@@ -272,7 +273,7 @@ def write_report(directory: StrPath, config: Mapping[str, Any], results: Results
         np.savetxt(buffer, matrix, delimiter=",", fmt="%.6g", header=header, comments="")
         atomic_write_text(directory / "fig5_coassignment.csv", buffer.getvalue())
         plot_coassignment(matrix, directory / "fig5_coassignment.png", true_types=object_types,
-                          title=f"Figure 5: co-assignment frequency ({n_runs} runs)")
+                          title=f"Figure 5: co-assignment frequency ({plural(n_runs, 'run')})")
         written += ["fig5_coassignment.png", "fig5_coassignment.csv"]
     type_rows = [row for _, result in results for row in result["rows"] if row["method"] == "types"]
     compute = (len(results), sum(result["seconds"] for _, result in results),
@@ -289,14 +290,16 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
     out = [
         f"# Reproduction of Simm et al. (2012), Sec. 5.4: preset `{config['name']}`, seed {config['seed']}",
         "",
-        f"Sizes {grid['sizes']}, {grid['trials']} trials each, {evaluation['episodes']} evaluation episodes of at most "
-        f"{evaluation['max_steps']} steps. Model selection over C in {sel['n_components']} and lambda in "
+        f"Sizes {grid['sizes']}, {plural(grid['trials'], 'trial')} each, "
+        f"{plural(evaluation['episodes'], 'evaluation episode')} of at most {evaluation['max_steps']} steps. Model "
+        f"selection over C in {sel['n_components']} and lambda in "
         f"{sel['ridge']} (holdout 2/3, 1/3). Fitted-Q: {fq['n_samples']} samples of the agent alone, "
         f"{fq['n_iterations']} iterations, {fq['n_estimators']} trees. Lookahead depth {look['depth']}, "
         f"{look['n_rollouts']} rollouts. True-Model: Q-function from {grid['true_model_size']} samples.",
         "",
         *_caveat(config),
-        f"Compute: the {compute[0]} jobs took {compute[1]:.0f} s of wall time and {compute[2]:.0f} s of CPU time, "
+        f"Compute: the {plural(compute[0], 'job')} took {compute[1]:.0f} s of wall time and {compute[2]:.0f} s of CPU "
+        "time, "
         "each summed over the jobs (with several workers the run itself took less wall time; `runs.csv`: "
         "`seconds` per method, `shared_seconds` for the data, agent model and Q-function of its trial, "
         "`fqi_seconds` for the Q-function alone).",
@@ -338,7 +341,7 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
     if matrix is not None:
         types, blocks = type_blocks(matrix, object_types)
         out += [
-            f"## Figure 5: co-assignment at {config['types']['size']} samples over {len(type_rows)} runs",
+            f"## Figure 5: co-assignment at {config['types']['size']} samples over {plural(len(type_rows), 'run')}",
             "",
             "Mean frequency that two objects share a type, by true type (diagonal: distinct objects of one type):",
             "",
@@ -349,7 +352,7 @@ def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
             components[r["n_components"]] = components.get(r["n_components"], 0) + 1
         out += [
             "",
-            "Components chosen: " + ", ".join(f"C={c}: {n} runs" for c, n in sorted(components.items())),
+            "Components chosen: " + ", ".join(f"C={c}: {plural(n, 'run')}" for c, n in sorted(components.items())),
             "",
             "![co-assignment](fig5_coassignment.png)",
             "",

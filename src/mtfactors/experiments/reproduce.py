@@ -31,7 +31,7 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any, TextIO
 
-from .._io import write_error
+from .._io import plural, write_error
 from .._validation import StrPath, check_int
 from .backends import execute
 from .grid import job_name, make_jobs
@@ -113,7 +113,7 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
                        else getattr(getattr(scheduler, "scheduler", None), "address", ""))
             where = f"the Dask scheduler {address}" if scheduler is not None else (
                 "this process" if workers == 1 else f"{workers} local processes")
-            print(f"reproduce {config['name']} into {directory.path}: {len(jobs)} jobs, "
+            print(f"reproduce {config['name']} into {directory.path}: {plural(len(jobs), 'job')}, "
                   f"{len(results)} already done, {len(pending)} to run on {where}", file=stream)
         bar = tqdm(total=len(jobs), initial=len(results), unit="job", desc="reproduce", file=stream,
                    disable=quiet, dynamic_ncols=True)

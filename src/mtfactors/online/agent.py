@@ -326,7 +326,8 @@ class OnlineAgent(Parameters):
                     if store is not None:
                         write_outputs(store.path, config, records)
                     bar.update(1)
-                    bar.set_postfix(steps=record["steps_after"], success=f"{record['success']:.0%}", phase="done")
+                    bar.set_postfix(steps=record["steps"], gathered=record["gathered_steps"],
+                                    success=f"{record['success']:.0%}", phase="done")
                     if callback is not None:
                         callback(record)
             finally:

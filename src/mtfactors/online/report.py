@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from .._io import atomic_write_text, csv_text, format_value, save_figure
+from .._io import atomic_write_text, csv_text, format_value, plural, save_figure
 from .._validation import StrPath
 from .store import CURVE_COLUMNS, load_run
 
@@ -101,16 +101,20 @@ def report_markdown(config: Mapping[str, Any], records: Sequence[Mapping[str, An
         + f") gathered and appended. Episodes of at most {config['max_steps']} steps.", "",
         f"Value and success: {config['eval_episodes']} evaluation episodes of each round's policy "
         "(`mtfactors.planning.evaluate`, without exploration bonus; the same episodes every round; their steps are "
-        "not counted). *Steps*: environment steps gathered before the round (its model's training data). "
-        f"{len(records)} rounds, {total:.1f} s in all.", "",
-        "| round | steps | model | C | lambda | value | success | gathered steps | gather success | seconds |",
-        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+        "not counted). *Steps*: environment steps gathered before the round (its model's training data); "
+        "*types ARI*: the adjusted Rand index of MT-factors' most frequent type assignment against the true types "
+        f"(1: the same grouping). {plural(len(records), 'round')}, {total:.1f} s in all.", "",
+        "![Learning curve](curve.png)", "",
+        "| round | steps | model | C | lambda | types ARI | value | success | gathered steps | gather success "
+        "| seconds |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for record in records:
         types, ridge = (format_value(record[name], "g", missing="") for name in ("n_components", "ridge"))
+        ari = format_value(record.get("types_ari"), ".2f", missing="")
         lines.append(
             f"| {record['round']} | {record['steps']} | {record['model']} | {types} | "
-            f"{ridge} | {record['value']:.3f} | {100 * record['success']:.0f}% | "
+            f"{ridge} | {ari} | {record['value']:.3f} | {100 * record['success']:.0f}% | "
             f"{record['gathered_steps']} | {100 * record['gather_success']:.0f}% | {record['seconds']:.1f} |")
     lines += ["", "Files: `curve.csv` (every column), `curve.png`, `rounds/round-XXX.npz` (each round's transitions "
               "and record), `config.json` (every setting).", ""]
