@@ -376,7 +376,13 @@ def test_the_cli_runs_resumes_and_refuses_another_configuration(tmp_path, capsys
     assert "3 rounds (0 run, 3 already done)" in capsys.readouterr().out
     assert main(["learn", "--out", str(out), "--seed", "3"] + CLI_TINY) == 2
     err = capsys.readouterr().err
-    assert "holds a learn run with another configuration (seed: 2 there, 3 now)" in err and len(err.splitlines()) == 1
+    assert "holds a learn run with another configuration (--seed: 2 there, 3 now); use another --out" in err
+    assert len(err.splitlines()) == 1
+    assert main(["learn", "--out", str(out), "--seed", "2"] + CLI_TINY + ["--fqi-samples", "3000"]) == 2  # last wins
+    assert "(--fqi-samples: 2000 there, 3000 now)" in capsys.readouterr().err
+    # a reproduce run's directory is named as such
+    assert main(["reproduce", "--preset", "tiny", "--out", str(out)]) == 2
+    assert f"{out} holds a learn run, not a reproduce run" in capsys.readouterr().err
 
 
 @pytest.mark.slow

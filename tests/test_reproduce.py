@@ -89,11 +89,80 @@ def test_the_same_command_again_runs_nothing(serial, capsys):
     assert _job_files(directory) == before
 
 
-def test_another_configuration_is_refused(serial, capsys):
+def test_another_configuration_is_refused_naming_the_options_and_what_to_do(serial, capsys, tmp_path):
     directory, _ = serial
     assert main(["reproduce", "--preset", "tiny", "--out", str(directory), "--episodes", "9"]) == 2
     error = capsys.readouterr().err.strip()
-    assert "another configuration (evaluation.episodes: 3 there, 9 now)" in error and "\n" not in error
+    assert "holds a reproduce run with another configuration (--episodes: 3 there, 9 now); use another --out, or " \
+           "that run's settings" in error and "\n" not in error
+    from mtfactors.experiments.config import preset_toml
+
+    mine = tmp_path / "mine.toml"  # the tiny preset, every key named, with one changed
+    mine.write_text(preset_toml(CONFIG).replace("n_samples = 1000", "n_samples = 999"))
+    assert main(["reproduce", "--preset", str(mine), "--out", str(directory), "--trials", "1"]) == 2
+    error = capsys.readouterr().err
+    assert "the preset's fitted_q.n_samples: 1000 there, 999 now" in error and "--trials: 2 there, 1 now" in error
+    # a learn run's directory is named as such, and the reverse
+    assert main(["learn", "--out", str(directory), "--rounds", "0", "--quiet"]) == 2
+    assert f"{directory} holds a reproduce run, not a learn run; write to another directory" in capsys.readouterr().err
+
+
+def test_a_larger_trials_or_a_new_size_extends_a_finished_run_keeping_every_job_file(serial, tmp_path, capsys):
+    import shutil
+
+    source, _ = serial
+    directory = tmp_path / "extended"
+    shutil.copytree(source, directory)
+    before = _job_files(directory)
+    assert main(["reproduce", "--preset", "tiny", "--out", str(directory), "--trials", "3", "--sizes", "200,300,400",
+                 "--quiet"]) == 0
+    after = _job_files(directory)
+    assert {name: after[name] for name in before} == before  # every finished job file byte for byte, untouched
+    extended = resolve_config("tiny", trials=3, sizes=[200, 300, 400])
+    assert len(after) == len(make_jobs(extended)) > len(before)
+    assert f"({len(after) - len(before)} run, {len(before)} already done)" in capsys.readouterr().out
+    record = json.loads((directory / "config.json").read_text())
+    assert record["config"] == extended and len(record["digests"]) == 2 and "extended" in record
+    # the result equals a run made with the larger grid from the start, outside the timing columns
+    fresh = tmp_path / "fresh"
+    reproduce(extended, fresh, workers=1, quiet=True)
+    assert _runs(directory) == _runs(fresh)
+    # fewer trials than the run has is another configuration
+    assert main(["reproduce", "--preset", "tiny", "--out", str(directory), "--trials", "2",
+                 "--sizes", "200,300,400"]) == 2
+    assert "--trials: 3 there, 2 now" in capsys.readouterr().err
+
+
+def test_show_preset_prints_a_preset_that_resolves_to_the_same_configuration(capsys, tmp_path):
+    import sys
+
+    from mtfactors._rundir import config_digest
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
+    for name in ("tiny", "quick", "beyond"):
+        assert main(["reproduce", "--show-preset", name]) == 0
+        text = capsys.readouterr().out
+        (tmp_path / f"{name}.toml").write_text(text)
+        assert config_digest(resolve_config(tmp_path / f"{name}.toml")) == config_digest(resolve_config(name))
+        assert set(tomllib.loads(text)) == {"name", "seed", "grid", "evaluation", "selection", "fitted_q",
+                                            "mt_factors", "lookahead", "types", "beyond"}
+    assert main(["reproduce", "--preset", "tiny"]) == 2
+    assert "--out is required" in capsys.readouterr().err
+
+
+def test_the_run_records_its_presets_file(tmp_path):
+    mine = tmp_path / "mine.toml"
+    mine.write_text('name = "mine"\n[grid]\nsizes = [200]\ntrials = 1\nmethods = ["st"]\nbaselines = []\n'
+                    '[fitted_q]\nn_samples = 800\nn_iterations = 2\nn_estimators = 2\nmin_samples_leaf = [5]\n'
+                    '[evaluation]\nepisodes = 2\nmax_steps = 10\n[selection]\nridge = [0.1]\n[types]\nruns = 0\n')
+    assert main(["reproduce", "--preset", str(mine), "--out", str(tmp_path / "run"), "--workers", "1",
+                 "--quiet"]) == 0
+    record = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert record["preset"] == str(mine) and record["kind"] == "reproduce run" and record["config"]["name"] == "mine"
+    assert f"preset `mine` (file `{mine}`)" in (tmp_path / "run" / "report.md").read_text()
 
 
 def test_killed_run_resumes_without_redoing_finished_jobs(serial, tmp_path):

@@ -28,10 +28,10 @@ import platform
 import socket
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ._io import atomic_write_text, remove_leftovers, write_error
 from ._validation import StrPath
@@ -64,8 +64,42 @@ def config_digest(config: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
 
 
+class OtherConfigurationError(ValueError):
+    """A run directory holds a run of another configuration (``.path``, ``.kind``, ``.changes``: a list of
+    ``(setting, there, now)`` with ``setting`` a dotted path of the configuration).
+
+    The message names the settings as the configuration does; a command line can name them as its options
+    (:meth:`message`).
+    """
+
+    def __init__(self, path: Path, kind: str, changes: list[tuple[str, Any, Any]]) -> None:
+        self.path, self.kind, self.changes = path, kind, changes
+        super().__init__(self.message())
+
+    def message(self, names: Callable[[str], str] | None = None, remedy: str = "write to another directory, or "
+                "use the same settings as that run") -> str:
+        """The one-line refusal, each setting named by ``names(setting)`` (default: its dotted path)."""
+        name = names or (lambda setting: setting)
+        shown = ", ".join(f"{name(setting)}: {json.dumps(there)} there, {json.dumps(now)} now"
+                          for setting, there, now in self.changes[:6])
+        more = f" and {len(self.changes) - 6} more" if len(self.changes) > 6 else ""
+        return f"{self.path} holds a {self.kind} with another configuration ({shown}{more}); {remedy}"
+
+
+class RunDirectoryState(NamedTuple):
+    """What :func:`open_run_directory` found and did."""
+
+    lock: RunLock | None  #: the lock held (None without ``lock``)
+    resumed: bool  #: whether the directory held the run already
+    digests: tuple[str, ...]  #: the configuration digests whose result files belong to this run
+    extended: bool  #: whether the stored configuration was extended to this one
+    record: Mapping[str, Any]  #: the ``config.json`` record as it now stands
+
+
 def open_run_directory(path: StrPath, config: Mapping[str, Any], *, kind: str, lock: bool,
-                       subdirectories: Sequence[str] = ()) -> tuple[RunLock | None, bool]:
+                       subdirectories: Sequence[str] = (),
+                       extends: Callable[[Mapping[str, Any], Mapping[str, Any]], bool] | None = None,
+                       record: Mapping[str, Any] | None = None) -> RunDirectoryState:
     """Open (or create) the run directory ``path`` of ``config``: the steps every run takes (see the module).
 
     Parameters
@@ -73,28 +107,36 @@ def open_run_directory(path: StrPath, config: Mapping[str, Any], *, kind: str, l
     path : str or path
     config : dict
         The run's configuration (plain JSON); a new directory records it in
-        ``config.json``, an existing one must hold the same.
+        ``config.json``, an existing one must hold the same, or one that
+        ``config`` extends.
     kind : str
-        What the run is, for the messages (``"reproduce run"``, ``"learn run"``).
+        What the run is (``"reproduce run"``, ``"learn run"``): recorded, and a
+        directory of another kind is refused as such.
     lock : bool
         Take the directory's lock (a writer) and remove the temporary files
         a killed run left; else only read (but create a new directory and its
         ``config.json``).
     subdirectories : sequence of str
         Made inside ``path`` (and cleaned up with it).
+    extends : callable(stored, config) -> bool, optional
+        Whether ``config`` extends a stored configuration that differs from it
+        (more of the same work, every result file of the stored one still
+        valid): then a writer records ``config`` and adds its digest to those
+        of the run. Without it any difference is refused.
+    record : dict, optional
+        More of the run's provenance for a new ``config.json`` (e.g. the preset's name and file).
 
     Returns
     -------
-    (RunLock or None, bool)
-        The lock held (None without ``lock``) and whether the directory held
-        the run already (``config.json`` was there).
+    RunDirectoryState
 
     Raises
     ------
     ValueError
-        ``path`` is a file, a non-empty directory of no run, or holds a run
-        of another configuration (the differences named);
-        :class:`RunLockedError` (a ``ValueError``) when another process holds the lock.
+        ``path`` is a file, a non-empty directory of no run, a run of another
+        kind; :class:`OtherConfigurationError` (a ``ValueError``) for a run
+        of another configuration; :class:`RunLockedError` (a ``ValueError``)
+        when another process holds the lock.
     OSError
         When ``config.json`` cannot be written (one line, naming the file).
     """
@@ -108,25 +150,34 @@ def open_run_directory(path: StrPath, config: Mapping[str, Any], *, kind: str, l
         path.mkdir(parents=True, exist_ok=True)
         held = RunLock(path, kind)
         held.acquire()
+    extended = False
     try:
         resumed = config_path.exists()
         if resumed:
             try:
-                stored = json.loads(config_path.read_text(encoding="utf-8"))["config"]
+                stored_record = json.loads(config_path.read_text(encoding="utf-8"))
+                stored = stored_record["config"]
             except (OSError, ValueError, KeyError, TypeError) as error:
                 raise ValueError(f"{config_path}: unreadable run configuration ({error}); write to another "
                                  "directory") from error
+            stored_kind = _kind_of(stored_record)
+            if stored_kind != kind:
+                raise ValueError(f"{path} holds a {stored_kind}, not a {kind}; write to another directory")
+            digests = tuple(stored_record.get("digests") or [config_digest(stored)])
             if stored != config:
-                differences = ", ".join(config_differences(stored, config)[:6])
-                raise ValueError(f"{path} holds a {kind} with another configuration ({differences}); write to "
-                                 "another directory, or use the same settings as that run")
+                if not (lock and extends is not None and extends(stored, config)):
+                    raise OtherConfigurationError(path, kind, config_changes(stored, config))
+                digests += (config_digest(config),)
+                updated = {**stored_record, "config": config, "seed": config["seed"], "digests": list(digests),
+                           "extended": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+                _write_record(config_path, updated)
+                stored_record, extended = updated, True
         else:
             _check_new_directory(path, kind)
             path.mkdir(parents=True, exist_ok=True)
-            try:
-                atomic_write_text(config_path, json.dumps(provenance_record(config), indent=2) + "\n")
-            except OSError as error:
-                raise write_error(error, f"{config_path}: could not write the run configuration") from error
+            digests = (config_digest(config),)
+            stored_record = {**provenance_record(config, kind), **(record or {})}
+            _write_record(config_path, stored_record)
         for name in subdirectories:
             (path / name).mkdir(exist_ok=True)
         if lock:
@@ -135,7 +186,24 @@ def open_run_directory(path: StrPath, config: Mapping[str, Any], *, kind: str, l
         if held is not None:
             held.release()
         raise
-    return held, resumed
+    return RunDirectoryState(held, resumed, digests, extended, stored_record)
+
+
+def _write_record(config_path: Path, record: Mapping[str, Any]) -> None:
+    try:
+        atomic_write_text(config_path, json.dumps(record, indent=2) + "\n")
+    except OSError as error:
+        raise write_error(error, f"{config_path}: could not write the run configuration") from error
+
+
+def _kind_of(record: Mapping[str, Any]) -> str:
+    """The kind a ``config.json`` records; for one written before kinds were recorded, the kind its
+    configuration shows (a learn run's has the format ``mtfactors.online-run``)."""
+    if isinstance(record.get("kind"), str):
+        return str(record["kind"])
+    config = record.get("config")
+    return "learn run" if isinstance(config, dict) and config.get("format") == "mtfactors.online-run" else \
+        "reproduce run"
 
 
 def _check_new_directory(path: Path, kind: str) -> None:
@@ -298,14 +366,20 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def config_differences(old: Any, new: Any, prefix: str = "") -> list[str]:
-    """The settings in which two configurations differ, as ``"key.path: old there, new now"`` lines."""
+def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+    """The settings in which two configurations differ: ``(dotted path, old, new)``, sorted by path."""
     if isinstance(old, dict) and isinstance(new, dict):
         out = []
         for key in sorted(set(old) | set(new)):
-            out += config_differences(old.get(key), new.get(key), f"{prefix}{key}.")
+            out += config_changes(old.get(key), new.get(key), f"{prefix}{key}.")
         return out
-    return [] if old == new else [f"{prefix[:-1]}: {json.dumps(old)} there, {json.dumps(new)} now"]
+    return [] if old == new else [(prefix[:-1], old, new)]
+
+
+def config_differences(old: Any, new: Any) -> list[str]:
+    """The settings in which two configurations differ, as ``"key.path: old there, new now"`` lines."""
+    return [f"{setting}: {json.dumps(there)} there, {json.dumps(now)} now"
+            for setting, there, now in config_changes(old, new)]
 
 
 def code_revision() -> str | None:
@@ -321,9 +395,9 @@ def code_revision() -> str | None:
     return out.stdout.strip() or None if out.returncode == 0 else None
 
 
-def provenance_record(config: Mapping[str, Any]) -> dict[str, Any]:
-    """What ``config.json`` holds: the configuration, the seed, the package versions, the code revision, the
-    machine and the time of creation."""
+def provenance_record(config: Mapping[str, Any], kind: str | None = None) -> dict[str, Any]:
+    """What ``config.json`` holds: the run's kind, the configuration and its digest, the seed, the package
+    versions, the code revision, the machine and the time of creation."""
     import importlib.metadata as metadata
 
     versions: dict[str, str | None] = {"python": platform.python_version()}
@@ -333,7 +407,9 @@ def provenance_record(config: Mapping[str, Any]) -> dict[str, Any]:
         except metadata.PackageNotFoundError:
             versions[package] = None
     return {
+        **({"kind": kind} if kind is not None else {}),
         "config": config,
+        "digests": [config_digest(config)],
         "seed": config["seed"],
         "versions": versions,
         "code": code_revision(),

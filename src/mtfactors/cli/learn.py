@@ -14,6 +14,8 @@ import sys
 from typing import TYPE_CHECKING, Any
 
 from ._options import (
+    FITTED_Q_OPTIONS,
+    LOOKAHEAD_OPTIONS,
     MODEL_OPTIONS,
     add_domain_option,
     add_planning_options,
@@ -80,6 +82,7 @@ AGENT_OPTIONS = {"rounds": "--rounds", "episodes_per_round": "--episodes-per-rou
 
 def run(args: argparse.Namespace) -> int:
     from .._io import plural
+    from .._rundir import OtherConfigurationError
     from .._validation import parameters_named
     from ..domain import Domain
     from ..models import PAPER_GRID, MTFactors, STFactors
@@ -106,9 +109,26 @@ def run(args: argparse.Namespace) -> int:
     )
     with parameters_named({**MODEL_OPTIONS, **AGENT_OPTIONS}):
         agent.check_params(resumable=True)  # the rest (memory, the bonus weight) before the run directory
-    agent.run(args.out, progress=not args.quiet)
+    try:
+        agent.run(args.out, progress=not args.quiet)
+    except OtherConfigurationError as error:
+        raise ValueError(error.message(_option_of, "use another --out, or that run's settings (its config.json); "
+                                       "a larger --rounds extends it")) from None
     last = agent.curve_[-1]
     done = f"{len(agent.rounds_run_)} run, {len(agent.rounds_loaded_)} already done"
     print(f"{args.out}: {plural(len(agent.curve_), 'round')} ({done}); last round: {last['steps']} steps, value "
           f"{last['value']:.3f}, success {100 * last['success']:.0f}%; {agent.seconds_:.1f} s", file=sys.stdout)
     return 0
+
+
+def _option_of(setting: str) -> str:
+    """The option that sets a learn run's configuration ``setting`` (a dotted path of its config.json)."""
+    section, _, name = setting.rpartition(".")
+    options = {"": {**AGENT_OPTIONS, "method": "--method", "seed": "--seed"}, "model.fixed": MODEL_OPTIONS,
+               "model.grid": MODEL_OPTIONS, "fitted_q": FITTED_Q_OPTIONS, "lookahead": LOOKAHEAD_OPTIONS}
+    if section in options and name in options[section]:
+        return options[section][name]
+    if setting.split(".")[0] == "domain":
+        return f"--domain ({setting})"
+    return setting
+

@@ -213,7 +213,7 @@ def default_preset() -> dict[str, Any]:
 
 
 def resolve_config(preset: StrPath | dict[str, Any], *, sizes: Iterable[int] | None = None, trials: int | None = None,
-                   episodes: int | None = None, seed: int | None = None,
+                   episodes: int | None = None, seed: int | None = None, true_model_size: int | None = None,
                    domain: CollectingDomain | None = None) -> dict[str, Any]:
     """The validated configuration of a run: a preset with the defaults filled in, the command line's
     overrides, plus the domain's constants.
@@ -224,9 +224,9 @@ def resolve_config(preset: StrPath | dict[str, Any], *, sizes: Iterable[int] | N
         A name in :data:`PRESETS`, a ``.toml`` path, or an already loaded
         dict; it names only what differs from the defaults (:func:`default_preset`).
     sizes : list of int, optional
-    trials, episodes, seed : int, optional
+    trials, episodes, seed, true_model_size : int, optional
         Override the preset's ``grid.sizes``, ``grid.trials``,
-        ``evaluation.episodes`` and ``seed``.
+        ``evaluation.episodes``, ``seed`` and ``grid.true_model_size``.
     domain : CollectingDomain, optional
         The lake with the paper's constants by default; its ``to_config()``
         becomes part of the configuration.
@@ -246,7 +246,8 @@ def resolve_config(preset: StrPath | dict[str, Any], *, sizes: Iterable[int] | N
     if not isinstance(raw, dict):
         raise TypeError(f"preset must describe a table, got {type(raw).__name__}")
     overrides: dict[tuple[str, str], Any] = {("grid", "sizes"): sizes, ("grid", "trials"): trials,
-                                             ("evaluation", "episodes"): episodes}
+                                             ("evaluation", "episodes"): episodes,
+                                             ("grid", "true_model_size"): true_model_size}
     for (section, key), value in overrides.items():
         if value is not None:
             raw.setdefault(section, {})[key] = list(value) if key == "sizes" else value
@@ -331,3 +332,30 @@ def _check_selection(config, domain):
             point = dict(zip(grid, values, strict=True))
             with parameters_named(names):
                 template.set_params(domain=domain, **point).check_params()
+
+
+def preset_toml(config: Mapping[str, Any]) -> str:
+    """A resolved configuration as a preset file (TOML) that every key is named in: a starting point to copy.
+
+    The domain is not part of a preset (``--domain`` chooses it); every other value resolves back to
+    ``config`` (``resolve_config(text) == config`` for the same domain)."""
+    lines = ["# A preset of mtfactors reproduce, every key named (the resolved configuration). A preset of your",
+             "# own needs only the keys it changes: each key left out takes its default, the paper's experiment.",
+             f"name = {_toml_value(config['name'])}", f"seed = {_toml_value(config['seed'])}"]
+    for section in (*SECTIONS, "beyond"):
+        table = beyond_options(config) if section == "beyond" else config[section]
+        lines += ["", f"[{section}]", *(f"{key} = {_toml_value(value)}" for key, value in table.items())]
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string: the same escapes as JSON's
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(item) for item in value) + "]"
+    raise TypeError(f"no TOML for {type(value).__name__} ({value!r})")
+

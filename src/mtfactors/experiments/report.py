@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike
 from .._io import atomic_write_text, format_value, plural, write_csv
 from .._validation import StrPath
 from ..envs import domain_from_config
-from .config import resolve_config
+from .config import PRESETS, resolve_config
 from .figures import LABELS, plot_coassignment, plot_curves
 
 METHOD_ORDER = ("mt", "st", "plain-fqi", "true-model", "random")
@@ -251,8 +251,10 @@ def merged_types(types: np.ndarray, blocks: np.ndarray, threshold: float = 0.5) 
     return [list(g) for g in sorted({tuple(sorted(g)) for g in group.values()})]
 
 
-def write_report(directory: StrPath, config: Mapping[str, Any], results: Results) -> list[str]:
-    """Write every output of a run into ``directory`` from ``[(job, result)]``.
+def write_report(directory: StrPath, config: Mapping[str, Any], results: Results, *,
+                 preset: str | None = None) -> list[str]:
+    """Write every output of a run into ``directory`` from ``[(job, result)]``; ``preset``: the file the
+    configuration came from, named in ``report.md`` (a shipped preset is named by its name alone).
 
     Returns the list of files written (``config.json`` is written by the run).
     """
@@ -279,16 +281,17 @@ def write_report(directory: StrPath, config: Mapping[str, Any], results: Results
     compute = (len(results), sum(result["seconds"] for _, result in results),
                sum(result.get("cpu_seconds") or 0.0 for _, result in results))
     atomic_write_text(directory / "report.md",
-                      _markdown(config, runs, summary, matrix, object_types, type_rows, compute))
+                      _markdown(config, runs, summary, matrix, object_types, type_rows, compute, preset))
     written.append("report.md")
     return written
 
 
-def _markdown(config, runs, summary, matrix, object_types, type_rows, compute):
+def _markdown(config, runs, summary, matrix, object_types, type_rows, compute, preset=None):
     grid, evaluation = config["grid"], config["evaluation"]
     fq, look, sel = config["fitted_q"], config["lookahead"], config["selection"]
+    source = f" (file `{preset}`)" if preset is not None and preset not in PRESETS else ""
     out = [
-        f"# Reproduction of Simm et al. (2012), Sec. 5.4: preset `{config['name']}`, seed {config['seed']}",
+        f"# Reproduction of Simm et al. (2012), Sec. 5.4: preset `{config['name']}`{source}, seed {config['seed']}",
         "",
         f"Sizes {grid['sizes']}, {plural(grid['trials'], 'trial')} each, "
         f"{plural(evaluation['episodes'], 'evaluation episode')} of at most {evaluation['max_steps']} steps. Model "

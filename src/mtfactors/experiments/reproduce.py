@@ -44,7 +44,7 @@ if TYPE_CHECKING:
 
 def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = None,
               scheduler: str | Client | None = None, quiet: bool = False,
-              stream: TextIO | None = None) -> dict[str, Any]:
+              stream: TextIO | None = None, preset: StrPath | None = None) -> dict[str, Any]:
     """Run (or finish) the experiment of ``config`` into ``out`` and write the report.
 
     Parameters
@@ -63,6 +63,9 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
         No progress bar and no line per job.
     stream : file, optional
         Where progress goes (stderr by default).
+    preset : str or path, optional
+        The preset ``config`` was resolved from (a name or a file), recorded
+        in a new run's ``config.json`` and named in ``report.md``.
 
     Returns
     -------
@@ -95,13 +98,17 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
         workers = check_int(workers, "workers", minimum=1)
     stream = sys.stderr if stream is None else stream
     start = time.perf_counter()
-    with RunDirectory(out, config, lock=True) as directory:  # one writer at a time; released on any exit
+    source = None if preset is None else os.fspath(preset)
+    with RunDirectory(out, config, lock=True, preset=source) as directory:  # one writer; released on any exit
         jobs = make_jobs(config)
         results = {}
         for job in jobs:
             stored = directory.load(job)
             if stored is not None:
                 results[job_name(job)] = stored
+        if directory.extended and not quiet:
+            print(f"reproduce: {directory.path} extended to {plural(config['grid']['trials'], 'trial')} at sizes "
+                  f"{config['grid']['sizes']}; its {plural(len(results), 'finished job')} kept", file=stream)
         for aside in directory.set_aside:
             print(f"reproduce: a damaged (unreadable) job file moved aside to {aside}; its job runs again",
                   file=stream)
@@ -131,7 +138,9 @@ def reproduce(config: dict[str, Any], out: StrPath, *, workers: int | None = Non
         finally:
             bar.close()
         try:
-            files = write_report(directory.path, config, [(job, results[job_name(job)]) for job in jobs])
+            recorded = directory.preset if source is None else source
+            files = write_report(directory.path, config, [(job, results[job_name(job)]) for job in jobs],
+                                 preset=recorded)
         except OSError as error:
             raise write_error(error, f"{directory.path}: could not write the report",
                               "every job is saved; run the same command again to write it") from error

@@ -29,13 +29,13 @@ What a run can rely on:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from .._io import atomic_savez, is_damaged, load_npz, move_aside, write_error
-from .._rundir import RunLock, config_digest, open_run_directory
+from .._rundir import RunLock, config_changes, config_digest, open_run_directory
 from .._validation import StrPath
 from .grid import job_name
 
@@ -58,16 +58,23 @@ class RunDirectory:
         Hold the directory's exclusive lock until :meth:`close` (a context
         manager closes on exit): what a writer does. Without it the directory
         is only read, apart from creating it and its ``config.json`` when new.
+        A writer extends a finished run to a configuration with more trials or
+        more sizes (:func:`extends`): its job files stay, the new jobs are run.
+    preset : str, optional
+        Where the configuration came from (a preset's name or file), recorded
+        in a new ``config.json``.
 
     Raises
     ------
     ValueError
-        When ``path`` holds a run of another configuration, or files that are
-        not a run's; :class:`RunLockedError` (a ``ValueError``) when ``lock``
-        and another process holds the lock.
+        When ``path`` holds a run of another kind or another configuration
+        (:class:`~mtfactors._rundir.OtherConfigurationError`), or files that
+        are not a run's; :class:`RunLockedError` (a ``ValueError``) when
+        ``lock`` and another process holds the lock.
     """
 
-    def __init__(self, path: StrPath, config: dict[str, Any], *, lock: bool = False) -> None:
+    def __init__(self, path: StrPath, config: dict[str, Any], *, lock: bool = False,
+                 preset: str | None = None) -> None:
         self._lock: RunLock | None = None
         self.path = Path(path)
         self.config = config
@@ -75,8 +82,13 @@ class RunDirectory:
         self.jobs_path = self.path / JOBS_DIR
         #: job files found damaged and moved aside by :meth:`load` (their jobs run again)
         self.set_aside: list[Path] = []
-        self._lock, self.resumed = open_run_directory(self.path, config, kind=KIND, lock=lock,
-                                                      subdirectories=(JOBS_DIR,))
+        state = open_run_directory(self.path, config, kind=KIND, lock=lock, subdirectories=(JOBS_DIR,),
+                                   extends=extends, record=None if preset is None else {"preset": preset})
+        self._lock, self.resumed, self.extended = state.lock, state.resumed, state.extended
+        #: the preset the run was started from, as its config.json records it (None when it records none)
+        self.preset: str | None = state.record.get("preset") if isinstance(state.record.get("preset"), str) else None
+        #: the configuration digests whose job files belong to this run (one per extension)
+        self.digests = state.digests
 
     @property
     def locked(self) -> bool:
@@ -124,7 +136,7 @@ class RunDirectory:
                                  "and runs its job again") from error
             self.set_aside.append(move_aside(path))
             return None
-        if meta.get("job") != job or meta.get("config_digest") != self.digest:
+        if meta.get("job") != job or meta.get("config_digest") not in self.digests:
             raise ValueError(f"{path}: result of another job or configuration; remove it to run the job again")
         return {"rows": meta["rows"], "seconds": meta["seconds"], "cpu_seconds": meta.get("cpu_seconds"),
                 "arrays": arrays}
@@ -149,3 +161,23 @@ class RunDirectory:
             raise write_error(error, f"{path}: could not save the result of job {job_name(job)}",
                               "no partial file is left and the jobs finished before are kept; "
                               "run the same command again to resume") from error
+
+
+#: The settings a finished run can be extended in: (section, key) -> whether the new value extends the stored one.
+EXTENSIBLE: dict[tuple[str, str], Callable[[Any, Any], bool]] = {
+    ("grid", "trials"): lambda there, now: isinstance(there, int) and isinstance(now, int) and now >= there,
+    ("grid", "sizes"): lambda there, now: set(there) <= set(now),
+}
+
+
+def extends(stored: Mapping[str, Any], config: Mapping[str, Any]) -> bool:
+    """Whether ``config`` is ``stored`` with more trials, more sizes, or both, and nothing else changed: every
+    job of ``stored`` is a job of ``config`` with the same result (each job is seeded by its own size and trial),
+    so its file stays valid."""
+    changes = config_changes(stored, config)
+    for setting, there, now in changes:
+        section, _, key = setting.partition(".")
+        rule = EXTENSIBLE.get((section, key))
+        if rule is None or not rule(there, now):
+            return False
+    return bool(changes)

@@ -73,7 +73,7 @@ class RoundStore:
         self.digest = config_digest(config)
         _refuse_other_versions(self.path)
         self._lock: RunLock | None
-        self._lock, _ = open_run_directory(self.path, config, kind=KIND, lock=True, subdirectories=(ROUNDS_DIR,))
+        self._lock = open_run_directory(self.path, config, kind=KIND, lock=True, subdirectories=(ROUNDS_DIR,)).lock
 
     def close(self) -> None:
         """Release the lock."""
