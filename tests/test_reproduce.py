@@ -155,14 +155,20 @@ def test_show_preset_prints_a_preset_that_resolves_to_the_same_configuration(cap
 
 def test_the_run_records_its_presets_file(tmp_path):
     mine = tmp_path / "mine.toml"
-    mine.write_text('name = "mine"\n[grid]\nsizes = [200]\ntrials = 1\nmethods = ["st"]\nbaselines = []\n'
+    mine.write_text('name = "mine"\n[grid]\nsizes = [200]\ntrials = 1\nmethods = ["mt", "st"]\nbaselines = []\n'
                     '[fitted_q]\nn_samples = 800\nn_iterations = 2\nn_estimators = 2\nmin_samples_leaf = [5]\n'
-                    '[evaluation]\nepisodes = 2\nmax_steps = 10\n[selection]\nridge = [0.1]\n[types]\nruns = 0\n')
+                    '[evaluation]\nepisodes = 2\nmax_steps = 10\n[selection]\nridge = [0.1]\nn_components = [2]\n'
+                    '[mt_factors]\nn_gibbs_samples = 2\nmax_iter = 2\nn_init = 1\n[types]\nruns = 0\n')
     assert main(["reproduce", "--preset", str(mine), "--out", str(tmp_path / "run"), "--workers", "1",
                  "--quiet"]) == 0
     record = json.loads((tmp_path / "run" / "config.json").read_text())
     assert record["preset"] == str(mine) and record["kind"] == "reproduce run" and record["config"]["name"] == "mine"
-    assert f"preset `mine` (file `{mine}`)" in (tmp_path / "run" / "report.md").read_text()
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert f"preset `mine` (file `{mine}`)" in report
+    assert "Sizes [200], 1 trial each, 2 evaluation episodes of at most 10 steps" in report  # counts in the singular
+    with open(tmp_path / "run" / "summary.csv", newline="") as handle:  # one trial: no t-test, an empty cell
+        rows = {row["method"]: row for row in csv.DictReader(handle)}
+    assert set(rows) == {"mt", "st"} and rows["mt"]["p_mt_vs_st"] == "" and rows["mt"]["p_mt_vs_plain"] == ""
 
 
 def test_killed_run_resumes_without_redoing_finished_jobs(serial, tmp_path):
