@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         initial_random_episodes=args.initial_episodes, eval_episodes=args.eval_episodes, max_steps=args.max_steps,
         random_state=args.seed,
     )
-    with parameters_named({**MODEL_OPTIONS, **AGENT_OPTIONS}):
+    with parameters_named({**MODEL_OPTIONS, **AGENT_OPTIONS, **FITTED_Q_OPTIONS, **LOOKAHEAD_OPTIONS}):
         agent.check_params(resumable=True)  # the rest (memory, the bonus weight) before the run directory
     try:
         agent.run(args.out, progress=not args.quiet)
