@@ -7,7 +7,7 @@ files. :func:`open_run_directory` does what every run does on opening one:
 
 - **Refuse what is not this run.** A path that is not a directory, a
   non-empty directory without ``config.json``, and a directory of another
-  configuration (the message lists the differences, :func:`config_differences`).
+  configuration (:class:`OtherConfigurationError` lists the differences, :func:`config_changes`).
 - **One writer.** With ``lock``, an exclusive lock on ``DIR/.lock``
   (:class:`RunLock`) until it is released: a second writer of the same
   directory refuses at once with :class:`RunLockedError` naming the holder's
@@ -374,12 +374,6 @@ def config_changes(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any,
             out += config_changes(old.get(key), new.get(key), f"{prefix}{key}.")
         return out
     return [] if old == new else [(prefix[:-1], old, new)]
-
-
-def config_differences(old: Any, new: Any) -> list[str]:
-    """The settings in which two configurations differ, as ``"key.path: old there, new now"`` lines."""
-    return [f"{setting}: {json.dumps(there)} there, {json.dumps(now)} now"
-            for setting, there, now in config_changes(old, new)]
 
 
 def code_revision() -> str | None:

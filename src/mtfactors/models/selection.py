@@ -67,8 +67,8 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     if isinstance(method, (MTFactors, STFactors)):
         template = method.get_params()
         method = "mt" if isinstance(method, MTFactors) else "st"
-        domain = template.pop("domain") if domain is None else domain
-        template.pop("domain", None)
+        template_domain = template.pop("domain")
+        domain = template_domain if domain is None else domain
         template.pop("random_state", None)
     elif not isinstance(method, str) or method not in _METHODS:
         raise ValueError(f"method must be one of {sorted(_METHODS)} or an MTFactors or STFactors, got {method!r}")

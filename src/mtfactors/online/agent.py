@@ -193,11 +193,11 @@ class OnlineAgent(Parameters):
         ValueError, TypeError
             Naming the parameter.
         """
-        model = MTFactors() if self.model is None else self.model
+        model, q_function, lookahead = self._templates()
         if type(model) not in _METHOD_OF:
             raise TypeError(f"model must be an MTFactors or STFactors (a template), got {type(model).__name__}")
         method = _METHOD_OF[type(model)]
-        domain = resolve_domain(self.domain if self.domain is not None else model.domain, Domain)
+        domain = self._domain(model)
         check_int(self.rounds, "rounds", minimum=0)
         episodes = check_int(self.episodes_per_round, "episodes_per_round", minimum=1)
         initial = check_int(self.initial_random_episodes, "initial_random_episodes", minimum=1)
@@ -209,12 +209,10 @@ class OnlineAgent(Parameters):
                  if name not in grid and name not in ("domain", "random_state")}
         for point in _grid_points(grid) or [{}]:
             clone(model, domain=domain, **point).check_params()
-        q_function = FittedQ() if self.q_function is None else self.q_function
         if not isinstance(q_function, FittedQ):
             raise TypeError(f"q_function must be a FittedQ (a template), got {type(q_function).__name__}")
         fitted_q = {name: value for name, value in q_function.check_params().items()
                     if name not in ("n_jobs", "random_state")}
-        lookahead = LookaheadSettings() if self.lookahead is None else self.lookahead
         if not isinstance(lookahead, LookaheadSettings):
             raise TypeError(f"lookahead must be a LookaheadSettings, got {type(lookahead).__name__}")
         if self.n_jobs is not None:
@@ -237,6 +235,15 @@ class OnlineAgent(Parameters):
             "model": {"fixed": fixed, "grid": grid}, "fitted_q": fitted_q,
             "lookahead": lookahead.resolved(domain).to_config(), "seed": seed,
         })
+
+    def _templates(self):
+        """The model's, Fitted-Q's and the lookahead's templates: those given, else the defaults."""
+        return (MTFactors() if self.model is None else self.model, FittedQ() if self.q_function is None else
+                self.q_function, LookaheadSettings() if self.lookahead is None else self.lookahead)
+
+    def _domain(self, model):
+        """The task: ``domain``, else the model template's, else the paper's lake."""
+        return resolve_domain(self.domain if self.domain is not None else model.domain, Domain)
 
     def _grid(self, method):
         grid = self.model_grid
@@ -295,8 +302,7 @@ class OnlineAgent(Parameters):
         if callback is not None and not callable(callback):
             raise TypeError(f"callback must be callable(record), got {type(callback).__name__}")
         config = self.check_params(resumable=out is not None)
-        model = MTFactors() if self.model is None else self.model
-        domain = resolve_domain(self.domain if self.domain is not None else model.domain, Domain)
+        domain = self._domain(self._templates()[0])
         start = time.perf_counter()
         self.seed_ = config["seed"]
         self.model_: Any = None
@@ -403,7 +409,7 @@ class OnlineAgent(Parameters):
                           types=types.tolist(), types_ari=None if true is None else type_recovery(types, true))
         bar.set_postfix(round=round_index, phase="fitted-q")
         q_start = time.perf_counter()
-        template = FittedQ() if self.q_function is None else self.q_function
+        template = self._templates()[1]
         threads = template.n_jobs if self.n_jobs is None else self.n_jobs
         q_function = clone(template, n_jobs=threads, random_state=_rng(config, round_index, "fitted-q"))
         q_function.fit(model, domain=domain)
@@ -424,7 +430,7 @@ class OnlineAgent(Parameters):
         with a fixed number of types starts its EM from ``initial_types`` (the previous round's) when given."""
         from sklearn.exceptions import ConvergenceWarning
 
-        template = MTFactors() if self.model is None else self.model
+        template = self._templates()[0]
         grid = config["model"]["grid"]
         with warnings.catch_warnings():  # a model that did not converge is recorded (converged), not warned about
             warnings.simplefilter("ignore", ConvergenceWarning)
