@@ -43,7 +43,7 @@ def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("spec", "message"), [
-    ("pond", "--domain must be one of beads, lake or package.module:factory, got 'pond'"),
+    ("pond", "--domain must be one of beads, herding, lake or package.module:factory, got 'pond'"),
     ("no_such_module:make", "--domain no_such_module:make: cannot import 'make' from 'no_such_module'"),
     ("mtfactors.envs.beads:nothing", "cannot import 'nothing' from 'mtfactors.envs.beads'"),
     ("mtfactors.envs.beads:__doc__", "is not callable"),

@@ -266,3 +266,51 @@ def parameters_named(names: Mapping[str, str]) -> Iterator[None]:
             raise
         kind = TypeError if isinstance(error, TypeError) else ValueError
         raise kind(names[match.group(0)] + message[match.end():]) from None
+
+
+def config_fields(config: Any, domain: str, known: Any) -> dict[str, Any]:
+    """The constructor arguments of a domain's ``to_config()`` dict, checked: it names ``domain`` and no field
+    outside ``known``.
+
+    Raises
+    ------
+    ValueError
+        If ``config`` is not a ``domain`` config or has unknown fields (named, with the known ones).
+    """
+    if not isinstance(config, dict) or config.get("domain") != domain:
+        raise ValueError(f"config must be a {domain} domain config ({{'domain': '{domain}', ...}}), got {config!r}")
+    fields = {key: value for key, value in config.items() if key != "domain"}
+    unknown = sorted(set(fields) - set(known))
+    if unknown:
+        raise ValueError(f"config has unknown fields {unknown}; known: {sorted(known)}")
+    return fields
+
+
+def check_int_tuple(value: Any, name: str) -> tuple[int, ...]:
+    """``value`` as a tuple of ints, or a TypeError naming ``name``."""
+    if isinstance(value, (str, bytes)) or isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be a sequence of ints, got {value!r}")
+    try:
+        items = tuple(value)
+    except TypeError:
+        raise TypeError(f"{name} must be a sequence of ints, got {type(value).__name__}") from None
+    return tuple(check_int(item, name) for item in items)
+
+
+def check_types_subset(value: Any, n_types: int, name: str, what: str) -> tuple[int, ...]:
+    """A subset of the types ``1..n_types`` (sorted, distinct): ``value``, or ``(2,)`` when None and there are
+    two types or more (``()`` with one). ``what`` names the objects ("object", "sheep") in the message."""
+    if value is None:
+        value = (2,) if n_types >= 2 else ()
+    types = check_int_tuple(value, name)
+    if any(not 1 <= t <= n_types for t in types):
+        raise ValueError(f"{name} must be {what} types in 1..{n_types}, got {value!r}")
+    return tuple(sorted(set(types)))
+
+
+def check_discount(gamma: Any) -> float:
+    """A discount factor in ``[0, 1)``."""
+    gamma = check_float(gamma, "gamma", minimum=0.0)
+    if gamma >= 1.0:
+        raise ValueError(f"gamma must be < 1, got {gamma}")
+    return gamma

@@ -12,8 +12,9 @@ import argparse
 import importlib
 from typing import Any
 
-DOMAIN_HELP = ("the task: lake (the paper's), beads (docs/own-domain.md), or package.module:factory, a function "
-               "of no arguments that returns your own domain (the protocols of mtfactors.domain)")
+DOMAIN_HELP = ("the task: lake (the paper's), beads (docs/own-domain.md), herding (discrete states, docs/discrete.md), "
+               "or package.module:factory, a function of no arguments that returns your own domain (the protocols of "
+               "mtfactors.domain)")
 
 
 def add_domain_option(parser: argparse.ArgumentParser, *, default: str | None = "lake", where: str = "") -> None:
@@ -83,7 +84,7 @@ LOOKAHEAD_OPTIONS = {"depth": "--depth", "n_rollouts": "--rollouts", "common_ran
 #: The option of each parameter of MT- and ST-factors that the commands set.
 MODEL_OPTIONS = {"n_components": "--components", "ridge": "--ridge", "n_gibbs_samples": "--gibbs-samples",
                  "max_iter": "--max-iter", "n_init": "--n-init", "extra_features": "--extra-features",
-                 "random_state": "--seed"}
+                 "alpha": "--alpha", "prior": "--prior", "random_state": "--seed"}
 
 
 def fitted_q_option(args: argparse.Namespace) -> Any:

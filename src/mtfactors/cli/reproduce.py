@@ -56,7 +56,8 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
                        help="run the jobs on a running Dask cluster, e.g. tcp://host:8786 (default: none, local "
                        "processes)")
     parser.add_argument("--domain", default="lake",
-                        help="the task: lake (the paper's, default) or beads (docs/own-domain.md); the paper's "
+                        help="the task: lake (the paper's, default), beads (docs/own-domain.md) or herding "
+                        "(docs/discrete.md); the paper's "
                         "claims in report.md are about the lake")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no line per finished job")
     parser.set_defaults(run=run)

@@ -14,6 +14,7 @@ from typing import Any
 
 from ..domain import FactoredDomain, check_provides, protocol_members
 from .beads import BeadsOnAWire
+from .herding import Herding
 from .lake import LakeCrossing
 
 __all__ = ["KNOWN_DOMAINS", "domain_from_config", "domain_of", "resolve_domain"]
@@ -65,7 +66,7 @@ def domain_from_config(config: Any, *, source: str = "config") -> Any:
     ----------
     config : dict
         A domain's ``to_config()``: ``{"domain": name, ...}`` with a name of
-        :data:`KNOWN_DOMAINS` (the lake, the beads of ``docs/own-domain.md``).
+        :data:`KNOWN_DOMAINS` (the lake, the beads of ``docs/own-domain.md``, the herding task).
     source : str
         Where the config comes from (a file's path), for the error message.
 
@@ -85,4 +86,4 @@ def domain_from_config(config: Any, *, source: str = "config") -> Any:
 
 
 #: The domains whose ``to_config()`` :func:`domain_from_config` rebuilds, by their config's ``"domain"`` name.
-KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire}
+KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire, "herding": Herding}
