@@ -209,3 +209,13 @@ def test_the_contract_imports_no_implementation():
     imported |= {("." * node.level) + (node.module or "") for node in nodes if isinstance(node, ast.ImportFrom)}
     assert imported <= {"__future__", "functools", "collections.abc", "typing", "numpy", "numpy.typing"}, imported
 
+
+
+def test_the_em_and_the_bookkeeping_do_not_know_the_factor_family():
+    # Only the families, and the base that picks one from the domain, import a family's implementation.
+    graph = import_graph()
+    families = {"mtfactors.gaussian", "mtfactors.features", "mtfactors.models.gaussian_family",
+                "mtfactors.models.categorical", "mtfactors.models.product"}
+    for module in ("mt_factors", "st_factors", "groups", "hartigan", "rows", "uncertainty", "selection", "family"):
+        name = f"mtfactors.models.{module}"
+        assert not graph[name] & families, f"{name} imports {sorted(graph[name] & families)}"

@@ -14,7 +14,7 @@ from mtfactors import LakeParams, Transitions, collect_uniform
 from mtfactors._io import atomic_savez
 from mtfactors.envs.lake import LakeCrossing
 from mtfactors.models import MTFactors, load_model
-from mtfactors.models.base import build_blocks
+from mtfactors.models.rows import build_blocks
 
 LAKE = LakeCrossing()
 BEADS = BeadsOnAWire()
@@ -108,16 +108,16 @@ def test_one_component_is_one_pooled_model_per_tuple_of_types(domain_name, lake_
     model = MTFactors(domain, n_components=1, ridge=0.3, n_gibbs_samples=3, random_state=0).fit(data)
     np.testing.assert_array_equal(model.assignments_, 1)
     np.testing.assert_array_equal(model.coassignment_, 1.0)
-    blocks = build_blocks(model.features_, data.states, data.actions, domain.dependency(data.states), data.next_states)
+    blocks = build_blocks(model.family_, data.states, data.actions, domain.dependency(data.states), data.next_states)
     alone = blocks[1]
-    _, sigma0 = closed_form(alone.phi, alone.dx, 0.3, 0.0, 0.0)  # the pooled model: paper's estimator
+    _, sigma0 = closed_form(alone.data.phi, alone.data.dx, 0.3, 0.0, 0.0)  # the pooled model: paper's estimator
     nu = domain.factor_dim + 2
     for length, block in blocks.items():
         types = (block.keys > 0).astype(int)  # agent 0, every object type 1
         index = types @ (2 ** np.arange(length - 1, -1, -1))
         for m in np.unique(index):
             rows = index == m
-            w, s = closed_form(block.phi[rows], block.dx[rows], 0.3, nu, sigma0)
+            w, s = closed_form(block.data.phi[rows], block.data.dx[rows], 0.3, nu, sigma0)
             assert model.fitted_[length][m]
             np.testing.assert_allclose(model.parameters_[length].weights[m], w, rtol=1e-6, atol=1e-8)
             np.testing.assert_allclose(model.parameters_[length].covariance[m], s, rtol=1e-6, atol=1e-12)

@@ -32,6 +32,18 @@ ST- and MT-factors are fitted models and (beyond the paper) an
 :class:`UncertainModel`, whose ``uncertainty`` drives the lookahead's
 exploration bonus.
 
+Optional members of a :class:`FactoredDomain` whose factors are not all
+real numbers (``docs/discrete.md``): ``entry_kinds``, the kind of each number
+of a factor (``"real"``, ``("categorical", V)`` for values ``0..V-1`` stored
+as floats, or ``"known"``: set by the domain's rules or by chance, never
+learned; without it every number is real), which picks the models' factor
+family (Gaussian, categorical or their product); ``complete(states, actions,
+next_states, noise)``, which fills the known numbers in after a model has
+drawn the learned ones (any number of factors on the factor axis, the agent
+alone too); ``context_map``, a coarser context of the categorical models
+(a :class:`mtfactors.models.ContextMap`). A dependency row that is all -1
+has no learned model in that state.
+
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when
 ``extra_features=True`` (see :class:`~mtfactors.features.FeatureMap`);

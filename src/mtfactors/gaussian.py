@@ -77,8 +77,34 @@ class Statistics:
     def __add__(self, other):
         return Statistics(self.xtx + other.xtx, self.xty + other.xty, self.yty + other.yty, self.count + other.count)
 
+    def __sub__(self, other):
+        """These statistics without the rows of ``other`` (the count clipped at 0 against round-off)."""
+        return Statistics(self.xtx - other.xtx, self.xty - other.xty, self.yty - other.yty,
+                          np.maximum(self.count - other.count, 0.0))
+
     def __getitem__(self, index):
         return Statistics(self.xtx[index], self.xty[index], self.yty[index], self.count[index])
+
+    def scatter(self, index: np.ndarray, size: int) -> Statistics:
+        """Statistics of ``size`` row sets: set ``index[i]`` holds ``self[i]``, the others are empty."""
+        out = Statistics.zeros((size,), self.xtx.shape[-1], self.xty.shape[-1])
+        out.xtx[index], out.xty[index], out.yty[index], out.count[index] = self.xtx, self.xty, self.yty, self.count
+        return out
+
+    def moved(self, old: int, new: int, own: Statistics) -> Statistics:
+        """These sums after the row set ``own`` (leading axis 1) moves from set ``old`` to set ``new``."""
+        out = Statistics(self.xtx.copy(), self.xty.copy(), self.yty.copy(), self.count.copy())
+        for name in ("xtx", "xty", "yty", "count"):
+            getattr(out, name)[old] -= getattr(own, name)[0]
+            getattr(out, name)[new] += getattr(own, name)[0]
+        out.count[old] = max(out.count[old], 0.0)
+        return out
+
+    @staticmethod
+    def concatenate(parts: Sequence[Statistics]) -> Statistics:
+        """The row sets of every part, in order, along the leading axis."""
+        fields = ("xtx", "xty", "yty", "count")
+        return Statistics(*(np.concatenate([getattr(part, name) for part in parts]) for name in fields))
 
     def combine(self, weights: Any) -> Statistics:
         """Weighted sums over the leading axis: ``weights (M, G)`` @ statistics ``(G, ...)``.

@@ -63,7 +63,9 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     parser.add_argument("--components", type=int, default=None,
                         help="MT-factors' number of types C (mt only; default: chosen by holdout from 2 4 6)")
     parser.add_argument("--ridge", type=float, default=None,
-                        help="ridge lambda (default: chosen by holdout from 1 0.1 0.01)")
+                        help="ridge lambda of Gaussian factors (default: chosen by holdout from 1 0.1 0.01)")
+    parser.add_argument("--alpha", type=float, default=None,
+                        help="Dirichlet alpha of categorical factors (default: chosen by holdout from 0.5 2 8)")
     parser.add_argument("--gibbs-samples", type=int, default=10, help="Gibbs samples K per E-step (mt; default 10)")
     parser.add_argument("--max-iter", type=int, default=30, help="Gibbs EM iterations at most (mt; default 30)")
     parser.add_argument("--n-init", type=int, default=3, help="random starts of MT-factors' EM (mt; default 3)")
@@ -85,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from .._rundir import OtherConfigurationError
     from .._validation import parameters_named
     from ..domain import Domain
-    from ..models import PAPER_GRID, MTFactors, STFactors
+    from ..models import MTFactors, STFactors, default_grid
     from ..online import OnlineAgent
 
     # Every option before any work, checked by the classes they belong to and named as on the command line.
@@ -98,11 +100,20 @@ def run(args: argparse.Namespace) -> int:
                                                  n_init=args.n_init)
     else:
         model = STFactors()
-    fixed = {name: value for name, value in (("n_components", args.components), ("ridge", args.ridge))
-             if value is not None and (args.method == "mt" or name == "ridge")}
-    grid = {name: values for name, values in PAPER_GRID[args.method].items() if name not in fixed}
+    domain = domain_from_option(args.domain, Domain)
+    family = model.set_params(domain=domain).family
+    regulariser = "alpha" if family == "categorical" else "ridge"
+    for name in ("ridge", "alpha"):
+        if name != regulariser and getattr(args, name) is not None:
+            raise ValueError(f"--{name} is for {'Gaussian' if name == 'ridge' else 'categorical'} factors; this "
+                             f"domain's factors are {'categorical' if family == 'categorical' else 'real'}: use "
+                             f"--{regulariser}")
+    chosen = (("n_components", args.components), (regulariser, getattr(args, regulariser)))
+    fixed = {name: value for name, value in chosen
+             if value is not None and (args.method == "mt" or name == regulariser)}
+    grid = {name: values for name, values in default_grid(args.method, family).items() if name not in fixed}
     agent = OnlineAgent(
-        domain_from_option(args.domain, Domain), model=model.set_params(**fixed), model_grid=grid or None,
+        domain, model=model.set_params(**fixed), model_grid=grid or None,
         q_function=q_function, lookahead=lookahead, rounds=args.rounds, episodes_per_round=args.episodes_per_round,
         initial_random_episodes=args.initial_episodes, eval_episodes=args.eval_episodes, max_steps=args.max_steps,
         random_state=args.seed,

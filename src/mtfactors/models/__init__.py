@@ -1,12 +1,16 @@
-"""Transition models: ST-factors, MT-factors, model selection and I/O."""
+"""Transition models: ST-factors, MT-factors, model selection and I/O, for the Gaussian and the categorical
+factor families."""
 
-from .base import FactoredGaussianModel
+from .base import FactoredGaussianModel, FactoredModel
+from .categorical import CategoricalFamily, ContextMap
+from .gaussian_family import GaussianFamily
 from .io import load_model
 from .mt_factors import MTFactors, most_frequent_assignment, type_recovery
-from .selection import PAPER_GRID, select_model
+from .selection import CATEGORICAL_GRID, PAPER_GRID, default_grid, select_model
 from .st_factors import STFactors
 
 __all__ = [
-    "FactoredGaussianModel", "MTFactors", "PAPER_GRID", "STFactors", "load_model", "most_frequent_assignment",
-    "select_model", "type_recovery",
+    "CATEGORICAL_GRID", "CategoricalFamily", "ContextMap", "FactoredGaussianModel", "FactoredModel", "GaussianFamily",
+    "MTFactors", "PAPER_GRID", "STFactors", "default_grid", "load_model", "most_frequent_assignment", "select_model",
+    "type_recovery",
 ]

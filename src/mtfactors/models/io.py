@@ -1,4 +1,4 @@
-"""Reading a saved ST- or MT-factors model back (the writer is ``FactoredGaussianModel.save``)."""
+"""Reading a saved ST- or MT-factors model back (the writer is ``FactoredModel.save``)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from .._io import load_npz
 from .._validation import StrPath
 from ..domain import FactoredDomain
 from ..envs import domain_from_config
-from .base import MODEL_FORMAT, MODEL_VERSION
+from .files import MODEL_FORMAT, MODEL_VERSION
 from .mt_factors import MTFactors
 from .st_factors import STFactors
 

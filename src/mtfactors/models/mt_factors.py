@@ -21,15 +21,18 @@ Fitting, as in the paper:
    MAP of every ``(c', c'')`` on the rows of all ``K`` samples (eq. 10-11),
    until the log-likelihood or the parameters stop changing.
 
-Rows are grouped by their factor tuple ``h``: all rows of a group share the
-model under every assignment, so the E-step works on per-group
-log-likelihood tables. Blocks whose groups are large (the factors alone) keep
-per-group sufficient statistics; blocks of small groups (interactions) keep
-their rows.
+Rows are grouped by their factor tuple ``h`` (:mod:`~mtfactors.models.groups`):
+all rows of a group share the model under every assignment, so the E-step
+works on per-group log-likelihood tables. Everything here works through the
+factor family (:mod:`~mtfactors.models.family`): the same EM fits the
+paper's Gaussian and its multinomial factors. The state of one fit (its
+blocks, the occurrences of every object, the pooled fallback) lives in a
+local :class:`_EMData`, not on the model.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from typing import Any
 
@@ -39,101 +42,30 @@ from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 from sklearn.exceptions import ConvergenceWarning
 
-from .._validation import RandomState, check_float, check_int, check_memory, check_random_state
+from .._validation import RandomState, check_choice, check_float, check_int, check_memory, check_random_state
 from ..domain import FactoredDomain
-from ..gaussian import (
-    GaussianParameters,
-    Statistics,
-    grouped_statistics,
-    log_density_rows,
-    log_likelihood_from_statistics,
-    log_likelihood_paired,
-)
-from .base import FactoredGaussianModel, encode_keys, require_rows_alone, reuse, stored_array
+from .base import FactoredModel, require_rows_alone
+from .files import stored_array
+from .groups import GroupBlock
+from .hartigan import HartiganSearch
+from .rows import reuse
+
+#: The rows of the analytic start (``analytic_rows``).
+ANALYTIC_ROWS = ("auto", "paper", "all")
 
 
-class _GroupBlock:
-    """The rows of one tuple length, grouped by factor tuple.
+@dataclasses.dataclass
+class _EMData:
+    """What one fit's EM works on (local to the fit): the grouped blocks by tuple length, where each factor occurs
+    in them, the strides of the type-tuple index by length and the pooled fallback's parameters."""
 
-    Attributes
-    ----------
-    length : int
-    keys : (G, length) int      the factor tuple of each group
-    sizes : (G,) int            rows per group
-    stats : Statistics (G, ...) or None      (statistics mode)
-    phi, dx : (R, B), (R, D) or None           (rows mode; rows sorted by group)
-    starts : (G,) int           first row of each group (rows mode)
-    """
-
-    def __init__(self, block, n_factors, features):
-        self.length = block.length
-        self.features = features
-        codes, first, group = np.unique(encode_keys(block.keys, n_factors), return_index=True, return_inverse=True)
-        group = group.ravel()
-        self.keys = block.keys[first]
-        self.sizes = np.bincount(group, minlength=codes.size)
-        n_groups, n_features = codes.size, features.n_features(block.length)
-        self.rows_mode = n_groups * n_features > block.n_rows
-        if self.rows_mode:
-            order = np.argsort(group, kind="stable")
-            self.phi, self.dx = block.phi[order], block.dx[order]
-            self.starts = np.r_[0, np.cumsum(self.sizes)[:-1]]
-            self.stats = None
-        else:
-            self.stats = block.statistics(group, n_groups)
-            self.phi = self.dx = self.starts = None
-
-    @property
-    def n_groups(self):
-        return self.keys.shape[0]
-
-    def group_statistics(self, mask=None):
-        """Statistics of the groups in ``mask`` (all by default)."""
-        mask = np.ones(self.n_groups, dtype=bool) if mask is None else mask
-        if not self.rows_mode:
-            return self.stats[mask]
-        index = np.flatnonzero(mask)
-        rows = _expand_groups(self.starts[index], self.sizes[index])
-        group = np.repeat(np.arange(index.size), self.sizes[index])
-        return grouped_statistics(self.phi[rows], self.dx[rows], group, index.size)
-
-    def log_likelihood(self, params, prefix_length=None):
-        """Summed log-density of each group under each model: (G, M).
-
-        With ``prefix_length``, the rows are scored with the features of the
-        first ``prefix_length`` factors of their tuple (the fallback).
-        """
-        columns = None
-        if prefix_length is not None and prefix_length < self.length:
-            columns = self.features.prefix_columns(self.length, prefix_length)
-        if self.rows_mode:
-            phi = self.phi if columns is None else self.phi[:, columns]
-            rows = log_density_rows(phi, self.dx, params)
-            return np.add.reduceat(rows, self.starts, axis=0) if rows.shape[0] else np.zeros((0, params.n_models))
-        stats = self.stats if columns is None else self.stats.select_features(columns)
-        return log_likelihood_from_statistics(stats, params)
-
-    def model_statistics(self, group, model, weight, n_models):
-        """Statistics of every model from weighted (group, model) pairs."""
-        if self.rows_mode:
-            rows = _expand_groups(self.starts[group], self.sizes[group])
-            row_model = np.repeat(model, self.sizes[group])
-            row_weight = np.repeat(weight, self.sizes[group])
-            return grouped_statistics(self.phi[rows], self.dx[rows], row_model, n_models, row_weight)
-        matrix = scipy.sparse.csr_matrix((weight, (model, group)), shape=(n_models, self.n_groups))
-        return self.stats.combine(matrix)
+    blocks: dict[int, GroupBlock]
+    occurrences: dict[int, list[tuple[np.ndarray, np.ndarray]]]
+    strides: dict[int, np.ndarray]
+    pooled: Any
 
 
-def _expand_groups(starts, sizes):
-    """Row indices ``starts[i] .. starts[i] + sizes[i] - 1`` for all i, concatenated."""
-    total = int(sizes.sum())
-    if total == 0:
-        return np.zeros(0, dtype=np.int64)
-    offsets = np.repeat(starts - np.r_[0, np.cumsum(sizes)[:-1]], sizes)
-    return np.arange(total) + offsets
-
-
-class MTFactors(FactoredGaussianModel):
+class MTFactors(FactoredModel):
     """Multi-task factored model: objects share models through latent types.
 
     Parameters
@@ -174,6 +106,25 @@ class MTFactors(FactoredGaussianModel):
         STFactors); rare type tuples then borrow from the common ones, which
         keeps the holdout from punishing the models with more types.
         False is the paper.
+    alpha : float, default 2.0
+        The categorical family (domains whose learned numbers are
+        categorical): the Dirichlet concentration of every model's prior.
+        Ignored by the Gaussian family, as ``ridge`` and the covariance
+        settings are by the categorical one.
+    prior : {"pooled", "uniform", "prefix"}, default "pooled"
+        The categorical family: the centre of every model's Dirichlet prior,
+        the smoothed table of all rows of its tuple length, uniform, or the
+        model of its type tuple without the last type (a hierarchical back-off).
+    analytic_rows : {"auto", "paper", "all"}, default "auto"
+        The rows of the analytic start. ``"paper"``: the rows ``I(f)`` of
+        App. C (the object alone, with the agent only, the agent with it
+        only), whose model depends on ``c_f`` alone. ``"all"`` (beyond the
+        paper): also every other row of the object, each under a model of
+        ``c_f`` alone (its partners' types ignored in the start only), for
+        domains where objects are seldom alone or next to the agent (a game
+        where every row has a partner). ``"auto"``: ``"paper"`` for the
+        Gaussian family (the lake keeps the paper's start), ``"all"`` for the
+        categorical one (``docs/discrete.md`` measures both).
     random_state : None, int or numpy.random.Generator
 
     Attributes
@@ -191,9 +142,13 @@ class MTFactors(FactoredGaussianModel):
         (and of the agent alone) under the mixture: non-decreasing up to
         round-off for an exact M-step (``covariance_prior=0``, tiny ridge);
         the ridge and covariance prior can make it dip (docs/models.md).
+    start_rows_ : {"paper", "all"}
+        The rows the analytic start used (``analytic_rows`` resolved).
     n_iter_, analytic_n_iter_ : int
     converged_ : bool
-    parameters_ : dict {length: GaussianParameters}
+    family_ : GaussianFamily or CategoricalFamily
+        The factor family of the fit (from the domain's ``entry_kinds``).
+    parameters_ : dict {length: GaussianParameters or CategoricalParameters}
         Model ``m`` of length ``L`` at index ``m``; ``fitted_[L][m]`` says
         whether it had rows; at length 1 the extra last model is the pooled
         fallback.
@@ -215,16 +170,18 @@ class MTFactors(FactoredGaussianModel):
     def __init__(self, domain: FactoredDomain | None = None, *, n_components: int = 4, ridge: float = 0.1,
                  n_gibbs_samples: int = 10, max_iter: int = 30, analytic_max_iter: int = 100, tol: float = 1e-4,
                  n_init: int = 3, covariance_prior: float | None = None, covariance_floor: float = 1e-6,
-                 extra_features: bool = False, shrink_to_pooled: bool = False,
-                 random_state: RandomState = None, initial_types: ArrayLike | None = None) -> None:
+                 extra_features: bool = False, shrink_to_pooled: bool = False, alpha: float = 2.0,
+                 prior: str = "pooled", analytic_rows: str = "auto", random_state: RandomState = None,
+                 initial_types: ArrayLike | None = None) -> None:
         super().__init__(domain, ridge=ridge, covariance_prior=covariance_prior, covariance_floor=covariance_floor,
-                         extra_features=extra_features, shrink_to_pooled=shrink_to_pooled)
+                         extra_features=extra_features, shrink_to_pooled=shrink_to_pooled, alpha=alpha, prior=prior)
         self.n_components = n_components
         self.n_gibbs_samples = n_gibbs_samples
         self.max_iter = max_iter
         self.analytic_max_iter = analytic_max_iter
         self.tol = tol
         self.n_init = n_init
+        self.analytic_rows = analytic_rows
         self.random_state = random_state
         self.initial_types = initial_types
 
@@ -251,6 +208,7 @@ class MTFactors(FactoredGaussianModel):
         check_int(self.analytic_max_iter, "analytic_max_iter", minimum=0)
         check_int(self.n_init, "n_init", minimum=1)
         check_float(self.tol, "tol", minimum=0.0)
+        check_choice(self.analytic_rows, "analytic_rows", ANALYTIC_ROWS)
         if self.initial_types is not None:
             self._initial_types(n_objects)
 
@@ -267,9 +225,9 @@ class MTFactors(FactoredGaussianModel):
         """Also refuse a number of models whose parameters (``(C+1)^L`` per
         tuple length ``L``, made by every M-step) are beyond the machine's memory."""
         super()._check_resources(transitions, name)
-        base, d = int(self.n_components) + 1, self.features_.factor_dim
+        base = int(self.n_components) + 1
         lengths = range(1, self.max_length_ + 1)
-        n_bytes = 8 * sum(base**length * (self.features_.n_features(length) * d + d * d) for length in lengths)
+        n_bytes = sum(base**length * self.family_.model_bytes(length) for length in lengths)
         check_memory(n_bytes, f"MTFactors: n_components={self.n_components} on tuples of up to {self.max_length_} "
                      f"factors ({sum(base**length for length in lengths)} models, (C+1)^L per length L)",
                      "use fewer components")
@@ -279,29 +237,36 @@ class MTFactors(FactoredGaussianModel):
         rng = check_random_state(self.random_state)
         domain = self._domain()
         n_factors = domain.n_factors
+        family = self.family_
         self._base = self.n_components + 1
 
         def group_blocks():
             _, row_blocks = self._rows(transitions)
-            return {length: _GroupBlock(block, n_factors, self.features_) for length, block in row_blocks.items()}
+            return {length: GroupBlock(block, n_factors, family) for length, block in row_blocks.items()}
 
         blocks = reuse(transitions, domain, self._tag("mt-groups"), group_blocks)
-        require_rows_alone(blocks)
-        self._strides = {length: self._base ** np.arange(length - 1, -1, -1) for length in blocks}
-        # The pooled fallback: every row of a factor alone.
-        alone = blocks[1]
-        pooled_stats = alone.model_statistics(np.arange(alone.n_groups), np.zeros(alone.n_groups, dtype=np.int64),
-                                              np.ones(alone.n_groups), 1)
-        self._pooled = self._fit_pooled(pooled_stats)
-        self._set_prior_weights({length: block.group_statistics().combine(np.ones((1, block.n_groups)))
-                                 for length, block in blocks.items()} if self.shrink_to_pooled else {})
-        self._occurrences = reuse(transitions, domain, "mt-occurrences",
-                                  lambda: self._find_occurrences(blocks, n_factors))
-
-        types = self._analytic_phase(blocks, rng)
-        self._gibbs_phase(blocks, types, rng)
+        if not blocks:
+            raise ValueError("transitions: no row has a learned model (every dependency tuple is empty)")
+        if family.needs_rows_alone:
+            require_rows_alone(blocks)
+        strides = {length: self._base ** np.arange(length - 1, -1, -1) for length in blocks}
+        # The pooled fallback: every row of a factor alone (and, where the family needs them, all rows by length).
+        alone = None
+        if 1 in blocks:
+            one = blocks[1]
+            alone = one.model_statistics(np.arange(one.n_groups), np.zeros(one.n_groups, dtype=np.int64),
+                                         np.ones(one.n_groups), 1)
+        by_length = {}
+        if family.needs_length_statistics:
+            by_length = {length: block.group_statistics().combine(np.ones((1, block.n_groups)))
+                         for length, block in blocks.items()}
+        pooled = family.fit_pooled(alone, by_length)
+        occurrences = reuse(transitions, domain, self._tag("mt-occurrences"),
+                            lambda: self._find_occurrences(blocks, n_factors))
+        fit = _EMData(blocks, occurrences, strides, pooled)
+        types = self._analytic_phase(fit, rng)
+        self._gibbs_phase(fit, types, rng)
         self.coassignment_ = (self.assignments_[:, :, None] == self.assignments_[:, None, :]).mean(axis=0)
-        del self._occurrences
 
     @staticmethod
     def _find_occurrences(blocks, n_factors):
@@ -318,53 +283,46 @@ class MTFactors(FactoredGaussianModel):
         return occurrences
 
     # ------------------------------------------------------------ M-step
-    def _m_step(self, blocks, pairs):
-        """Ridge MAP of every model from weighted (group, model) pairs.
+    def _m_step(self, fit, pairs):
+        """MAP of every model from weighted (group, model) pairs.
 
         pairs : {length: (group, model, weight)} with weights summing to one
         per group and sample (the ``1/K`` of eq. 10).
 
-        Returns ``(parameters, fitted, grams)``; ``grams`` {length: (count (M,),
-        Phi^T Phi (M, B, B))} of every model, as fitted (0 without rows), or
-        None for a length without rows: what :meth:`uncertainty` keeps of the last M-step.
+        Returns ``(parameters, fitted, kept)``; ``kept`` {length: (count (M,),
+        the family's uncertainty statistics)} of every model, as fitted (0
+        without rows), or None for a length without rows: what
+        :meth:`uncertainty` keeps of the last M-step.
         """
-        parameters, fitted, grams = {}, {}, {}
-        for length, block in blocks.items():
+        family = self.family_
+        parameters, fitted, kept = {}, {}, {}
+        for length in range(1, self.max_length_ + 1):  # shortest first: a prefix model is fitted before its tuples
             n_models = self._base**length
-            b = self.features_.n_features(length)
-            d = self.features_.factor_dim
-            weights = np.zeros((n_models, b, d))
-            covariance = np.broadcast_to(np.eye(d), (n_models, d, d)).copy()
+            params = family.empty(n_models, length)
             has_rows = np.zeros(n_models, dtype=bool)
-            grams[length] = None
-            if length in pairs and pairs[length][0].size:
+            kept[length] = None
+            block = fit.blocks.get(length)
+            if block is not None and length in pairs and pairs[length][0].size:
                 group, model, weight = pairs[length]
                 stats = block.model_statistics(group, model, weight, n_models)
                 has_rows = stats.count > 1e-12
-                grams[length] = (np.where(has_rows, stats.count, 0.0), stats.xtx)
+                kept[length] = (np.where(has_rows, stats.count, 0.0), family.uncertainty_statistics(stats))
                 if has_rows.any():
-                    fit = self._fit(stats[has_rows])
-                    weights[has_rows], covariance[has_rows] = fit.weights, fit.covariance
-            params = GaussianParameters.from_weights_and_covariance(weights, covariance)
+                    prefix = None
+                    if family.uses_prefix and length > 1:  # model (t_1..t_L)'s prefix is (t_1..t_{L-1}): m // (C+1)
+                        prefix = parameters[length - 1][np.flatnonzero(has_rows) // self._base]
+                    params = family.with_fitted(params, has_rows, family.fit(stats[has_rows], length, prefix))
             if length == 1:
-                params = GaussianParameters.concatenate([params, self._pooled])
+                params = family.concatenate([params, fit.pooled])
             parameters[length], fitted[length] = params, has_rows
-        for length in range(1, self.max_length_ + 1):
-            if length not in parameters:  # no rows of this length: nothing fitted
-                n_models = self._base**length
-                b, d = self.features_.n_features(length), self.features_.factor_dim
-                parameters[length] = GaussianParameters.from_weights_and_covariance(
-                    np.zeros((n_models, b, d)), np.broadcast_to(np.eye(d), (n_models, d, d)).copy())
-                fitted[length] = np.zeros(n_models, dtype=bool)
-                grams[length] = None
-        return parameters, fitted, grams
+        return parameters, fitted, kept
 
-    def _pairs_from_samples(self, blocks, samples):
+    def _pairs_from_samples(self, fit, samples):
         """(group, model, weight) of every block for type samples (K, F+1)."""
         pairs = {}
         n_samples = samples.shape[0]
-        for length, block in blocks.items():
-            models = samples[:, block.keys] @ self._strides[length]  # (K, G)
+        for length, block in fit.blocks.items():
+            models = samples[:, block.keys] @ fit.strides[length]  # (K, G)
             n_models = self._base**length
             code = (np.arange(block.n_groups)[None, :] * n_models + models).ravel()
             unique, counts = np.unique(code, return_counts=True)
@@ -372,11 +330,12 @@ class MTFactors(FactoredGaussianModel):
         return pairs
 
     # ------------------------------------------------------------ E-step
-    def _tables(self, blocks, parameters, fitted):
+    def _tables(self, fit, parameters, fitted):
         """Effective log-likelihood tables (G, M) of every block, with the fallback."""
-        return {length: self._effective_table(block, length, parameters, fitted) for length, block in blocks.items()}
+        return {length: self._effective_table(fit, block, length, parameters, fitted)
+                for length, block in fit.blocks.items()}
 
-    def _effective_table(self, block, length, parameters, fitted):
+    def _effective_table(self, fit, block, length, parameters, fitted):
         n_models = self._base**length
         table = np.empty((block.n_groups, n_models))
         mask = fitted[length]
@@ -384,20 +343,20 @@ class MTFactors(FactoredGaussianModel):
             table[:, mask] = block.log_likelihood(parameters[length][np.flatnonzero(mask)], prefix_length=length)
         if not mask.all():
             if length == 1:
-                table[:, ~mask] = block.log_likelihood(self._pooled, prefix_length=1)
+                table[:, ~mask] = block.log_likelihood(fit.pooled, prefix_length=1)
             else:
-                shorter = self._effective_table(block, length - 1, parameters, fitted)
+                shorter = self._effective_table(fit, block, length - 1, parameters, fitted)
                 table[:, ~mask] = shorter[:, np.flatnonzero(~mask) // self._base]
         return table
 
-    def _complete_log_likelihood(self, tables, blocks, types):
+    def _complete_log_likelihood(self, fit, tables, types):
         total = 0.0
-        for length, block in blocks.items():
-            models = types[block.keys] @ self._strides[length]
+        for length, block in fit.blocks.items():
+            models = types[block.keys] @ fit.strides[length]
             total += tables[length][np.arange(block.n_groups), models].sum()
         return total
 
-    def _gibbs_e_step(self, blocks, tables, types, rng):
+    def _gibbs_e_step(self, fit, tables, types, rng):
         """K Gibbs sweeps (eq. 7) from ``types``; returns samples (K, F+1) and
         the mean complete log-likelihood of the samples."""
         n_factors = types.size
@@ -407,180 +366,112 @@ class MTFactors(FactoredGaussianModel):
         for k in range(self.n_gibbs_samples):
             for f in range(1, n_factors):
                 score = np.zeros(self.n_components)
-                for length, block in blocks.items():
-                    group, position = self._occurrences[length][f]
+                for length, block in fit.blocks.items():
+                    group, position = fit.occurrences[length][f]
                     if group.size == 0:
                         continue
-                    stride = self._strides[length][position]
-                    base = types[block.keys[group]] @ self._strides[length] - types[f] * stride
+                    stride = fit.strides[length][position]
+                    base = types[block.keys[group]] @ fit.strides[length] - types[f] * stride
                     score += tables[length][group[:, None], base[:, None] + stride[:, None] * candidates].sum(0)
                 probability = np.exp(score - score.max())
                 probability /= probability.sum()
                 types[f] = 1 + min(np.searchsorted(np.cumsum(probability), rng.random()), self.n_components - 1)
             samples[k] = types
-        mean_ll = np.mean([self._complete_log_likelihood(tables, blocks, sample) for sample in samples])
+        mean_ll = np.mean([self._complete_log_likelihood(fit, tables, sample) for sample in samples])
         return samples, float(mean_ll)
 
     # ------------------------------------------------------ analytic phase
-    def _role_statistics(self, blocks):
+    def _role_statistics(self, fit):
         """Statistics of the rows I(f) of every object, by role (App. C).
 
         Returns ``(roles, agent)``: ``roles`` is a list of
-        ``(length, model index by type (C,), Statistics (n_objects, ...), has_rows (n_objects,))``
+        ``(length, model index by type (C,), statistics (n_objects, ...), has_rows (n_objects,))``
         for f alone ``(c)``, f affected by the agent ``(c, 0)`` and the agent
-        affected by f ``(0, c)``; ``agent`` the statistics of the agent alone.
+        affected by f ``(0, c)``; ``agent`` the statistics of the agent alone (or None).
         """
-        n_factors = self._domain().n_factors
-        n_objects = n_factors - 1
+        n_objects = self._domain().n_factors - 1
         types = np.arange(1, self.n_components + 1)
         roles = []
 
         def per_object(block, mask, which):
-            stats = block.group_statistics(mask)
-            out = Statistics.zeros((n_objects,), stats.xtx.shape[-1], stats.xty.shape[-1])
-            has = np.zeros(n_objects, dtype=bool)
             objects = block.keys[mask, which] - 1
-            for name in ("xtx", "xty", "yty", "count"):
-                getattr(out, name)[objects] = getattr(stats, name)
+            has = np.zeros(n_objects, dtype=bool)
             has[objects] = True
-            return out, has
+            return block.group_statistics(mask).scatter(objects, n_objects), has
 
-        alone = blocks[1]
-        roles.append((1, types) + per_object(alone, alone.keys[:, 0] > 0, 0))
-        agent_mask = alone.keys[:, 0] == 0
-        agent = alone.group_statistics(agent_mask) if agent_mask.any() else None
-        if 2 in blocks:
-            keys = blocks[2].keys
+        agent = None
+        if 1 in fit.blocks:
+            alone = fit.blocks[1]
+            roles.append((1, types) + per_object(alone, alone.keys[:, 0] > 0, 0))
+            agent_mask = alone.keys[:, 0] == 0
+            agent = alone.group_statistics(agent_mask) if agent_mask.any() else None
+        if 2 in fit.blocks:
+            keys = fit.blocks[2].keys
             affected = (keys[:, 1] == 0) & (keys[:, 0] > 0)
             affecting = keys[:, 0] == 0
             if affected.any():
-                roles.append((2, types * self._base) + per_object(blocks[2], affected, 0))
+                roles.append((2, types * self._base) + per_object(fit.blocks[2], affected, 0))
             if affecting.any():
-                roles.append((2, types) + per_object(blocks[2], affecting, 1))
+                roles.append((2, types) + per_object(fit.blocks[2], affecting, 1))
+        if self.start_rows_ == "all":  # beyond the paper: every other row of an object, partners' types ignored
+            for length, block in fit.blocks.items():
+                keys = block.keys
+                mask = keys[:, 0] > 0
+                if length == 2:
+                    mask &= keys[:, 1] > 0
+                if length < 2 or not mask.any():
+                    continue
+                objects = keys[mask, 0] - 1
+                indicator = scipy.sparse.csr_matrix((np.ones(objects.size), (objects, np.arange(objects.size))),
+                                                    shape=(n_objects, objects.size))
+                has = np.zeros(n_objects, dtype=bool)
+                has[objects] = True
+                roles.append((length, types, block.group_statistics(mask).combine(indicator), has))
         return roles, agent
 
-    def _fit_or_none(self, stats):
-        """Ridge fit of every model with rows; None where a model has no rows."""
-        has = stats.count > 1e-12
-        return self._fit(stats[has]) if has.any() else None, has
+    def _hartigan(self, roles, n_objects, rng):
+        """A Hartigan start (:class:`~mtfactors.models.hartigan.HartiganSearch`): types (n_objects,) and objective."""
+        search = HartiganSearch(self.family_, [(length, stats) for length, _, stats, _ in roles], n_objects,
+                                self.n_components)
+        return search.run(rng)
 
-    def _own_log_likelihood(self, stats):
-        """Log-likelihood of each row set under its own ridge fit (0 if empty)."""
-        out = np.zeros(stats.count.shape[0])
-        params, has = self._fit_or_none(stats)
-        if params is not None:
-            out[has] = log_likelihood_paired(stats[has], params)
-        return out
-
-    def _hartigan(self, roles, n_objects, rng, max_sweeps=50):
-        """Start of the analytic EM: hard types improved by single-object moves.
-
-        The objective is the classification log-likelihood: the rows I(f) of
-        each type's members under the type's own ridge fit, summed over types
-        and roles. Each object in turn moves to the type that most increases
-        it (its rows leave the old type's fit and join the new one's), until
-        no move improves it. Unlike an EM step, a move accounts for the
-        object's own weight in its type's fit, so it escapes the fixed points
-        where every object prefers the type it is already in (with many
-        features per type, the fit of a type explains its own members best).
-        """
-        c = self.n_components
-        types = rng.integers(c, size=n_objects)
-        one_hot = np.eye(c)[types].T  # (C, n_objects)
-        sums = [stats.combine(one_hot) for _, _, stats, _ in roles]  # per role: (C, ...)
-        owns = [[stats[np.array([f])] for f in range(n_objects)] for _, _, stats, _ in roles]
-        objective = np.array([self._own_log_likelihood(total) for total in sums]).sum(0)
-        sizes = [role[2].xtx.shape[-1] for role in roles]
-        batches = [[i for i, size in enumerate(sizes) if size == b] for b in sorted(set(sizes))]
-        # The value of "type t with object f added" (and of "f's type without
-        # f") only changes when type t's members change: keep it until then.
-        version = np.zeros(c, dtype=np.int64)
-        with_cache = np.zeros((n_objects, c))
-        with_version = np.full((n_objects, c), -1, dtype=np.int64)
-        without_cache = np.zeros(n_objects)
-        without_key = np.full((n_objects, 2), -1, dtype=np.int64)  # (type, its version)
-        for _ in range(max_sweeps):
-            moved = False
-            for f in rng.permutation(n_objects):
-                old = types[f]
-                stale = np.flatnonzero(with_version[f] != version)
-                stale = stale[stale != old]
-                need_without = without_key[f, 0] != old or without_key[f, 1] != version[old]
-                if stale.size or need_without:
-                    with_f = np.zeros(stale.size)
-                    without = 0.0
-                    targets = np.concatenate([stale, [old]]) if need_without else stale
-                    for batch in batches:  # roles with features of one size: one call
-                        parts = []
-                        for index in batch:
-                            own, total = owns[index][f], sums[index]
-                            parts.append(Statistics(
-                                np.concatenate([total.xtx[stale] + own.xtx, total.xtx[[old]] - own.xtx]),
-                                np.concatenate([total.xty[stale] + own.xty, total.xty[[old]] - own.xty]),
-                                np.concatenate([total.yty[stale] + own.yty, total.yty[[old]] - own.yty]),
-                                np.concatenate([total.count[stale] + own.count,
-                                                np.maximum(total.count[[old]] - own.count, 0.0)]),
-                            )[:targets.size])  # f added to the stale types, and f removed from its own
-                        trial = Statistics(*(np.concatenate([getattr(p, name) for p in parts])
-                                             for name in ("xtx", "xty", "yty", "count")))
-                        value = self._own_log_likelihood(trial).reshape(len(batch), targets.size).sum(0)
-                        with_f += value[:stale.size]
-                        if need_without:
-                            without += value[stale.size]
-                    with_cache[f, stale] = with_f
-                    with_version[f, stale] = version[stale]
-                    if need_without:
-                        without_cache[f] = without
-                        without_key[f] = old, version[old]
-                with_f = with_cache[f].copy()
-                without = without_cache[f]
-                with_f[old] = objective[old]  # ...but it is already in its own
-                gain = with_f + without - objective - objective[old]
-                gain[old] = 0.0
-                best = int(np.argmax(gain))
-                if gain[best] > 1e-9 * max(1.0, abs(objective.sum())):
-                    for index, total in enumerate(sums):
-                        sums[index] = _update_rows(total, old, best, owns[index][f])
-                    objective[old], objective[best] = without, with_f[best]
-                    types[f] = best
-                    version[old] += 1
-                    version[best] += 1
-                    moved = True
-            if not moved:
-                break
-        return types, float(objective.sum())
-
-    def _analytic_phase(self, blocks, rng):
+    def _analytic_phase(self, fit, rng):
         """EM on the rows I(f) (Sec. 4.4, App. C, eq. 4); returns MAP types (F+1,).
 
         Started from the best of ``n_init`` Hartigan runs (see
         :meth:`_hartigan`); then exact EM: the E-step is the mixture
         posterior of each object's type given its rows I(f) (eq. 4); the
-        M-step the ridge MAP of each role and type on the rows weighted by
-        the posterior.
+        M-step the MAP of each role and type on the rows weighted by
+        the posterior. Without any row I(f) (objects that never meet the
+        agent alone), the types start at random and the Gibbs phase finds them.
         """
+        family = self.family_
         n_factors = self._domain().n_factors
         n_objects = n_factors - 1
         c = self.n_components
-        roles, agent = self._role_statistics(blocks)
+        self.start_rows_ = (("paper" if family.name == "gaussian" else "all") if self.analytic_rows == "auto"
+                            else self.analytic_rows)
+        roles, agent = self._role_statistics(fit)
         if self.initial_types is not None:  # a warm start (beyond the paper)
             types = self._initial_types(n_objects)
+        elif not roles:
+            types = rng.integers(c, size=n_objects)
         else:
             starts = [self._hartigan(roles, n_objects, rng) for _ in range(self.n_init)]
             types = max(starts, key=lambda start: start[1])[0]
         agent_ll = 0.0
         if agent is not None:
-            agent_params = self._fit(agent)
-            agent_ll = float(log_likelihood_paired(agent, agent_params).sum())
+            agent_ll = float(family.paired(agent, family.fit(agent, 1)).sum())
         q = np.eye(c)[types]
         history = []
-        for _ in range(self.analytic_max_iter):
+        for _ in range(self.analytic_max_iter if roles else 0):
             ll = np.zeros((n_objects, c))
-            for _, _, stats, has_rows in roles:  # M-step, then the E-step's table
-                params, has = self._fit_or_none(stats.combine(q.T))
+            for length, _, stats, has_rows in roles:  # M-step, then the E-step's table
+                weighted = stats.combine(q.T)
+                has = weighted.count > 1e-12
                 table = np.full((n_objects, c), -np.inf)
-                if params is not None:
-                    table[:, has] = log_likelihood_from_statistics(stats, params)
+                if has.any():
+                    table[:, has] = family.table(stats, family.fit(weighted[has], length))
                 ll[has_rows] += table[has_rows]
             marginal = float(logsumexp(ll - np.log(c), axis=1).sum() + agent_ll)
             q = np.exp(ll - logsumexp(ll, axis=1, keepdims=True))
@@ -594,17 +485,17 @@ class MTFactors(FactoredGaussianModel):
         return out
 
     # --------------------------------------------------------- Gibbs phase
-    def _gibbs_phase(self, blocks, types, rng):
+    def _gibbs_phase(self, fit, types, rng):
         samples = types[None, :]
-        parameters, fitted, grams = self._m_step(blocks, self._pairs_from_samples(blocks, samples))
+        parameters, fitted, kept = self._m_step(fit, self._pairs_from_samples(fit, samples))
         self.log_likelihood_ = []
         self.converged_ = False
         for iteration in range(1, self.max_iter + 1):
-            tables = self._tables(blocks, parameters, fitted)
-            samples, mean_ll = self._gibbs_e_step(blocks, tables, samples[-1], rng)
-            parameters_new, fitted_new, grams = self._m_step(blocks, self._pairs_from_samples(blocks, samples))
+            tables = self._tables(fit, parameters, fitted)
+            samples, mean_ll = self._gibbs_e_step(fit, tables, samples[-1], rng)
+            parameters_new, fitted_new, kept = self._m_step(fit, self._pairs_from_samples(fit, samples))
             self.log_likelihood_.append(mean_ll)
-            change = _parameter_change(parameters, fitted, parameters_new, fitted_new)
+            change = self._parameter_change(parameters, fitted, parameters_new, fitted_new)
             parameters, fitted = parameters_new, fitted_new
             self.n_iter_ = iteration
             if len(self.log_likelihood_) > 1:
@@ -619,20 +510,35 @@ class MTFactors(FactoredGaussianModel):
                 "increase max_iter or tol", ConvergenceWarning, stacklevel=3,
             )
         self.parameters_, self.fitted_ = parameters, fitted
-        self._set_uncertainty_grams(grams)
+        self._set_kept_statistics(kept)
         self._type_vectors = samples
         self.assignments_ = samples[:, 1:].copy()
+        self._pooled = fit.pooled
 
-    def _set_uncertainty_grams(self, grams):
-        """``row_counts_`` and ``gram_`` of the last M-step's statistics (a
+    def _parameter_change(self, old, old_fitted, new, new_fitted):
+        """Largest change (the family's measure) over the models fitted in both; infinite when the set of
+        fitted models changed."""
+        change = 0.0
+        for length in new:
+            both = np.flatnonzero(old_fitted[length] & new_fitted[length])
+            if both.size == 0:
+                continue
+            change = max(change, self.family_.parameter_change(old[length][both], new[length][both]))
+        if any((old_fitted[length] != new_fitted[length]).any() for length in new):
+            change = np.inf
+        return change
+
+    def _set_kept_statistics(self, kept):
+        """``row_counts_`` (and the Gaussian ``gram_``) of the last M-step's statistics (a
         length without rows: every model of it has none)."""
-        counts, xtx = {}, {}
-        for length, gram in grams.items():
-            if gram is None:  # no model of this length has rows: uncertainty treats them as without a model
-                b = self.features_.n_features(length)
-                gram = (np.zeros(self._base**length), np.zeros((0, b, b)))
-            counts[length], xtx[length] = gram
-        self._set_uncertainty_statistics(counts, xtx)
+        counts, grams = {}, {}
+        for length, entry in kept.items():
+            if entry is None:  # no model of this length has rows: uncertainty treats them as without a model
+                entry = (np.zeros(self._base**length), self.family_.empty_uncertainty_statistics(length))
+            counts[length] = entry[0]
+            if "gram" in entry[1]:
+                grams[length] = entry[1]["gram"]
+        self._set_uncertainty_statistics(counts, grams if grams else None)
 
     # ------------------------------------------------------ model assignment
     def _model_index(self, keys, type_sample, length):
@@ -645,12 +551,9 @@ class MTFactors(FactoredGaussianModel):
     # ------------------------------------------------------------------ I/O
     def _hyperparameters(self):
         return {
-            "n_components": int(self.n_components), "ridge": float(self.ridge),
-            "n_gibbs_samples": int(self.n_gibbs_samples), "max_iter": int(self.max_iter),
-            "analytic_max_iter": int(self.analytic_max_iter), "tol": float(self.tol), "n_init": int(self.n_init),
-            "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
-            "covariance_floor": float(self.covariance_floor),
-            "extra_features": bool(self.extra_features), "shrink_to_pooled": bool(self.shrink_to_pooled),
+            "n_components": int(self.n_components), "n_gibbs_samples": int(self.n_gibbs_samples),
+            "max_iter": int(self.max_iter), "analytic_max_iter": int(self.analytic_max_iter), "tol": float(self.tol),
+            "n_init": int(self.n_init), "analytic_rows": str(self.analytic_rows), **self._common_hyperparameters(),
         }
 
     def _state_arrays(self):
@@ -701,29 +604,6 @@ class MTFactors(FactoredGaussianModel):
         return {"converged": bool(self.converged_), "n_iter": int(self.n_iter_),
                 "log_likelihood": float(self.log_likelihood_[-1]) if self.log_likelihood_ else None}
 
-
-def _update_rows(total, old, new, own):
-    """Type sums after moving one object's statistics ``own`` from ``old`` to ``new``."""
-    out = Statistics(total.xtx.copy(), total.xty.copy(), total.yty.copy(), total.count.copy())
-    for name in ("xtx", "xty", "yty", "count"):
-        getattr(out, name)[old] -= getattr(own, name)[0]
-        getattr(out, name)[new] += getattr(own, name)[0]
-    out.count[old] = max(out.count[old], 0.0)
-    return out
-
-
-def _parameter_change(old, old_fitted, new, new_fitted):
-    """Largest relative change of W over the models fitted in both."""
-    change = 0.0
-    for length in new:
-        both = np.flatnonzero(old_fitted[length] & new_fitted[length])
-        if both.size == 0:
-            continue
-        before, after = old[length].weights[both], new[length].weights[both]
-        change = max(change, float(np.abs(after - before).max() / max(np.abs(before).max(), 1e-12)))
-    if any((old_fitted[length] != new_fitted[length]).any() for length in new):
-        change = np.inf
-    return change
 
 
 def most_frequent_assignment(assignments: ArrayLike) -> np.ndarray:

@@ -13,12 +13,20 @@ from sklearn.exceptions import ConvergenceWarning
 from .._validation import RandomState, check_random_state
 from ..data import Transitions
 from ..domain import FactoredDomain
-from .base import shared_preprocessing
 from .mt_factors import MTFactors
+from .rows import shared_preprocessing
 from .st_factors import STFactors
 
 #: The paper's grid (Sec. 4.3).
 PAPER_GRID = {"mt": {"n_components": (2, 4, 6), "ridge": (1.0, 0.1, 0.01)}, "st": {"ridge": (1.0, 0.1, 0.01)}}
+#: The grid of the categorical family: the paper's C, and the Dirichlet concentration in place of the ridge.
+CATEGORICAL_GRID = {"mt": {"n_components": (2, 4, 6), "alpha": (0.5, 2.0, 8.0)}, "st": {"alpha": (0.5, 2.0, 8.0)}}
+
+
+def default_grid(method: str, family: str) -> dict[str, tuple[Any, ...]]:
+    """The holdout grid of ``method`` ("mt" or "st") for a factor ``family`` ("gaussian": :data:`PAPER_GRID`,
+    "categorical": :data:`CATEGORICAL_GRID`)."""
+    return dict((CATEGORICAL_GRID if family == "categorical" else PAPER_GRID)[method])
 
 _METHODS: dict[str, type[MTFactors] | type[STFactors]] = {"mt": MTFactors, "st": STFactors}
 
@@ -38,9 +46,10 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     random_state : None, int or numpy.random.Generator
         Seeds the split and every fit.
     grid : dict {name: sequence of values}, optional
-        The values to try (every combination); the paper's by default:
-        ``C in {2, 4, 6}``, ``lambda in {1, 0.1, 0.01}`` for MT, ``lambda``
-        alone for ST.
+        The values to try (every combination); by default the paper's for
+        the Gaussian family, ``C in {2, 4, 6}``, ``lambda in {1, 0.1, 0.01}``
+        for MT, ``lambda`` alone for ST, and for the categorical family
+        ``alpha in {0.5, 2, 8}`` in place of ``lambda`` (:func:`default_grid`).
     domain : optional
         Passed to the model.
     train_fraction : float, default 2/3
@@ -75,7 +84,7 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     if not isinstance(transitions, Transitions):
         raise TypeError(f"transitions must be a mtfactors.Transitions, got {type(transitions).__name__}")
     cls = _METHODS[method]
-    grid = dict(PAPER_GRID[method] if grid is None else grid)
+    grid = dict(default_grid(method, cls(domain, **template).family) if grid is None else grid)
     fixed = {**{name: value for name, value in template.items() if name not in grid}, **fixed}
     if not grid:
         raise ValueError("grid must name at least one hyperparameter")

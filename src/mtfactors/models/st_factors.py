@@ -1,4 +1,4 @@
-"""ST-factors: one Gaussian model per factor and dependency tuple (eq. 1, Sec. 5.3)."""
+"""ST-factors: one factor model per factor and dependency tuple (eq. 1, Sec. 5.3), of either factor family."""
 
 from __future__ import annotations
 
@@ -6,19 +6,23 @@ from typing import Any
 
 import numpy as np
 
-from ..gaussian import GaussianParameters
-from .base import FactoredGaussianModel, encode_keys, require_rows_alone, reuse, stored_array
+from .base import FactoredModel, require_rows_alone
+from .files import stored_array
+from .rows import encode_keys, reuse
 
 
-class STFactors(FactoredGaussianModel):
+class STFactors(FactoredModel):
     """Single-task factored model: no sharing between factors.
 
-    One ``beta_{f,h} = (W, Sigma)`` is fitted by the ridge MAP (App. B with
-    ``K = 1``) for every factor ``f`` and every dependency tuple ``h`` seen in
-    the data. A tuple never seen in the data falls back to the tuple without
-    its farthest factor (``(f, f', f'')`` -> ``(f, f')`` -> ``(f)``), i.e. the
-    model predicts as if the unknown interaction were absent; a factor never
-    seen alone falls back to the pooled model of all factors alone.
+    One model ``beta_{f,h}`` is fitted for every factor ``f`` and every
+    dependency tuple ``h`` seen in the data: for real numbers the Gaussian
+    ``(W, Sigma)`` by the ridge MAP (App. B with ``K = 1``), for categorical
+    numbers the Dirichlet-smoothed table of the tuple's rows. A tuple never
+    seen in the data falls back to the tuple without its farthest factor
+    (``(f, f', f'')`` -> ``(f, f')`` -> ``(f)``), i.e. the model predicts as
+    if the unknown interaction were absent; a factor never seen alone falls
+    back to the pooled model (the Gaussian: of all factors alone; the
+    categorical: of all rows, marginalised to a factor alone).
 
     Parameters
     ----------
@@ -45,10 +49,22 @@ class STFactors(FactoredGaussianModel):
         pooled model of its tuple length (all rows of that length),
         ``-lambda ||W - W_0||^2``, instead of on 0; a tuple with few rows then
         predicts like the average tuple of its length. False is the paper.
+    alpha : float, default 2.0
+        The categorical family: the Dirichlet concentration of every model's
+        prior (the Gaussian family ignores it, the categorical one ignores
+        ``ridge`` and the covariance settings).
+    prior : {"pooled", "uniform", "prefix"}, default "pooled"
+        The categorical family: the centre of every model's prior, the
+        smoothed table of all rows of its tuple length (the population's
+        behaviour, a strong ST), uniform (the paper-like per-object
+        estimator), or the factor's own model of the tuple's prefix (a
+        hierarchical back-off: ``(f, g)`` shrinks toward ``(f,)``, which
+        shrinks toward the pooled table).
 
     Attributes
     ----------
-    parameters_ : dict {length: GaussianParameters}
+    family_ : GaussianFamily or CategoricalFamily
+    parameters_ : dict {length: GaussianParameters or CategoricalParameters}
         One model per tuple seen (``keys_[length]``); at length 1 the last
         model is the pooled fallback.
     keys_ : dict {length: ndarray of shape (n_tuples, length)}
@@ -58,7 +74,7 @@ class STFactors(FactoredGaussianModel):
     row_counts_ : dict {length: ndarray of shape (n_tuples,)}
         ``n_rows_`` as floats: the ``n`` of :meth:`uncertainty` (``kind="count"``).
     gram_ : dict {length: ndarray of shape (n_tuples, B, B)}
-        Each model's ``Phi^T Phi`` (its sufficient statistics' Gram matrix,
+        The Gaussian family: each model's ``Phi^T Phi`` (its sufficient statistics' Gram matrix,
         kept from the fit), for :meth:`uncertainty` (``kind="variance"``,
         which factors ``Phi^T Phi + lambda I`` on first use). Set by ``fit``;
         a model read from a file has none.
@@ -70,11 +86,15 @@ class STFactors(FactoredGaussianModel):
     def _fit_models(self, transitions):
         """One model per (factor, tuple) seen (called by ``fit``)."""
         domain = self._domain()
+        family = self.family_
 
         def grouped():
-            """Per length: the distinct tuples and their statistics (independent of the ridge)."""
+            """Per length: the distinct tuples and their statistics (independent of the hyperparameters)."""
             _, blocks = self._rows(transitions)
-            require_rows_alone(blocks)
+            if family.needs_rows_alone:
+                require_rows_alone(blocks)
+            if not blocks:
+                raise ValueError("transitions: no row has a learned model (every dependency tuple is empty)")
             out = {}
             for length in sorted(blocks):
                 block = blocks[length]
@@ -85,20 +105,42 @@ class STFactors(FactoredGaussianModel):
 
         self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
         grams = {}
-        pooled = None
         groups = reuse(transitions, domain, self._tag("st-groups"), grouped)
-        self._set_prior_weights({length: stats.combine(np.ones((1, keys.shape[0])))
-                                 for length, (keys, stats) in groups.items()} if self.shrink_to_pooled else {})
-        for length, (keys, stats) in groups.items():
-            if length == 1:
-                pooled = self._fit_pooled(stats.combine(np.ones((1, keys.shape[0]))))
-            self.parameters_[length] = self._fit(stats)
+        by_length = ({length: stats.combine(np.ones((1, keys.shape[0]))) for length, (keys, stats) in groups.items()}
+                     if family.needs_length_statistics else {})
+        alone = groups[1][1].combine(np.ones((1, groups[1][0].shape[0]))) if 1 in groups else None
+        pooled = family.fit_pooled(alone, by_length)
+        for length, (keys, stats) in groups.items():  # sorted: a tuple's prefix is fitted before it
+            prefix = self._prefix_models(keys, length) if family.uses_prefix and length > 1 else None
+            self.parameters_[length] = family.fit(stats, length, prefix)
             self.keys_[length] = keys
             self.n_rows_[length] = stats.count.astype(np.int64)
-            grams[length] = stats.xtx
-        self.parameters_[1] = GaussianParameters.concatenate([self.parameters_[1], pooled])
-        self._set_uncertainty_statistics(self.n_rows_, grams)  # the statistics' own arrays, not copies
+            kept = family.uncertainty_statistics(stats)
+            if "gram" in kept:
+                grams[length] = kept["gram"]
+        if 1 in self.parameters_:
+            self.parameters_[1] = family.concatenate([self.parameters_[1], pooled])
+        else:  # no factor alone in the data (the categorical family): the pooled model alone at length 1
+            self.parameters_[1], self.keys_[1] = pooled, np.zeros((0, 1), dtype=np.int64)
+            self.n_rows_[1] = np.zeros(0, dtype=np.int64)
+        self._set_uncertainty_statistics(self.n_rows_, grams if grams else None)  # the statistics' own arrays
         self._codes = {length: encode_keys(keys, domain.n_factors) for length, keys in self.keys_.items()}
+
+    def _prefix_models(self, keys, length):
+        """The parameters of each tuple's prefix (its first ``length - 1`` factors): its own model when that tuple
+        was seen, else a model without rows (the prior's centre)."""
+        n_factors = self._domain().n_factors
+        empty = self.family_.empty(keys.shape[0], length - 1)
+        known = self.keys_.get(length - 1)
+        if known is None or known.shape[0] == 0:
+            return empty
+        codes = encode_keys(known, n_factors)
+        code = encode_keys(keys[:, :length - 1], n_factors)
+        position = np.minimum(np.searchsorted(codes, code), codes.size - 1)
+        found = codes[position] == code
+        if not found.any():
+            return empty
+        return self.family_.with_fitted(empty, found, self.parameters_[length - 1][position[found]])
 
     def _model_index(self, keys, type_sample, length):
         codes = self._codes.get(length)
@@ -110,10 +152,7 @@ class STFactors(FactoredGaussianModel):
 
     # ------------------------------------------------------------------ I/O
     def _hyperparameters(self):
-        return {"ridge": float(self.ridge),
-                "covariance_prior": None if self.covariance_prior is None else float(self.covariance_prior),
-                "covariance_floor": float(self.covariance_floor), "extra_features": bool(self.extra_features),
-                "shrink_to_pooled": bool(self.shrink_to_pooled)}
+        return self._common_hyperparameters()
 
     def _state_arrays(self):
         arrays = super()._state_arrays()

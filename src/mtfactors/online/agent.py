@@ -65,7 +65,7 @@ from .._validation import RandomState, StrPath, check_int, check_memory, check_r
 from ..data import Transitions
 from ..domain import Domain
 from ..envs import resolve_domain
-from ..models import PAPER_GRID, MTFactors, STFactors, most_frequent_assignment, select_model, type_recovery
+from ..models import MTFactors, STFactors, default_grid, most_frequent_assignment, select_model, type_recovery
 from ..planning import FittedQ, LookaheadSettings, RandomPolicy, evaluate
 from .report import write_outputs
 from .store import FORMAT_VERSION, RUN_FORMAT, RoundStore
@@ -112,8 +112,8 @@ class OnlineAgent(Parameters):
         Hyperparameters of the model chosen every round by holdout over these
         values (:func:`~mtfactors.models.select_model`, the paper's 2/3-1/3
         split), the others the template's; ``"paper"`` is the paper's grid
-        (:data:`~mtfactors.models.PAPER_GRID`: C in {2, 4, 6} for MT, lambda
-        in {1, 0.1, 0.01}). None (default): the template as it is.
+        (:func:`~mtfactors.models.default_grid`: C in {2, 4, 6} for MT, lambda
+        in {1, 0.1, 0.01}; for categorical factors alpha in {0.5, 2, 8}). None (default): the template as it is.
     q_function : FittedQ, optional
         The Q-function's template; ``FittedQ()`` (the paper's settings,
         footnote 5) by default. Every round fits a copy with the round's
@@ -252,7 +252,9 @@ class OnlineAgent(Parameters):
         if isinstance(grid, str):
             if grid != "paper":
                 raise ValueError(f"model_grid must be a dict {{name: values}}, 'paper' or None, got {grid!r}")
-            return {name: list(values) for name, values in PAPER_GRID[method].items()}
+            template = self._templates()[0]
+            family = clone(template, domain=self._domain(template)).family
+            return {name: list(values) for name, values in default_grid(method, family).items()}
         if not isinstance(grid, Mapping):
             raise TypeError(f"model_grid must be a dict {{name: values}}, 'paper' or None, got {type(grid).__name__}")
         out = {}
@@ -399,7 +401,9 @@ class OnlineAgent(Parameters):
         model = self._fit_model(config, data, domain, _rng(config, round_index, "model"), initial_types=warm)
         record["fit_seconds"] = time.perf_counter() - start
         selection = getattr(model, "selection_", None)  # the holdout scores of the grid (timing left out)
-        record.update(model=config["method"], ridge=float(model.ridge), selection=None if selection is None else
+        categorical = model.family == "categorical"
+        record.update(model=config["method"], ridge=None if categorical else float(model.ridge),
+                      alpha=float(model.alpha) if categorical else None, selection=None if selection is None else
                       [{k: v for k, v in point.items() if k != "seconds"} for point in selection])
         if isinstance(model, MTFactors):
             types = most_frequent_assignment(model.assignments_)

@@ -111,6 +111,8 @@ def report_markdown(config: Mapping[str, Any], records: Sequence[Mapping[str, An
     ]
     for record in records:
         types, ridge = (format_value(record[name], "g", missing="") for name in ("n_components", "ridge"))
+        if record.get("alpha") is not None:  # categorical factors: the Dirichlet alpha in the regulariser's column
+            ridge = f"alpha {format_value(record['alpha'], 'g')}"
         ari = format_value(record.get("types_ari"), ".2f", missing="")
         lines.append(
             f"| {record['round']} | {record['steps']} | {record['model']} | {types} | "
