@@ -32,6 +32,31 @@ def test_collect_fit_types_and_evaluate_on_the_beads(tmp_path, capsys):
     assert code == 2 and "was fitted on domain 'beads', not on the 'lake' given" in err
 
 
+def test_collect_fit_types_evaluate_and_learn_on_the_discrete_herding(tmp_path, capsys):
+    data, model = tmp_path / "h.npz", tmp_path / "mt.npz"
+    code, out, _ = run(capsys, "collect", "--samples", 400, "--domain", "herding", "--out", data)
+    assert code == 0 and json.loads(out)["domain"] == "herding"
+    code, out, _ = run(capsys, "fit", data, "--method", "mt", "--alpha", 1.0, "--out", model)
+    summary = json.loads(out)
+    assert code == 0 and summary["family"] == "categorical" and summary["alpha"] == 1.0 and "ridge" not in summary
+    code, out, _ = run(capsys, "types", model, "--data", data, "--out", tmp_path / "t.png")
+    assert code == 0 and json.loads(out)["adjusted_rand_index"] == 1.0
+    code, out, _ = run(capsys, "fit", data, "--method", "st", "--select", "--out", tmp_path / "st.npz")
+    assert code == 0 and {record["alpha"] for record in json.loads(out)["selection"]} == {0.5, 2.0, 8.0}
+    code, _, err = run(capsys, "fit", data, "--method", "st", "--ridge", 0.1, "--out", tmp_path / "x.npz")
+    assert code == 2 and "--ridge is for Gaussian factors; this domain's factors are categorical: use --alpha" in err
+    code, out, _ = run(capsys, "evaluate", "--policy", "mt", "--model", model, "--domain", "herding", "--episodes", 4,
+                       "--max-steps", 30, "--fqi-samples", 1000, "--fqi-iterations", 5, "--fqi-trees", 2, "--json")
+    assert code == 0 and json.loads(out)["domain"] == "herding"
+    code, out, _ = run(capsys, "learn", "--domain", "herding", "--rounds", 1, "--episodes-per-round", 2,
+                       "--initial-episodes", 2, "--eval-episodes", 2, "--max-steps", 30, "--components", 4,
+                       "--alpha", 2.0, "--fqi-samples", 500, "--fqi-iterations", 3, "--fqi-trees", 2, "--quiet",
+                       "--out", tmp_path / "run")
+    assert code == 0 and "2 rounds" in out
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "alpha 2" in report
+
+
 def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
     data = tmp_path / "c.npz"
     code, out, _ = run(capsys, "collect", "--samples", 50, "--domain", "mtfactors.envs.beads:BeadsOnAWire",

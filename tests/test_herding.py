@@ -79,7 +79,7 @@ def test_the_defaults():
     np.testing.assert_array_equal(HERDING.state_scale, [39.0, 2.0])
     np.testing.assert_array_equal(HERDING.action_scale, [1.0])
     assert HERDING.gamma == 0.95 and HERDING.max_steps == 120 and HERDING.radius == 2 and HERDING.n_cells == 40
-    assert dict(HERDING.bonus_weights) == {"count": 0.5, "variance": 1.0}
+    assert dict(HERDING.bonus_weights) == {"count": 0.05, "variance": 1.0}
     assert HERDING.dangerous_types == (2,) and Herding(n_objects_per_type=(3,)).dangerous_types == ()
     assert repr(HERDING) == "Herding(n_factors=21, n_types=4, n_cells=40)"
 

@@ -215,3 +215,64 @@ def test_fit_does_not_change_the_domain_parameter():
     model = STFactors(ridge=1.0).fit(collect_uniform(200, random_state=0))
     assert model.domain is None and model.get_params()["domain"] is None
     assert model.sample_next(collect_uniform(3, random_state=1).states, [0, 1, 2], 0).shape == (3, 41, 5)
+
+
+@pytest.mark.parametrize("kind", ["st", "mt"])
+def test_a_version_1_file_still_loads(kind, lake_models, tmp_path):
+    # What the package wrote before model files recorded their family: version 1, no family, no alpha or prior.
+    model = lake_models[kind]
+    path = tmp_path / "v2.npz"
+    model.save(path)
+
+    def as_version_1(meta):
+        assert meta["version"] == 2 and meta["family"] == "gaussian"
+        meta["version"] = 1
+        del meta["family"]
+        for name in ("alpha", "prior", "analytic_rows"):
+            meta["hyperparameters"].pop(name, None)
+
+    loaded = load_model(_rewrite(path, tmp_path / "v1.npz", edit_meta=as_version_1))
+    assert loaded.family_.name == "gaussian" and loaded.alpha == 2.0
+    test = collect_uniform(30, random_state=4)
+    np.testing.assert_array_equal(loaded.log_likelihood(test), model.log_likelihood(test))
+
+
+def test_a_file_of_another_family_or_context_map_is_refused(tmp_path):
+    from mtfactors.envs import Herding
+    from mtfactors.models import ContextMap
+
+    herd = Herding(n_objects_per_type=(3, 3))
+    model = STFactors(herd).fit(collect_uniform(50, random_state=0, domain=herd))
+    path = tmp_path / "herd.npz"
+    model.save(path)
+
+    def gaussian(meta):
+        meta["family"] = "gaussian"
+
+    with pytest.raises(ValueError, match="the file holds a 'gaussian' model, the domain's entry_kinds give a "
+                                         "'categorical' one"):
+        load_model(_rewrite(path, tmp_path / "family.npz", edit_meta=gaussian))
+
+    class Coarse(ContextMap):
+        """The action only: one context per action, whatever the headings."""
+
+        def n_contexts(self, length):
+            return self.n_actions
+
+        def encode(self, x_h, actions):
+            return np.asarray(actions, dtype=np.int64)
+
+        def project(self, length, prefix_length):
+            return np.arange(self.n_actions)
+
+    class CoarseHerding(Herding):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.context_map = Coarse(self.entry_kinds, self.n_actions)
+
+    with pytest.raises(ValueError, match="contexts: the file's context map"):
+        load_model(path, domain=CoarseHerding(n_objects_per_type=(3, 3)))
+    # the coarse map itself fits and scores: 3 contexts per model
+    coarse = CoarseHerding(n_objects_per_type=(3, 3))
+    fitted = STFactors(coarse).fit(collect_uniform(50, random_state=0, domain=coarse))
+    assert fitted.parameters_[2].theta.shape[1:] == (3, 3)

@@ -217,10 +217,11 @@ class Herding:
         ``P(h' = v | type t, neighbour state n, own heading h)`` as ``[t, n, h, v]``, read-only; ``n`` is
         the neighbour's heading or 3 alone, the action for the dog (whose row 3, no action, repeats the stay
         action's). The class attribute has the default ``slip`` in the dog's row, an instance its own.
-    bonus_weights : mapping {"count": 0.5, "variance": 1.0}
+    bonus_weights : mapping {"count": 0.05, "variance": 1.0}
         The default weight ``beta`` of each form of the lookahead's
         exploration bonus (``LookaheadPolicy(bonus=...)`` without
-        ``bonus_beta``); provisional, those of the beads, not yet measured here.
+        ``bonus_beta``), set by the lake's rule from the measured scale of the
+        models' uncertainty here (``benchmarks/bonus_weights.py``).
 
     Every parameter is also an attribute of the same name (tuples for the sequences).
 
@@ -242,7 +243,7 @@ class Herding:
     entry_kinds: tuple[Any, ...] = ("known", ("categorical", 3))
     #: ``P(h' = v | type t, neighbour state n, own heading h)`` as ``[t, n, h, v]``, at the default slip.
     transition_table: np.ndarray = _transition_table(DEFAULT_SLIP)
-    bonus_weights: Mapping[str, float] = MappingProxyType({"count": 0.5, "variance": 1.0})
+    bonus_weights: Mapping[str, float] = MappingProxyType({"count": 0.05, "variance": 1.0})
 
     def __init__(self, n_objects_per_type: Sequence[int] = (5, 5, 5, 5), n_cells: int = 40, radius: int = 2,
                  slip: float = DEFAULT_SLIP, shuffle_seed: int = 0, *, min_start: int = 3, goal_reward: float = 10.0,

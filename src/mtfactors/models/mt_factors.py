@@ -513,7 +513,6 @@ class MTFactors(FactoredModel):
         self._set_kept_statistics(kept)
         self._type_vectors = samples
         self.assignments_ = samples[:, 1:].copy()
-        self._pooled = fit.pooled
 
     def _parameter_change(self, old, old_fitted, new, new_fitted):
         """Largest change (the family's measure) over the models fitted in both; infinite when the set of
@@ -598,7 +597,6 @@ class MTFactors(FactoredModel):
         if not isinstance(summary, dict) or not isinstance(summary.get("converged", False), bool):
             raise ValueError(f"summary must be a dict with converged true or false, got {repr(summary)[:80]}")
         self.converged_ = summary.get("converged", False)
-        self._pooled = self.parameters_[1][np.array([self.parameters_[1].n_models - 1])]
 
     def _summary(self):
         return {"converged": bool(self.converged_), "n_iter": int(self.n_iter_),
