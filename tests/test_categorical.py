@@ -306,3 +306,16 @@ def test_the_context_map_is_the_mixed_radix_of_the_categorical_numbers():
                                                                                     (2 * 3 + 1) * 3 + 2])
     np.testing.assert_array_equal(family.contexts.project(2, 1), np.arange(27) // 3)
     assert [family.contexts.n_contexts(length) for length in (1, 2)] == [9, 27]
+
+
+def test_states_out_of_range_are_refused_at_the_boundary(herd_data):
+    mt = fit_quietly(MTFactors(HERD, n_components=2, random_state=0), herd_data)
+    state = HERD.sample_uniform(np.random.default_rng(0), (2,))
+    state[1, 4, 1] = 3.0
+    for call in (lambda: mt.sample_next(state, [0, 1], 0), lambda: mt.uncertainty(state, [0, 1]),
+                 lambda: mt.transition_with_noise(state, [0, 1], np.zeros(state.shape)),
+                 lambda: mt.predict_mean(state, [0, 1])):
+        with pytest.raises(ValueError, match=r"states\[1, 4, 1\] must be a category in 0..2"):
+            call()
+    with pytest.raises(ValueError, match=r"agent_states\[0, 0, 1\] must be a category"):
+        mt.sample_agent_alone(np.array([[3.0, 0.5]]), [1], 0)

@@ -285,6 +285,14 @@ def test_the_dependency_against_a_brute_force(seed, n_cells, radius, counts):
     assert dependency.dtype == np.int64 and dependency.shape == (4, domain.n_factors, 2)
     for state, found in zip(states, dependency, strict=True):
         np.testing.assert_array_equal(found, brute_force_dependency(domain, state))
+    # the cells' method (used for positions on the track) and all pairs' (the reference) agree, crowded or not
+    np.testing.assert_array_equal(domain.dependency_by_cells(states), domain.dependency_by_pairs(states))
+    crowded = states.copy()
+    crowded[..., 0] = np.random.default_rng(seed).integers(0, min(n_cells, 3), size=crowded.shape[:-1])
+    np.testing.assert_array_equal(domain.dependency_by_cells(crowded), domain.dependency_by_pairs(crowded))
+    off_track = states.copy()
+    off_track[..., 0] += 0.5  # not cells: the pairs' method
+    np.testing.assert_array_equal(domain.dependency(off_track), domain.dependency_by_pairs(off_track))
 
 
 def test_the_dependency_on_hand_made_states():

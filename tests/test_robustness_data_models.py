@@ -475,6 +475,48 @@ def test_every_crafted_array_is_refused_at_load_or_works(model_files, beads_test
     assert outcomes["refused"] > 0 and outcomes["works"] > 0
 
 
+@pytest.fixture(scope="module")
+def herding_files(tmp_path_factory):
+    from mtfactors.envs import Herding
+
+    herd = Herding(n_objects_per_type=(3, 3))
+    data = collect_uniform(120, random_state=0, domain=herd)
+    folder = tmp_path_factory.mktemp("herding-models")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        models = {"st": STFactors(herd).fit(data),
+                  "mt": MTFactors(herd, n_components=2, n_gibbs_samples=3, max_iter=4, random_state=0).fit(data)}
+    for kind, model in models.items():
+        model.save(folder / f"{kind}.npz")
+    return {kind: folder / f"{kind}.npz" for kind in models}, collect_uniform(30, random_state=1, domain=herd)
+
+
+@pytest.mark.parametrize("kind", ["st", "mt"])
+def test_every_crafted_array_of_a_categorical_model_is_refused_at_load_or_works(herding_files, tmp_path, kind):
+    """The same battery on the categorical family's files (counts and prior centres instead of weights and
+    covariances)."""
+    files, test = herding_files
+    with np.load(files[kind], allow_pickle=False) as handle:
+        names = [name for name in handle.files if name != "__meta__"]
+    assert {"counts_1", "centre_1", "counts_2", "centre_2"} <= set(names)
+    outcomes = {"refused": 0, "works": 0}
+    for name in names:
+        for mutation, change in MUTATIONS.items():
+            path = _rewrite(files[kind], tmp_path / f"{name}-{mutation}.npz", _set_array(name, change))
+            try:
+                model = load_model(path)
+            except ValueError as error:
+                assert f"{name}-{mutation}.npz" in str(error)
+                outcomes["refused"] += 1
+                continue
+            try:
+                _works(model, test, tmp_path)
+            except Exception as error:  # pragma: no cover  (the message says which file)
+                raise AssertionError(f"{name} {mutation}: loaded but does not work: {error!r}") from error
+            outcomes["works"] += 1
+    assert outcomes["refused"] > 0 and outcomes["works"] > 0
+
+
 def test_a_model_file_without_metadata_fields_is_refused(model_files, tmp_path):
     path = _rewrite(model_files["mt"], tmp_path / "nolengths.npz", lambda meta, arrays: meta.pop("lengths"))
     with pytest.raises(ValueError, match=r"nolengths\.npz: .*lengths must be a non-empty list .*got None"):

@@ -322,6 +322,15 @@ class Herding:
         return self._dependency(check_states(states, self.n_factors, self.factor_dim))
 
     def _dependency(self, states):
+        """By the cells (:meth:`dependency_by_cells`) when every position is a cell of the track, else by all
+        pairs (:meth:`dependency_by_pairs`, the reference)."""
+        p = states[..., 0]
+        if p.size and (np.all(p == np.round(p)) and p.min() >= 0 and p.max() < self.n_cells):
+            return self.dependency_by_cells(states)
+        return self.dependency_by_pairs(states)
+
+    def dependency_by_pairs(self, states: np.ndarray) -> np.ndarray:
+        """:meth:`dependency` from the distances of all pairs of factors (the reference): O(F^2) per state."""
         p = states[..., 0]
         # cells are small integers: float32 holds their differences exactly and halves the pairwise array
         exact = p.size == 0 or float(np.abs(p).max()) < 2.0**23
@@ -330,10 +339,43 @@ class Herding:
         distance[..., np.arange(self.n_factors), np.arange(self.n_factors)] = np.inf
         nearest = np.argmin(distance, axis=-1)  # argmin takes the lower index on ties
         close = np.take_along_axis(distance, nearest[..., None], -1)[..., 0] <= self.radius
-        close[..., 0] = False  # the dog is never affected by the sheep
+        return self._rows_of(states, np.where(close, nearest, -1))
+
+    def dependency_by_cells(self, states: np.ndarray) -> np.ndarray:
+        """:meth:`dependency` of states whose positions are cells ``0 .. n_cells - 1``, from the lowest (and the
+        second lowest) factor index on every cell: O(F radius + n_cells) per state, equal to
+        :meth:`dependency_by_pairs` (the nearest other factor is the lowest index at the smallest distance
+        ``d`` with any factor at ``p - d`` or ``p + d``)."""
+        flat = states.reshape(-1, self.n_factors, self.factor_dim)
+        n, f, cells = flat.shape[0], self.n_factors, self.n_cells
+        p = flat[..., 0].astype(np.int64)
+        row = np.repeat(np.arange(n), f)
+        index = np.tile(np.arange(f), n)
+        none = f  # "no factor on this cell"
+        lowest = np.full((n, cells), none, dtype=np.int64)
+        np.minimum.at(lowest, (row, p.ravel()), index)
+        # the second lowest: the lowest of the others on the cell
+        second = np.full((n, cells), none, dtype=np.int64)
+        others = index != lowest[row, p.ravel()]
+        np.minimum.at(second, (row[others], p.ravel()[others]), index[others])
+        padded = np.full((n, cells + 2 * self.radius), none, dtype=np.int64)
+        padded[:, self.radius:self.radius + cells] = lowest
+        samples = np.arange(n)[:, None]
+        own = lowest[samples, p]
+        found = np.where(own == np.arange(f), second[samples, p], own)  # distance 0: another factor on the cell
+        for d in range(1, self.radius + 1):
+            left = padded[samples, p + self.radius - d]
+            right = padded[samples, p + self.radius + d]
+            found = np.where(found < none, found, np.minimum(left, right))
+        nearest = np.where(found < none, found, -1)
+        return self._rows_of(states, nearest.reshape(states.shape[:-1]))
+
+    def _rows_of(self, states, nearest):
+        """``g_f(s)`` of every factor from its nearest other factor within the radius (-1: none); the dog alone."""
         out = np.empty(states.shape[:-1] + (2,), dtype=np.int64)
         out[..., 0] = np.arange(self.n_factors)
-        out[..., 1] = np.where(close, nearest, -1)
+        out[..., 1] = nearest
+        out[..., 0, 1] = -1  # the dog is never affected by the sheep
         return out
 
     # -------------------------------------------------------------- dynamics

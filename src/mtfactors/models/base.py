@@ -355,6 +355,7 @@ class FactoredModel(UncertaintyMixin, Parameters):
         states = check_states(states, domain.n_factors, domain.factor_dim)
         batch_shape = states.shape[:-2]
         actions = check_actions(actions, domain.n_actions, batch_shape)
+        self.family_.check_states(states)
         rng = check_random_state(rng, "rng")
         type_sample = self._draw_type_sample(type_sample, batch_shape, rng)
         noise = rng.standard_normal(states.shape)
@@ -390,6 +391,7 @@ class FactoredModel(UncertaintyMixin, Parameters):
         noise = check_states(noise, domain.n_factors, domain.factor_dim, "noise")
         if noise.shape != states.shape:
             raise ValueError(f"noise must have the shape of states {states.shape}, got {noise.shape}")
+        self.family_.check_states(states)
         type_sample = self._draw_type_sample(0 if type_sample is None else type_sample, batch_shape, None)
         return self._transition(states, actions, noise, type_sample)
 
@@ -415,6 +417,7 @@ class FactoredModel(UncertaintyMixin, Parameters):
             raise ValueError(f"states must have shape (n, {domain.n_factors}, {domain.factor_dim}), got "
                              f"{states.shape}")
         actions = check_actions(actions, domain.n_actions, states.shape[:1])
+        self.family_.check_states(states)
         dependency = domain.dependency(states)
         n = states.shape[0]
         change = np.zeros_like(states)
@@ -461,6 +464,7 @@ class FactoredModel(UncertaintyMixin, Parameters):
         agent = check_states(np.asarray(agent_states, dtype=float)[..., None, :], 1, domain.factor_dim, "agent_states")
         batch_shape = agent.shape[:-2]
         actions = check_actions(actions, domain.n_actions, batch_shape).reshape(-1)
+        self.family_.check_states(agent, "agent_states")
         rng = check_random_state(rng, "rng")
         flat = agent.reshape(-1, 1, domain.factor_dim)
         keys = np.zeros((flat.shape[0], 1), dtype=np.int64)

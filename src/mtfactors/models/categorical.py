@@ -487,14 +487,19 @@ class CategoricalFamily:
     # ------------------------------------------------------------ data checks
     def check_data(self, transitions: Transitions, name: str = "transitions") -> None:
         """Refuse data whose categorical numbers are not integers in ``[0, V)``."""
-        for which, array in (("states", transitions.states), ("next_states", transitions.next_states)):
-            values = array[..., self.entries]
-            bad = (values != np.round(values)) | (values < 0) | (values >= self.sizes)
-            if bad.any():
-                n, f, column = (int(i) for i in np.argwhere(bad)[0])
-                entry = int(self.entries[column])
-                raise ValueError(f"{name}.{which}[{n}, {f}, {entry}] must be a category in 0..{self.sizes[column] - 1} "
-                                 f"(entry_kinds[{entry}] is categorical), got {array[n, f, entry]!r}")
+        self.check_states(transitions.states, f"{name}.states")
+        self.check_states(transitions.next_states, f"{name}.next_states")
+
+    def check_states(self, states: np.ndarray, name: str = "states") -> None:
+        """Refuse states (..., D) whose categorical numbers are not integers in ``[0, V)``, naming the first."""
+        values = states[..., self.entries]
+        bad = (values != np.round(values)) | (values < 0) | (values >= self.sizes)
+        if bad.any():
+            where = tuple(int(i) for i in np.argwhere(bad)[0])
+            entry = int(self.entries[where[-1]])
+            index = ", ".join(map(str, where[:-1] + (entry,)))
+            raise ValueError(f"{name}[{index}] must be a category in 0..{self.sizes[where[-1]] - 1} "
+                             f"(entry_kinds[{entry}] is categorical), got {states[where[:-1] + (entry,)]!r}")
 
     def model_bytes(self, length: int) -> int:
         """Bytes of one model's arrays (counts, centre, theta, log theta) of tuple ``length``."""

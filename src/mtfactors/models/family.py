@@ -228,6 +228,10 @@ class FactorFamily(Protocol):
         """Refuse data the family cannot fit or score, naming the problem."""
         ...
 
+    def check_states(self, states: np.ndarray, name: str = "states") -> None:
+        """Refuse states (..., D) the family cannot take as inputs (the categorical: values out of range)."""
+        ...
+
     def model_bytes(self, length: int) -> int:
         """Bytes of one model's parameters of tuple ``length`` (the memory checks)."""
         ...

@@ -329,6 +329,9 @@ class GaussianFamily:
                 f"{dx_max:.3g}, over {n_rows} rows); rescale the data"
             )
 
+    def check_states(self, states: np.ndarray, name: str = "states") -> None:
+        """Every finite real number is an input of the Gaussian family (the shapes are checked by the models)."""
+
     def model_bytes(self, length: int) -> int:
         """Bytes of one model's parameters of tuple ``length``."""
         d = self.factor_dim

@@ -236,6 +236,9 @@ class ProductFamily:
     def check_data(self, transitions: Transitions, name: str = "transitions") -> None:
         self._each("check_data", transitions, name)
 
+    def check_states(self, states: np.ndarray, name: str = "states") -> None:
+        self._each("check_states", states, name)
+
     def model_bytes(self, length: int) -> int:
         return sum(self._each("model_bytes", length))
 

@@ -104,6 +104,7 @@ class UncertaintyMixin:
         states = check_states(states, domain.n_factors, domain.factor_dim)
         batch_shape = states.shape[:-2]
         actions = check_actions(actions, domain.n_actions, batch_shape)
+        self.family_.check_states(states)
         given = None if type_sample is None else self._draw_type_sample(type_sample, batch_shape, None).reshape(-1)
         flat = states.reshape(-1, *states.shape[-2:])
         out = np.zeros(flat.shape[:2])
