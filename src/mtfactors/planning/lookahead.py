@@ -29,7 +29,7 @@ exploration bonus for factor interactions whose parameters are not yet
 accurately estimated; the fewer data points, the bigger the bonus"). With
 ``bonus`` set and ``bonus_beta > 0`` every simulated step earns, besides its
 reward, ``bonus_beta * sum_f u_f(x_t, a_t)``, the model's
-:meth:`~mtfactors.models.base.FactoredGaussianModel.uncertainty` about the
+:meth:`~mtfactors.models.uncertainty.UncertaintyMixin.uncertainty` about the
 rows of that step (every factor's row: every row of a real transition
 becomes training data, the objects' interactions among themselves too),
 discounted like the reward and only while the rollout is alive (the step into
