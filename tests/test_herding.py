@@ -517,3 +517,14 @@ def test_the_herding_provides_the_domain_and_model_protocols() -> None:
     assert check_provides(domain, Domain, "domain") is domain
     check_provides(simulator, NoiseDrivenModel, "model")
     check_provides(agent_model, AgentModel, "agent_model")
+
+
+def test_agent_states_for_fitted_q_are_cells_and_headings():
+    from mtfactors.planning.fqi import agent_alone_transitions
+
+    states = HERDING.sample_agent_states(0, 500)
+    assert states.shape == (500, 2) and np.all(states == np.round(states))
+    assert states[:, 0].min() >= 0 and states[:, 0].max() <= HERDING.n_cells - 1 and set(states[:, 1]) == {0, 1, 2}
+    # Fitted-Q's agent-alone data come from it (the simulator as the model)
+    drawn, _, _, following, _ = agent_alone_transitions(HERDING, HERDING, 200, random_state=1)
+    assert np.all(drawn == np.round(drawn)) and np.all(following == np.round(following))

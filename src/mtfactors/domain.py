@@ -42,7 +42,10 @@ next_states, noise)``, which fills the known numbers in after a model has
 drawn the learned ones (any number of factors on the factor axis, the agent
 alone too); ``context_map``, a coarser context of the categorical models
 (a :class:`mtfactors.models.ContextMap`). A dependency row that is all -1
-has no learned model in that state.
+has no learned model in that state. An :class:`AgentDomain` whose agent
+states are discrete gives ``sample_agent_states(rng, n)`` (states of shape
+``(n, factor_dim)``), which Fitted-Q draws its agent-alone states from
+instead of the uniform box ``[state_low, state_high]``.
 
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when

@@ -633,6 +633,22 @@ class Herding:
         shape = check_batch_shape(batch_shape) + (self.n_factors, self.factor_dim)
         return rng.integers(0, [self.n_cells, 3], size=shape).astype(np.float64)
 
+    def sample_agent_states(self, rng: Any, n: int) -> np.ndarray:
+        """States of the dog alone for Fitted-Q: a uniform cell of the track and a uniform heading.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator or int
+        n : int
+
+        Returns
+        -------
+        ndarray of shape (n, 2), integral floats
+        """
+        rng = check_random_state(rng, "rng")
+        n = check_int(n, "n", minimum=0)
+        return rng.integers(0, [self.n_cells, 3], size=(n, 2)).astype(np.float64)
+
     def sample_actions(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
         """Action indices uniform over the action table: int array of shape ``batch_shape``."""
         rng = check_random_state(rng, "rng")

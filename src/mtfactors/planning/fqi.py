@@ -422,9 +422,11 @@ def agent_alone_transitions(model: AgentModel, domain: AgentDomain, n_samples: i
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Transitions of the agent alone from a model's no-interaction dynamics.
 
-    States uniform over ``[domain.state_low, domain.state_high]``, actions
-    uniform, next states from ``model.sample_agent_alone``; reward and
-    absorbing flag from the domain's known reward of the agent's next state.
+    States uniform over ``[domain.state_low, domain.state_high]`` (or the
+    domain's own ``sample_agent_states(rng, n)``, for agents whose states are
+    discrete: a cell, a category), actions uniform, next states from
+    ``model.sample_agent_alone``; reward and absorbing flag from the domain's
+    known reward of the agent's next state.
 
     Returns
     -------
@@ -437,7 +439,14 @@ def agent_alone_transitions(model: AgentModel, domain: AgentDomain, n_samples: i
     check_memory(n_samples * (8 * (4 * low.size + 6)), f"FittedQ: n_samples={n_samples}",
                  "use fewer agent-alone samples")
     high = np.asarray(domain.state_high, dtype=float)
-    states = low + rng.random((n_samples, low.size)) * (high - low)
+    sampler = getattr(domain, "sample_agent_states", None)
+    if callable(sampler):
+        states = np.asarray(sampler(rng, n_samples), dtype=float)
+        if states.shape != (n_samples, low.size):
+            raise ValueError(f"domain.sample_agent_states returned shape {states.shape}, expected "
+                             f"{(n_samples, low.size)}")
+    else:
+        states = low + rng.random((n_samples, low.size)) * (high - low)
     actions = rng.integers(0, domain.n_actions, size=n_samples)
     next_states = np.asarray(model.sample_agent_alone(states, actions, rng), dtype=float)
     if next_states.shape != states.shape:
