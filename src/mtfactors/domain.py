@@ -45,7 +45,11 @@ alone too); ``context_map``, a coarser context of the categorical models
 has no learned model in that state. An :class:`AgentDomain` whose agent
 states are discrete gives ``sample_agent_states(rng, n)`` (states of shape
 ``(n, factor_dim)``), which Fitted-Q draws its agent-alone states from
-instead of the uniform box ``[state_low, state_high]``.
+instead of the uniform box ``[state_low, state_high]``. A :class:`PlanningDomain`
+whose actions are not all legal in every state (a game) gives
+``legal_actions(states)``, a bool array of shape ``states.shape[:-2] +
+(n_actions,)``: the policies of :mod:`mtfactors.planning` then pick legal
+actions only.
 
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when

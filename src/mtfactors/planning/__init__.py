@@ -5,7 +5,7 @@ from .evaluate import evaluate, summary
 from .fqi import BACKENDS, DEFAULT_LEAF_GRID, FittedQ, agent_alone_transitions
 from .lookahead import LookaheadPolicy, LookaheadSettings
 from .methods import POLICIES, make_policy
-from .policies import GreedyQPolicy, RandomPolicy
+from .policies import GreedyQPolicy, RandomPolicy, ZeroQ
 
 __all__ = [
     "BACKENDS",
@@ -16,6 +16,7 @@ __all__ = [
     "LookaheadSettings",
     "POLICIES",
     "RandomPolicy",
+    "ZeroQ",
     "agent_alone_transitions",
     "evaluate",
     "make_policy",

@@ -69,7 +69,7 @@ from numpy.typing import ArrayLike
 from .._validation import check_bool, check_choice, check_float, check_int
 from ..domain import UNCERTAINTY_KINDS, PlanningDomain, QFunction, TransitionModel, check_provides
 from ..envs import domain_of, resolve_domain
-from .policies import Rngs, check_q_function, check_state_batch, per_episode_rngs
+from .policies import Rngs, check_q_function, check_state_batch, draw_actions, legal_mask, per_episode_rngs
 
 
 @dataclass(frozen=True)
@@ -196,14 +196,28 @@ class LookaheadPolicy:
         domain's rewards; the lake and the beads give one, see
         :attr:`~mtfactors.envs.LakeCrossing.bonus_weights`); a domain without
         one needs it given. Without a bonus it must be None or 0.
+    rollout_policy : object with ``action_probabilities(states)``, optional
+        Beyond the paper: the rollouts' later actions are drawn from this
+        stochastic policy (probabilities of shape ``states.shape[:-2] +
+        (n_actions,)``, e.g. :class:`~mtfactors.planning.RandomPolicy`, or an
+        equilibrium strategy of a game) by the inverse CDF of uniform numbers
+        each episode draws from its own Generator, instead of greedily on the
+        Q-function. None is the paper (greedy on ``q_function``). With
+        :class:`~mtfactors.planning.ZeroQ` as the Q-function, the rollouts
+        estimate the value of the rollout policy after each first action (a
+        rollout improvement of it), for episodes that end within the depth.
 
     ``common_random_numbers`` and ``noise_scale`` need a model driven by
-    pre-drawn noise (``transition_with_noise``, or the simulator).
+    pre-drawn noise (``transition_with_noise``, or the simulator). A domain
+    with ``legal_actions(states)`` (:mod:`mtfactors.planning.policies`) has
+    its illegal first actions scored ``-inf`` (never chosen), and the
+    rollouts' greedy actions and leaf values range over the legal actions only.
     """
 
     def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
                  domain: PlanningDomain | None = None, *, common_random_numbers: bool = False,
-                 noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float | None = None) -> None:
+                 noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float | None = None,
+                 rollout_policy: Any = None) -> None:
         settings = LookaheadSettings(depth=depth, n_rollouts=n_rollouts, common_random_numbers=common_random_numbers,
                                      noise_scale=noise_scale, bonus=bonus, bonus_beta=bonus_beta)
         self.model = check_provides(model, TransitionModel, "model")
@@ -220,6 +234,10 @@ class LookaheadPolicy:
                 "common_random_numbers and noise_scale need a model with transition_with_noise(states, actions, "
                 f"noise, type_sample=...) (mtfactors.domain.NoiseDrivenModel); {type(model).__name__} has none"
             )
+        if rollout_policy is not None and not callable(getattr(rollout_policy, "action_probabilities", None)):
+            raise TypeError("rollout_policy must provide action_probabilities(states) (e.g. a RandomPolicy), got "
+                            f"{type(rollout_policy).__name__}")
+        self.rollout_policy = rollout_policy
         if self._bonus_on and not callable(getattr(model, "uncertainty", None)):
             raise ValueError(
                 f"bonus={bonus!r} needs a model with uncertainty(states, actions, kind=..., type_sample=...) "
@@ -256,11 +274,14 @@ class LookaheadPolicy:
         n_actions, n_rollouts, depth = domain.n_actions, self.n_rollouts, self.depth
         shape = (batch, n_actions, n_rollouts)
         first = np.broadcast_to(np.arange(n_actions)[None, :, None], shape)
+        legal = legal_mask(domain, states)
         if depth == 0:
-            return self.q_function.q_values(states[:, 0, :])
+            q = self.q_function.q_values(states[:, 0, :])
+            return q if legal is None else np.where(legal, q, -np.inf)
         n_types = int(getattr(self.model, "n_type_samples", 1))
         transition = _noise_transition(self.model)
         type_sample, noise, batch_rng = self._draw(generators, batch, n_types, transition is not None)
+        uniform = self._draw_uniforms(generators, batch) if self.rollout_policy is not None else None
 
         current = np.broadcast_to(states[:, None, None], shape + states.shape[1:])
         actions = first
@@ -287,11 +308,19 @@ class LookaheadPolicy:
             alive &= ~np.asarray(domain.terminal(following), dtype=bool)
             discount *= domain.gamma
             q = self.q_function.q_values(following[..., 0, :])  # (B, A, R, n_actions)
+            allowed = legal_mask(domain, following, require_one=False)
+            if allowed is not None:  # the legal actions of each state (a state without any: all, it has ended)
+                q = np.where(allowed | ~allowed.any(axis=-1, keepdims=True), q, -np.inf)
             if t + 1 < depth:
-                actions = q.argmax(axis=-1)
+                if uniform is None:
+                    actions = q.argmax(axis=-1)
+                else:
+                    probabilities = np.asarray(self.rollout_policy.action_probabilities(following), dtype=float)
+                    actions = draw_actions(probabilities, uniform[:, t])
             current = following
         total += np.where(alive, discount * q.max(axis=-1), 0.0)
-        return total.sum(axis=-1) / n_rollouts
+        scores = total.sum(axis=-1) / n_rollouts
+        return scores if legal is None else np.where(legal, scores, -np.inf)
 
     def act(self, states: ArrayLike, rngs: Rngs) -> np.ndarray:
         """The action with the highest average rollout return (ties: the
@@ -328,6 +357,18 @@ class LookaheadPolicy:
         if noise is not None and self.noise_scale != 1.0:
             noise = noise * self.noise_scale
         return type_sample, noise, batch_rng
+
+
+    def _draw_uniforms(self, generators, batch):
+        """The rollout policy's uniform numbers (B, depth, A, R), each episode's from its own Generator (after its
+        noise), shared by the actions with common random numbers."""
+        drawn_actions = 1 if self.common_random_numbers else self.domain.n_actions
+        shape = (self.depth, drawn_actions, self.n_rollouts)
+        if isinstance(generators, np.random.Generator):
+            uniform = generators.random((batch,) + shape)
+        else:
+            uniform = np.stack([rng.random(shape) for rng in generators])
+        return np.broadcast_to(uniform, (batch, self.depth, self.domain.n_actions, self.n_rollouts))
 
 
 def _noise_transition(model):
