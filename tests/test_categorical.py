@@ -319,3 +319,26 @@ def test_states_out_of_range_are_refused_at_the_boundary(herd_data):
             call()
     with pytest.raises(ValueError, match=r"agent_states\[0, 0, 1\] must be a category"):
         mt.sample_agent_alone(np.array([[3.0, 0.5]]), [1], 0)
+
+
+def test_the_type_posterior_of_a_newcomer(herd_data):
+    # The population's model, then newcomers: the same slots filled by objects of other types (another shuffle
+    # of the types); 60 of their transitions each identify their type among the fitted ones.
+    mt = fit_quietly(MTFactors(HERD, random_state=1), herd_data)
+    found = most_frequent_assignment(mt.assignments_)
+    label = {true: int(np.bincount(found[HERD.object_types[1:] == true]).argmax()) for true in range(1, 5)}
+    other = Herding(shuffle_seed=7)
+    arrivals = collect_uniform(60, random_state=9, domain=other)
+    arrivals = type(arrivals)(arrivals.states, arrivals.actions, arrivals.next_states, domain=HERD.to_config())
+    changed = np.flatnonzero(other.object_types != HERD.object_types)
+    for factor in changed[:4].tolist():
+        posterior = mt.type_posterior(arrivals, factor)
+        assert posterior.shape == (4,) and abs(posterior.sum() - 1) < 1e-12
+        assert posterior.argmax() + 1 == label[int(other.object_types[factor])] and posterior.max() > 0.9
+    # a prior enters as a factor; a bad factor or prior is refused
+    flat = mt.type_posterior(arrivals, int(changed[0]), prior=[1, 1, 1, 1])
+    np.testing.assert_allclose(flat, mt.type_posterior(arrivals, int(changed[0])))
+    with pytest.raises(ValueError, match="factor must be"):
+        mt.type_posterior(arrivals, 0)
+    with pytest.raises(ValueError, match="prior must be 4 non-negative"):
+        mt.type_posterior(arrivals, 1, prior=[1, -1, 0, 0])

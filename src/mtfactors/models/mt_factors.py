@@ -42,7 +42,9 @@ from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 from sklearn.exceptions import ConvergenceWarning
 
+from .._threads import single_threaded_blas
 from .._validation import RandomState, check_choice, check_float, check_int, check_memory, check_random_state
+from ..data import Transitions
 from ..domain import FactoredDomain
 from .base import FactoredModel, require_rows_alone
 from .files import stored_array
@@ -538,6 +540,74 @@ class MTFactors(FactoredModel):
             if "gram" in entry[1]:
                 grams[length] = entry[1]["gram"]
         self._set_uncertainty_statistics(counts, grams if grams else None)
+
+    # ------------------------------------------------- a newcomer's type
+    def type_posterior(self, transitions: Transitions, factor: int, prior: ArrayLike | None = None) -> np.ndarray:
+        """The posterior over the type of object ``factor`` given its rows in ``transitions``, the fitted models and
+        the other objects' stored type samples held fixed: the E-step of one object (eq. 4 for all its rows).
+
+        Use it for a newcomer that takes the place of object ``factor`` (its rows only in ``transitions``, the
+        others' types those the fit found) or for a second look at a member. Beyond the paper; any domain.
+
+        Parameters
+        ----------
+        transitions : Transitions
+            Of the model's domain; only the rows that involve ``factor`` (its own and those whose tuple holds
+            it) count.
+        factor : int
+            The object, in ``1 .. n_factors - 1``.
+        prior : array of shape (n_components,), optional
+            ``P(c_f = t)`` for t = 1..C (normalised); uniform by default (the paper's prior).
+
+        Returns
+        -------
+        ndarray of shape (n_components,)
+            ``P(c_f = t | rows)`` for t = 1..C: ``prior(t) (1/K) sum_k P(rows | c_f = t, zeta_k of the others)``,
+            normalised.
+        """
+        self._check_fitted()
+        transitions = self._check_transitions(transitions)
+        self._check_scale(transitions)
+        n_objects = self._domain().n_factors - 1
+        factor = check_int(factor, "factor", minimum=1, maximum=n_objects)
+        c = int(self.n_components)
+        if prior is None:
+            log_prior = np.zeros(c)
+        else:
+            weights = np.asarray(prior, dtype=float)
+            if weights.shape != (c,) or not np.all(np.isfinite(weights)) or weights.min() < 0 or weights.sum() <= 0:
+                raise ValueError(f"prior must be {c} non-negative finite numbers (n_components) with a positive "
+                                 f"sum, got {np.asarray(prior)!r}")
+            with np.errstate(divide="ignore"):
+                log_prior = np.log(weights / weights.sum())
+        saved = self._type_vectors
+        others = np.delete(saved, factor, axis=1)
+        _, first, counts = np.unique(others, axis=0, return_index=True, return_counts=True)
+        dependency, blocks = self._rows(transitions)
+        n = transitions.n_samples
+        log_likelihood = np.zeros((first.size, c))
+        try:
+            with single_threaded_blas():
+                for t in range(c):
+                    vectors = saved.copy()
+                    vectors[:, factor] = t + 1
+                    self._type_vectors = vectors
+                    for row, k in enumerate(first.tolist()):
+                        lengths, model = self._resolve(dependency, np.full(n, k))
+                        for full_length, block in blocks.items():
+                            involved = (block.keys == factor).any(axis=1)
+                            used = lengths[block.sample, block.factor]
+                            for length in np.unique(used[involved]).tolist():
+                                rows = involved & (used == length)
+                                data = self.family_.prefix_data(block.data[rows], full_length, length)
+                                index = (block.sample[rows], block.factor[rows])
+                                log_likelihood[row, t] += self.family_.row_log_density(
+                                    data, self.parameters_[length], model[index]).sum()
+        finally:
+            self._type_vectors = saved
+        share = np.log(counts / counts.sum())[:, None]
+        log_posterior = logsumexp(log_likelihood + share, axis=0) + log_prior
+        return np.exp(log_posterior - logsumexp(log_posterior))
 
     # ------------------------------------------------------ model assignment
     def _model_index(self, keys, type_sample, length):
