@@ -342,3 +342,20 @@ def test_the_type_posterior_of_a_newcomer(herd_data):
         mt.type_posterior(arrivals, 0)
     with pytest.raises(ValueError, match="prior must be 4 non-negative"):
         mt.type_posterior(arrivals, 1, prior=[1, -1, 0, 0])
+
+
+def test_predict_proba_is_the_models_table(herd_data):
+    mt = fit_quietly(MTFactors(HERD, n_components=4, random_state=1), herd_data)
+    state = HERD.sample_uniform(np.random.default_rng(3), (5,))
+    actions = np.array([0, 1, 2, 1, 0])
+    proba = mt.predict_proba(state, actions, type_sample=0)
+    assert proba.shape == (5, HERD.n_factors, 1, 3)
+    np.testing.assert_allclose(proba.sum(-1), 1.0)
+    # the sampler draws from it: the mode at zero noise
+    mode = mt.transition_with_noise(state, actions, np.zeros(state.shape), type_sample=0)
+    np.testing.assert_array_equal(mode[..., 1], proba[..., 0, :].argmax(-1))
+    mean = mt.predict_proba(state, actions)
+    np.testing.assert_allclose(mean.sum(-1), 1.0)
+    with pytest.raises(ValueError, match="predict_proba needs categorical numbers"):
+        STFactors().fit(collect_uniform(50, random_state=0)).predict_proba(
+            np.zeros((41, 5)), 0)

@@ -428,6 +428,70 @@ class FactoredModel(UncertaintyMixin, Parameters):
                 change[rows] += self.family_.mean_change(block, self.parameters_[length], index[rows])
         return states + change / self.n_type_samples
 
+    def predict_proba(self, states: ArrayLike, actions: ArrayLike, *,
+                      type_sample: ArrayLike | None = None) -> np.ndarray:
+        """The probability of every value of every categorical number of every factor's next state.
+
+        Parameters
+        ----------
+        states : array of shape (..., n_factors, D)
+        actions : int array of shape (...)
+        type_sample : int array broadcastable to (...), optional
+            The stored type sample of each batch element; when omitted, the mean over the stored samples (each
+            distinct one weighted by how often it was drawn): the distribution of a one-step draw of
+            :meth:`sample_next`.
+
+        Returns
+        -------
+        ndarray of shape (..., n_factors, E, V)
+            ``E`` the categorical numbers (in the order of ``entry_kinds``), ``V`` the most values of one of
+            them (0 beyond a number's own); a row without a learned model gets 0 everywhere.
+
+        Raises
+        ------
+        ValueError
+            For a model whose factors have no categorical number (the Gaussian family).
+        """
+        self._check_fitted()
+        family = self.family_
+        categorical = getattr(family, "categorical_part", None)
+        if categorical is None:
+            raise ValueError(f"predict_proba needs categorical numbers; this model's family is {family.name!r}")
+        domain = self._domain()
+        states = check_states(states, domain.n_factors, domain.factor_dim)
+        batch_shape = states.shape[:-2]
+        actions = check_actions(actions, domain.n_actions, batch_shape)
+        family.check_states(states)
+        flat = states.reshape(-1, domain.n_factors, domain.factor_dim)
+        flat_actions = actions.reshape(-1)
+        n = int(flat.shape[0])
+        dependency = domain.dependency(flat)
+        if type_sample is None:
+            distinct, counts = self._distinct_type_samples()
+            samples, shares = distinct.tolist(), (counts / counts.sum()).tolist()
+        else:
+            given = self._draw_type_sample(type_sample, batch_shape, None).reshape(-1)
+            samples, shares = [given], [1.0]
+        sizes = categorical.sizes
+        out = np.zeros((n, domain.n_factors, sizes.size, int(sizes.max())))
+        index = self._categorical_index(categorical)
+        for sample, share in zip(samples, shares, strict=True):
+            lengths, model = self._resolve(dependency, np.broadcast_to(np.asarray(sample), (n,)))
+            for length, block in build_blocks(family, flat, flat_actions, dependency, lengths=lengths).items():
+                rows = (block.sample, block.factor)
+                params = self.parameters_[length]
+                theta = getattr(params, "parts", (params,))[index].theta[model[rows], categorical.contexts.encode(
+                    block.x_h, block.actions)]
+                for column, (offset, size) in enumerate(zip(categorical.offsets.tolist(), sizes.tolist(),
+                                                            strict=True)):
+                    out[rows + (column, slice(0, size))] += share * theta[:, offset:offset + size]
+        return out.reshape(batch_shape + out.shape[1:])
+
+    def _categorical_index(self, categorical):
+        """The position of the categorical part among the family's parts (0 for the categorical family)."""
+        parts = getattr(self.family_, "parts", (self.family_,))
+        return next(i for i, part in enumerate(parts) if part is categorical)
+
     def _complete(self, states, actions, next_states, noise):
         """The domain's known numbers filled in by its rules (``domain.complete``), when it has any."""
         complete = getattr(self._domain(), "complete", None)

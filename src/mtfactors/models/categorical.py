@@ -256,6 +256,11 @@ class CategoricalFamily:
         # slot s belongs to entry entry_of_slot[s]
         self.entry_of_slot = np.repeat(np.arange(self.sizes.size), self.sizes)
 
+    @property
+    def categorical_part(self) -> CategoricalFamily:
+        """This family (the part that models the categorical numbers)."""
+        return self
+
     # ------------------------------------------------------------------- rows
     def row_data(self, block: RowBlock) -> CategoricalRows:
         context = self.contexts.encode(block.x_h, block.actions)

@@ -120,6 +120,11 @@ class ProductFamily:
             self.uncertainty_needs.update(part.uncertainty_needs)
         self.contexts = next((part.contexts for part in self.parts if hasattr(part, "contexts")), None)
 
+    @property
+    def categorical_part(self) -> Any:
+        """The part that models the categorical numbers (None without one)."""
+        return next((part for part in self.parts if getattr(part, "categorical_part", None) is part), None)
+
     def _each(self, method: str, *args: Any, **kwargs: Any) -> list[Any]:
         return [getattr(part, method)(*args, **kwargs) for part in self.parts]
 
