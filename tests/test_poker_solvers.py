@@ -299,3 +299,28 @@ def test_bad_strategies_and_arguments_are_refused_naming_them():
         cfr(KUHN, 10.0)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="method"):
         cfr(KUHN, 10, method="mccfr")
+
+
+def test_the_best_response_to_a_mixture_is_the_bayesian_one():
+    from mtfactors.envs.poker_rules import PokerGame
+    from mtfactors.planning.poker_solvers import best_response, cfr, expected_value, uniform_strategy
+
+    game = PokerGame("leduc")
+    rng = np.random.default_rng(0)
+    legal = game.infoset_legal
+    raw = rng.random((3,) + legal.shape) * legal
+    strategies = raw / np.where(raw.sum(-1, keepdims=True) > 0, raw.sum(-1, keepdims=True), 1)
+    weights = np.array([0.5, 0.3, 0.2])
+    response, value = best_response(game, 0, strategies, weights)
+    # its value is the weighted value against each strategy, and no single strategy's best response beats it
+    against = [expected_value(game, response, s) for s in strategies]
+    assert abs(value - float(np.dot(weights, against))) < 1e-9
+    for s in strategies:
+        other = best_response(game, 0, s)[0]
+        assert np.dot(weights, [expected_value(game, other, t) for t in strategies]) <= value + 1e-9
+    # one strategy of weight 1 is the plain best response
+    single = best_response(game, 1, strategies[0])
+    np.testing.assert_array_equal(best_response(game, 1, strategies[:1], [1.0])[0], single[0])
+    with pytest.raises(ValueError, match="weights must be 3 non-negative"):
+        best_response(game, 0, strategies, [1.0, -1.0, 0.0])
+    assert uniform_strategy(game, 0).shape == legal.shape and cfr(game, 1)[0].shape == legal.shape

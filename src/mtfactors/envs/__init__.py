@@ -1,4 +1,4 @@
-"""Environments: the lake crossing task (batched simulator and Gymnasium env), the small beads and herding tasks.
+"""Environments: the lake crossing task (batched simulator and Gymnasium env), the beads and herding tasks, poker.
 
 Also the registry of the domains known by name and the resolver of every
 entry point's ``domain`` argument (:mod:`mtfactors.envs.registry`).
@@ -14,6 +14,7 @@ from gymnasium.envs.registration import registry as gymnasium_registry
 from .beads import BeadsOnAWire
 from .herding import Herding
 from .lake import LakeCrossing, LakeParams
+from .poker import PopulationPoker
 from .registry import KNOWN_DOMAINS, domain_from_config, domain_of, resolve_domain
 
 ENV_ID = "mtfactors/LakeCrossing-v0"
@@ -25,5 +26,5 @@ if ENV_ID not in gymnasium_registry:
         vector_entry_point="mtfactors.envs.gym_env:LakeCrossingVectorEnv",
     )
 
-__all__ = ["ENV_ID", "KNOWN_DOMAINS", "BeadsOnAWire", "Herding", "LakeCrossing", "LakeParams", "domain_from_config",
-           "domain_of", "resolve_domain"]
+__all__ = ["ENV_ID", "KNOWN_DOMAINS", "BeadsOnAWire", "Herding", "LakeCrossing", "LakeParams", "PopulationPoker",
+           "domain_from_config", "domain_of", "resolve_domain"]

@@ -201,7 +201,8 @@ def expected_value(game: PokerGame, strategy_0: ArrayLike, strategy_1: ArrayLike
     return float(np.sum(tree.weights[:, None] * reach0 * reach1 * tree.utility))
 
 
-def best_response(game: PokerGame, seat: int, opponent_strategy: ArrayLike) -> tuple[np.ndarray, float]:
+def best_response(game: PokerGame, seat: int, opponent_strategy: ArrayLike,
+                  weights: ArrayLike | None = None) -> tuple[np.ndarray, float]:
     """A best response of ``seat`` to the other seat's strategy, by backward induction over its information sets.
 
     At each of the seat's information sets, from the last nodes up, the action of the largest
@@ -215,8 +216,13 @@ def best_response(game: PokerGame, seat: int, opponent_strategy: ArrayLike) -> t
     game : PokerGame
     seat : {0, 1}
         The responding seat.
-    opponent_strategy : array of shape (n_infosets, 3)
-        The behaviour strategy of seat ``1 - seat``.
+    opponent_strategy : array of shape (n_infosets, 3) or (K, n_infosets, 3)
+        The behaviour strategy of seat ``1 - seat``, or ``K`` of them: an opponent whose strategy is one of
+        them, drawn once per hand with ``weights`` (a posterior over its type). The response is then the
+        Bayesian one: at each information set the opponent's reach is the mixture's, so what the seat has
+        seen of the hand updates the weights of the types too.
+    weights : array of shape (K,), optional
+        The mixture's weights (normalised); uniform by default.
 
     Returns
     -------
@@ -227,13 +233,26 @@ def best_response(game: PokerGame, seat: int, opponent_strategy: ArrayLike) -> t
     """
     game = _check_game(game)
     seat = _check_seat(seat)
-    other = check_strategy(game, opponent_strategy, 1 - seat, "opponent_strategy")
+    given = np.asarray(opponent_strategy, dtype=float)
+    mixture = given if given.ndim == 3 else given[None]
+    if weights is None:
+        share = np.full(mixture.shape[0], 1.0 / mixture.shape[0])
+    else:
+        share = np.asarray(weights, dtype=float)
+        if share.shape != (mixture.shape[0],) or not np.all(np.isfinite(share)) or share.min() < 0 or share.sum() <= 0:
+            raise ValueError(f"weights must be {mixture.shape[0]} non-negative finite numbers (one per strategy) with "
+                             f"a positive sum, got {np.asarray(weights)!r}")
+        share = share / share.sum()
     tree = _tree(game)
-    # the responding seat's own probabilities are irrelevant to the opponent's reach: uniform will do
-    strategies = (uniform_strategy(game, 0), other) if seat == 0 else (other, uniform_strategy(game, 1))
     codes = np.arange(game.n_codes)
-    _, reach0, reach1 = _reach(tree, _probabilities(game, tree, strategies), codes)
-    opponent_reach = tree.weights[:, None] * (reach1 if seat == 0 else reach0)
+    opponent_reach = np.zeros((len(tree.weights), game.n_codes))
+    for part, weight in zip(mixture, share, strict=True):
+        other = check_strategy(game, part, 1 - seat, "opponent_strategy")
+        # the responding seat's own probabilities are irrelevant to the opponent's reach: uniform will do
+        strategies = (uniform_strategy(game, 0), other) if seat == 0 else (other, uniform_strategy(game, 1))
+        _, reach0, reach1 = _reach(tree, _probabilities(game, tree, strategies), codes)
+        opponent_reach += weight * (reach1 if seat == 0 else reach0)
+    opponent_reach *= tree.weights[:, None]
     sign = 1.0 if seat == 0 else -1.0
     value = np.zeros((len(tree.weights), game.n_codes))
     value[:, game.n_nodes:] = opponent_reach[:, game.n_nodes:] * sign * tree.utility
