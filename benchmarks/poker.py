@@ -39,6 +39,7 @@ from scipy.stats import ttest_rel
 from sklearn.exceptions import ConvergenceWarning
 from tqdm import tqdm
 
+from mtfactors import Transitions
 from mtfactors._io import atomic_write_text, write_csv
 from mtfactors.envs.poker import PopulationPoker, equilibrium_strategy
 from mtfactors.models import MTFactors, STFactors, most_frequent_assignment, select_model, type_recovery
@@ -54,7 +55,6 @@ METHODS = ("random", "equilibrium", "pooled", "st-uniform", "st-pooled", "mt", "
 
 def hands(domain, *args, **kwargs):
     """``domain.play_hands(...)`` as the models' Transitions."""
-    from mtfactors import Transitions
 
     return Transitions(*domain.play_hands(*args, **kwargs), object_types=domain.object_types,
                        domain=domain.to_config())
@@ -97,10 +97,153 @@ def point(game: str, k: int, seed: int) -> dict:
             "selected": mt.selected_, "fit_seconds": fit_seconds, "seconds": time.perf_counter() - start}
 
 
+#: E2: the hands of a newcomer after which its type posterior and the responses are scored.
+NEWCOMER_HANDS = tuple(range(26)) + (50, 100)
+#: E2: the newcomer's first hands over which the goals average (the responses after 0..24 of its hands).
+FIRST_HANDS = 25
+#: E2: the hands per opponent of the population MT-factors is fitted on.
+POPULATION_HANDS = 50
+
+
+def newcomers(game: str, seed: int) -> dict:
+    """E2: MT-factors fitted on the population (``POPULATION_HANDS`` hands per opponent, C = 4), then 40 new
+    individuals (another draw of the styles and their perturbations) each take an opponent's place and play the
+    agent (uniform over its legal actions) hand after hand; after ``n`` of its hands the agent's best response
+    to the newcomer is scored exactly against its true strategy, from: MT's type posterior of the newcomer
+    (``type_posterior`` of its rows, no refit) over the fitted types' strategies; the strong ST (the newcomer's
+    own Dirichlet table centred on the population: ST-factors fitted on the population's and the newcomer's
+    hands); MT given the newcomer's true type (the oracle library); the newcomer's true strategy."""
+    domain = PopulationPoker(game=game)
+    population = hands(domain, POPULATION_HANDS, POPULATION_HANDS, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        mt = MTFactors(domain, n_components=4, random_state=seed).fit(population)
+    st_population = STFactors(domain).fit(population)
+    centre = st_population.family_.centre(2)  # the population's table facing a partner: the strong ST's centre
+    fresh = PopulationPoker(game=game, individual_seed=1000 + seed, shuffle_seed=1000 + seed)
+    found = most_frequent_assignment(mt.assignments_)
+    label = {style: int(np.bincount(found[domain.object_types[1:] == style]).argmax()) for style in range(1, 5)}
+    equilibrium = equilibrium_strategy(game)
+    rng = np.random.default_rng(seed)
+    last = max(NEWCOMER_HANDS)
+    values: dict[str, list[list[float]]] = {name: [] for name in ("equilibrium", "mt", "st-pooled", "mt-true-type",
+                                                                  "true-model")}
+    for slot in range(1, domain.n_factors):
+        # the newcomer's hands against the agent, one by one (the agent alternating seats, uniform)
+        states, actions, following = _newcomer_hands(fresh, slot, last, rng)
+        per_hand = _hand_index(fresh, states, following)
+        truth = true_strategy(fresh, slot)
+        ceiling = value_against(fresh, respond(fresh, truth[None]), slot)
+        mt_strategies = {t: model_strategies_of_type(mt, domain, slot, t) for t in range(1, mt.n_components + 1)}
+        oracle = mt_strategies[label[int(fresh.object_types[slot])]]
+        curves = {name: [] for name in values}
+        for n in NEWCOMER_HANDS:
+            rows = per_hand < n
+            if n == 0:  # before its first hand: the types' prior (uniform)
+                posterior = np.full(mt.n_components, 1.0 / mt.n_components)
+            else:
+                seen = Transitions(states[rows], actions[rows], following[rows], domain=domain.to_config())
+                posterior = mt.type_posterior(seen, slot)
+            strategies = np.stack([mt_strategies[t] for t in range(1, mt.n_components + 1)])
+            curves["mt"].append(value_against(fresh, respond(fresh, strategies, posterior), slot))
+            curves["st-pooled"].append(value_against(fresh, respond(fresh, _strong_st(
+                fresh, slot, states[rows], following[rows], centre, st_population.alpha)[None]), slot))
+            curves["mt-true-type"].append(value_against(fresh, respond(fresh, oracle[None]), slot))
+            curves["equilibrium"].append(value_against(fresh, (equilibrium, equilibrium), slot))
+            curves["true-model"].append(ceiling)
+        for name, curve in curves.items():
+            values[name].append(curve)
+    return {"game": game, "seed": seed, "hands": list(NEWCOMER_HANDS),
+            "values": {name: np.mean(v, axis=0).tolist() for name, v in values.items()}}
+
+
+def model_strategies_of_type(model: MTFactors, domain: PopulationPoker, slot: int, type_: int) -> np.ndarray:
+    """MT-factors' strategy of an opponent of type ``type_`` facing the agent, read at ``slot``'s place."""
+    assignments = np.array(model.assignments_[:1])
+    assignments[0, slot - 1] = type_
+    return model_strategies(model.with_assignments(assignments), domain, slot)[0][0]
+
+
+def _strong_st(domain: PopulationPoker, slot: int, states: np.ndarray, following: np.ndarray, centre: np.ndarray,
+               alpha: float) -> np.ndarray:
+    """The strong ST's strategy of a newcomer: its own counts per information set, Dirichlet-smoothed toward the
+    population's table (``(n + alpha pi) / (N + alpha)``, ST-factors' estimator of its tuple with the population's
+    pooled centre), as a behaviour strategy (n_infosets, 3)."""
+    from mtfactors.envs.poker import ACTION
+
+    dependency = domain.dependency(states)
+    acting = dependency[:, slot, 0] == slot
+    infoset = domain.context_map.encode(states[acting, slot][:, None], np.ones(int(acting.sum()), dtype=np.int64))
+    chosen = following[acting, slot, ACTION].astype(np.int64)
+    counts = np.zeros(centre.shape)
+    np.add.at(counts, (infoset, chosen), 1.0)
+    theta = (counts + alpha * centre) / (counts.sum(-1, keepdims=True) + alpha)
+    legal = domain.game.infoset_legal
+    table = np.where(legal, theta, 0.0)
+    return np.where(legal.any(-1, keepdims=True), table / np.maximum(table.sum(-1, keepdims=True), 1e-300), 0.0)
+
+
+def _newcomer_hands(domain: PopulationPoker, slot: int, n: int, rng: np.random.Generator):
+    """``n`` hands of ``slot`` against the agent (seats alternating), every step: states, actions, next states."""
+    first = np.where(np.arange(n) % 2 == 0, 0, slot)
+    second = np.where(np.arange(n) % 2 == 0, slot, 0)
+    states = domain.tables(first, second, rng)
+    parts, live = [], np.ones(n, dtype=bool)
+    hand = np.arange(n)
+    for _ in range(domain.max_steps):
+        if not live.any():
+            break
+        current = states[live]
+        legal = domain.legal_actions(current)
+        chosen = (rng.random(legal.shape) * legal).argmax(-1)
+        moved = domain.step(current, chosen, rng)
+        parts.append((current, chosen, moved, hand[live]))
+        states[live] = moved
+        live[live] = ~domain.terminal(moved)
+    order = np.argsort(np.concatenate([p[3] for p in parts]), kind="stable")
+    out = [np.concatenate([p[i] for p in parts])[order] for i in range(3)]
+    return out[0], out[1], out[2]
+
+
+def _hand_index(domain: PopulationPoker, states: np.ndarray, following: np.ndarray) -> np.ndarray:
+    """The hand of every step of hands laid out one after the other (a new hand after each terminal step)."""
+    ended = domain.terminal(following)
+    return np.r_[0, np.cumsum(ended)[:-1]]
+
+
 def run(game: str, seeds: int) -> None:
     todo = [(k, seed) for k in SIZES for seed in range(seeds) if not _path(game, k, seed).exists()]
     for k, seed in tqdm(todo, desc=f"poker E1 ({game})", unit="point"):
         atomic_write_text(_path(game, k, seed), json.dumps(point(game, k, seed), indent=1) + "\n")
+    todo_e2 = [seed for seed in range(seeds) if not _e2_path(game, seed).exists()]
+    for seed in tqdm(todo_e2, desc=f"poker E2 ({game})", unit="seed"):
+        atomic_write_text(_e2_path(game, seed), json.dumps(newcomers(game, seed), indent=1) + "\n")
+
+
+def _e2_path(game: str, seed: int) -> Path:
+    return OUT / f"{game}-E2-seed{seed}.json"
+
+
+def e2_summary(game: str) -> dict | None:
+    """The newcomers' curves (mean over the seeds) and the goals over their first ``FIRST_HANDS`` hands."""
+    records = [json.loads(path.read_text()) for path in sorted(OUT.glob(f"{game}-E2-seed*.json"))]
+    if not records:
+        return None
+    hands_ = records[0]["hands"]
+    first = [i for i, n in enumerate(hands_) if n < FIRST_HANDS]
+    per_seed = {name: np.array([[r["values"][name][i] for i in first] for r in records]).mean(axis=1)
+                for name in records[0]["values"]}
+    gain = {name: float((per_seed[name].mean() - per_seed["equilibrium"].mean())
+                        / (per_seed["true-model"].mean() - per_seed["equilibrium"].mean()))
+            for name in ("mt", "st-pooled", "mt-true-type")}
+    return {"seeds": len(records), "hands": hands_,
+            "curves": {name: np.mean([r["values"][name] for r in records], axis=0).tolist()
+                       for name in records[0]["values"]},
+            "first_hands_mean": {name: float(v.mean()) for name, v in per_seed.items()},
+            "share_of_true_advantage": gain,
+            "mt_vs_true_type": float(per_seed["mt"].mean() / per_seed["mt-true-type"].mean() - 1),
+            "p_mt_vs_st_pooled": float(ttest_rel(per_seed["mt"], per_seed["st-pooled"]).pvalue)
+            if len(records) > 1 else None}
 
 
 def _path(game: str, k: int, seed: int) -> Path:
@@ -136,6 +279,22 @@ def render(game: str, rows: list[dict]) -> str:
         p = row["p_mt_vs_st_pooled"]
         lines.append(f"| {row['k']} | {row['seeds']} | " + " | ".join(f"{row[name]:.3f}" for name in METHODS)
                      + f" | {row['ari']:.2f} | {'' if p is None else f'{p:.2g}'} |")
+    e2 = e2_summary(game)
+    if e2 is not None:
+        mean, share = e2["first_hands_mean"], e2["share_of_true_advantage"]
+        p = e2["p_mt_vs_st_pooled"]
+        lines += ["", f"**E2, newcomers** ({e2['seeds']} seeds; MT-factors fitted on {POPULATION_HANDS} hands per "
+                  "population opponent, then 40 new individuals of new styles' draws, each scored after each of its "
+                  f"first hands): mean chips per hand over the first {FIRST_HANDS} hands, and the share of the "
+                  "True-Model's advantage over the equilibrium, (v - v_eq) / (v_True - v_eq):", "",
+                  "| method | mean over the first hands | share of the True-Model's advantage |", "|---|---:|---:|"]
+        for name in ("equilibrium", "st-pooled", "mt", "mt-true-type", "true-model"):
+            shown = f"{share[name]:.2f}" if name in share else ""
+            lines.append(f"| {name} | {mean[name]:.3f} | {shown} |")
+        lines += ["", f"MT against MT given the true type: {100 * e2['mt_vs_true_type']:+.1f}%; MT against the strong "
+                  f"ST, paired over the seeds: p = {'' if p is None else f'{p:.2g}'}. After n hands (mean over the "
+                  "seeds): " + ", ".join(f"n={n}: MT {e2['curves']['mt'][i]:.3f}, ST {e2['curves']['st-pooled'][i]:.3f}"
+                                         for i, n in enumerate(e2["hands"]) if n in (0, 1, 5, 25, 100)) + "."]
     lines += ["", f"Machine: {machine()}."]
     return "\n".join(lines)
 

@@ -359,3 +359,21 @@ def test_predict_proba_is_the_models_table(herd_data):
     with pytest.raises(ValueError, match="predict_proba needs categorical numbers"):
         STFactors().fit(collect_uniform(50, random_state=0)).predict_proba(
             np.zeros((41, 5)), 0)
+
+
+def test_with_assignments_predicts_as_if_the_types_were_others(herd_data):
+    mt = fit_quietly(MTFactors(HERD, n_components=4, random_state=1), herd_data)
+    state = HERD.sample_uniform(np.random.default_rng(8), (4,))
+    actions = np.array([0, 1, 2, 1])
+    same = mt.with_assignments(mt.assignments_)
+    np.testing.assert_array_equal(same.predict_proba(state, actions), mt.predict_proba(state, actions))
+    swapped = np.array(mt.assignments_[:1])
+    swapped[0, 0] = 1 + swapped[0, 0] % 4  # the first object takes another type
+    other = mt.with_assignments(swapped)
+    assert other.n_type_samples == 1 and mt.n_type_samples == mt.n_gibbs_samples
+    assert not np.allclose(other.predict_proba(state, actions, type_sample=0)[:, 1],
+                           mt.predict_proba(state, actions, type_sample=0)[:, 1])
+    np.testing.assert_array_equal(mt.assignments_, fit_quietly(MTFactors(HERD, n_components=4, random_state=1),
+                                                               herd_data).assignments_)  # the original unchanged
+    with pytest.raises(ValueError, match="assignments must be"):
+        mt.with_assignments(np.zeros((1, HERD.n_factors - 1), dtype=int))

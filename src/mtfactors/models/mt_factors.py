@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike
 from scipy.special import logsumexp
 from sklearn.exceptions import ConvergenceWarning
 
+from .._params import clone
 from .._threads import single_threaded_blas
 from .._validation import RandomState, check_choice, check_float, check_int, check_memory, check_random_state
 from ..data import Transitions
@@ -540,6 +541,33 @@ class MTFactors(FactoredModel):
             if "gram" in entry[1]:
                 grams[length] = entry[1]["gram"]
         self._set_uncertainty_statistics(counts, grams if grams else None)
+
+    def with_assignments(self, assignments: ArrayLike) -> MTFactors:
+        """A copy of this fitted model whose stored type samples are ``assignments`` (the same parameters): to
+        predict as if the objects had other types (a newcomer's posterior draw, the true types).
+
+        Parameters
+        ----------
+        assignments : int array of shape (K, n_objects), values in 1..n_components
+
+        Returns
+        -------
+        MTFactors
+        """
+        self._check_fitted()
+        n_objects = self._domain().n_factors - 1
+        types = np.asarray(assignments)
+        if (types.ndim != 2 or types.shape[0] < 1 or types.shape[1] != n_objects
+                or not np.issubdtype(types.dtype, np.integer) or types.min() < 1 or types.max() > self.n_components):
+            raise ValueError(f"assignments must be (K, {n_objects}) ints in 1..{self.n_components} with K >= 1, got "
+                             f"shape {types.shape}, dtype {types.dtype}")
+        copy = clone(self)
+        copy.__dict__.update({name: value for name, value in self.__dict__.items() if name.endswith("_")
+                              or name in ("_base", "_codes", "_default_lake")})
+        copy.assignments_ = types.astype(np.int64)
+        copy._type_vectors = np.concatenate([np.zeros((types.shape[0], 1), dtype=np.int64), copy.assignments_], 1)
+        copy.coassignment_ = (copy.assignments_[:, :, None] == copy.assignments_[:, None, :]).mean(axis=0)
+        return copy
 
     # ------------------------------------------------- a newcomer's type
     def type_posterior(self, transitions: Transitions, factor: int, prior: ArrayLike | None = None) -> np.ndarray:
