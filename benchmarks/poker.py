@@ -184,25 +184,13 @@ def _strong_st(domain: PopulationPoker, slot: int, states: np.ndarray, following
 
 
 def _newcomer_hands(domain: PopulationPoker, slot: int, n: int, rng: np.random.Generator):
-    """``n`` hands of ``slot`` against the agent (seats alternating), every step: states, actions, next states."""
+    """``n`` hands of ``slot`` against the agent (seats alternating), every step hand after hand: states, actions,
+    next states."""
     first = np.where(np.arange(n) % 2 == 0, 0, slot)
     second = np.where(np.arange(n) % 2 == 0, slot, 0)
-    states = domain.tables(first, second, rng)
-    parts, live = [], np.ones(n, dtype=bool)
-    hand = np.arange(n)
-    for _ in range(domain.max_steps):
-        if not live.any():
-            break
-        current = states[live]
-        legal = domain.legal_actions(current)
-        chosen = (rng.random(legal.shape) * legal).argmax(-1)
-        moved = domain.step(current, chosen, rng)
-        parts.append((current, chosen, moved, hand[live]))
-        states[live] = moved
-        live[live] = ~domain.terminal(moved)
-    order = np.argsort(np.concatenate([p[3] for p in parts]), kind="stable")
-    out = [np.concatenate([p[i] for p in parts])[order] for i in range(3)]
-    return out[0], out[1], out[2]
+    states, actions, following, hand = domain.play_tables(first, second, rng)
+    order = np.argsort(hand, kind="stable")
+    return states[order], actions[order], following[order]
 
 
 def _hand_index(domain: PopulationPoker, states: np.ndarray, following: np.ndarray) -> np.ndarray:
@@ -308,7 +296,7 @@ def main(argv=None):
     if not args.summary:
         start = time.perf_counter()
         run(args.game, args.seeds)
-        print(f"E1 points in {time.perf_counter() - start:.0f} s")
+        print(f"E1 and E2 points in {time.perf_counter() - start:.0f} s")
     rows = summary(args.game)
     if rows:
         write_csv(OUT / f"{args.game}-summary.csv", list(rows[0]), rows)

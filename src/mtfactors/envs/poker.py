@@ -541,9 +541,25 @@ class PopulationPoker:
         second = np.r_[np.where(agent_first, mine, 0), other]
         if first.size == 0:
             raise ValueError("hands_per_opponent and observed_per_opponent give no hand")
-        states = self.tables(first, second, rng)
+        states, actions, following, _ = self.play_tables(first, second, rng)
+        return states, actions, following
+
+    def play_tables(self, seat_0: ArrayLike, seat_1: ArrayLike, random_state: Any = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One hand at each table (``seat_0[i]`` against ``seat_1[i]``, :meth:`tables`), played to its end, the
+        agent uniform over its legal actions, all hands in one batch.
+
+        Returns
+        -------
+        states, actions, next_states, hand
+            Every step, step by step (the first steps of all hands, then the second ...); ``hand[i]`` is the
+            table of step ``i``.
+        """
+        rng = check_random_state(random_state)
+        states = self.tables(seat_0, seat_1, rng)
         parts = []
-        live = np.ones(first.size, dtype=bool)
+        live = np.ones(states.shape[0], dtype=bool)
+        table = np.arange(states.shape[0])
         for _ in range(self.max_steps):
             if not live.any():
                 break
@@ -551,10 +567,11 @@ class PopulationPoker:
             legal = self.legal_actions(current)
             actions = (rng.random(legal.shape) * legal).argmax(-1)
             following = self.step(current, actions, rng)
-            parts.append((current, actions, following))
+            parts.append((current, actions, following, table[live]))
             states[live] = following
             live[live] = ~self.terminal(following)
-        return tuple(np.concatenate([part[i] for part in parts]) for i in range(3))  # type: ignore[return-value]
+        joined = [np.concatenate([part[i] for part in parts]) for i in range(4)]
+        return joined[0], joined[1], joined[2], joined[3]
 
     def sample_actions(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
         rng = check_random_state(rng, "rng")
