@@ -1,0 +1,30 @@
+"""benchmarks/poker.py: a point of E1 and a seed of E2 on Kuhn, and the resumable files."""
+
+import json
+
+import pytest
+
+from benchmarks import poker
+
+
+def test_an_e1_point_orders_the_methods():
+    record = poker.point("kuhn", 5, 0)
+    values = record["values"]
+    assert set(values) == set(poker.METHODS) and record["transitions"] > 0
+    # the ceiling above every learned response, every response above uniform play
+    for name in ("pooled", "st-uniform", "st-pooled", "mt", "mt-true-start", "style"):
+        assert values["random"] < values[name] <= values["true-model"] + 1e-9, name
+
+
+@pytest.mark.slow  # about 15 s
+def test_an_e2_seed_and_the_summary(tmp_path, monkeypatch):
+    monkeypatch.setattr(poker, "OUT", tmp_path)
+    record = poker.newcomers("kuhn", 0)
+    assert record["hands"] == list(poker.NEWCOMER_HANDS)
+    curves = record["values"]
+    assert all(len(curve) == len(poker.NEWCOMER_HANDS) for curve in curves.values())
+    assert max(curves["mt"]) <= curves["true-model"][0] + 1e-9
+    (tmp_path / "kuhn-E2-seed0.json").write_text(json.dumps(record))
+    summary = poker.e2_summary("kuhn")
+    assert summary["seeds"] == 1 and summary["p_mt_vs_st_pooled"] is None
+    assert abs(summary["first_hands_mean"]["equilibrium"] - curves["equilibrium"][0]) < 1e-12
