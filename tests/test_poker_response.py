@@ -68,3 +68,34 @@ def test_the_values_are_exact_and_ordered(fitted):
     assert floor - 1e-9 <= ceiling and mt <= ceiling + 1e-9 and mt > floor
     with pytest.raises(ValueError, match="opponent must be"):
         model_strategies(fitted["mt"], KUHN, 0)
+
+
+def test_the_strategy_policy_plays_the_exact_value_and_never_reads_the_hidden_card(fitted):
+    from mtfactors.envs.poker import CARD
+    from mtfactors.planning import evaluate
+    from mtfactors.planning.opponents import StrategyPolicy
+
+    opponent = 4
+    response = respond(KUHN, *model_strategies(fitted["mt"], KUHN, opponent))
+    policy = StrategyPolicy(KUHN, response)
+    # the hidden card: permuting the opponent's card never changes the agent's action
+    states = KUHN.tables(np.r_[np.zeros(30, int), np.full(30, opponent)], np.r_[np.full(30, opponent),
+                                                                             np.zeros(30, int)],
+                         np.random.default_rng(0))
+    base = policy.act(states, [np.random.default_rng(i) for i in range(60)])
+    swapped = states.copy()
+    swapped[:, opponent, CARD] = (swapped[:, opponent, CARD] + 1) % 3
+    np.testing.assert_array_equal(policy.act(swapped, [np.random.default_rng(i) for i in range(60)]), base)
+
+    # simulated hands against the true opponent agree with the exact value (seats alternating)
+    class Against(type(KUHN)):
+        def sample_initial(self, rng, batch_shape=()):
+            n = int(np.prod(batch_shape)) if batch_shape else 1
+            first = rng.random(n) < 0.5
+            states = self.tables(np.where(first, 0, opponent), np.where(first, opponent, 0), rng)
+            return states.reshape(tuple(np.atleast_1d(batch_shape)) + states.shape[1:]) if batch_shape else states[0]
+
+    table = Against(game="kuhn", n_objects_per_style=(3, 3, 3, 3))
+    result = evaluate(StrategyPolicy(table, response), n_episodes=4000, max_steps=3, random_state=1, domain=table)
+    exact = value_against(KUHN, response, opponent)
+    assert abs(result["value"] - exact) < 4 * result["returns"].std() / np.sqrt(4000)

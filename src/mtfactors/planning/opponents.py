@@ -20,7 +20,7 @@ import numpy as np
 from .._validation import check_int
 from .poker_solvers import best_response, expected_value
 
-__all__ = ["model_strategies", "respond", "true_strategy", "value_against"]
+__all__ = ["StrategyPolicy", "model_strategies", "respond", "true_strategy", "value_against"]
 
 
 def _check(domain: Any, opponent: Any, partner: Any) -> tuple[int, int]:
@@ -103,3 +103,55 @@ def value_against(domain: Any, agent: tuple[np.ndarray, np.ndarray], opponent: i
     truth = true_strategy(domain, opponent, partner)
     game = domain.game
     return 0.5 * (expected_value(game, agent[0], truth) - expected_value(game, truth, agent[1]))
+
+
+class StrategyPolicy:
+    """The agent playing behaviour strategies at a poker table (a :class:`~mtfactors.domain.Policy`): at its
+    turn, the action drawn from its strategy at its information set (its card, the public card, the node);
+    otherwise the no-op. It reads the agent's own numbers only, never the opponent's card (``hidden_entries``).
+
+    Parameters
+    ----------
+    domain : PopulationPoker
+    strategies : pair of arrays of shape (n_infosets, 3)
+        The agent's strategy when it sits at seat 0 and at seat 1 (e.g. :func:`respond`'s).
+    """
+
+    def __init__(self, domain: Any, strategies: tuple[np.ndarray, np.ndarray]) -> None:
+        if not hasattr(domain, "game") or not hasattr(domain, "context_map"):
+            raise TypeError(f"domain must be a PopulationPoker, got {type(domain).__name__}")
+        self.domain = domain
+        tables = [np.asarray(table, dtype=float) for table in strategies]
+        shape = (domain.strategies.shape[2], 3)
+        if len(tables) != 2 or any(table.shape != shape for table in tables):
+            raise ValueError(f"strategies must be two arrays of shape {shape} (the agent at seat 0, at seat 1)")
+        self.strategies = tables
+
+    def act(self, states: np.ndarray, rngs: Any) -> np.ndarray:
+        """Actions of shape (B,) for states (B, n_factors, 6); one uniform number per state from its Generator."""
+        from ..envs.poker import NODE, SEAT
+        from .policies import check_state_batch, draw_actions, per_episode_rngs
+
+        states = check_state_batch(states, self.domain)
+        generators = per_episode_rngs(rngs, states.shape[0])
+        if isinstance(generators, np.random.Generator):
+            uniform = np.asarray(generators.random(states.shape[0]))
+        else:
+            uniform = np.array([rng.random() for rng in generators])
+        legal = self.domain.legal_actions(states)
+        agent = states[:, 0]
+        node = agent[:, NODE].astype(np.int64)
+        mine = legal[:, 0] | legal[:, 2]  # the agent's turn: more than the no-op is legal
+        mine &= node < self.domain.game.n_nodes
+        out = np.full(states.shape[0], 1, dtype=np.int64)
+        if mine.any():
+            infoset = self.domain.context_map.encode(agent[mine][:, None], np.ones(int(mine.sum()), dtype=np.int64))
+            seat = agent[mine, SEAT].astype(np.int64)
+            table = np.where(seat[:, None] == 0, self.strategies[0][infoset], self.strategies[1][infoset])
+            table = np.where(legal[mine], table, 0.0)
+            table = np.where(table.sum(-1, keepdims=True) > 0, table, legal[mine].astype(float))
+            out[mine] = draw_actions(table, uniform[mine])
+        return out
+
+    def __repr__(self) -> str:
+        return "StrategyPolicy()"
