@@ -57,6 +57,28 @@ def test_collect_fit_types_evaluate_and_learn_on_the_discrete_herding(tmp_path, 
     assert "alpha 2" in report
 
 
+def test_collect_fit_types_and_evaluate_on_a_population_of_poker_opponents(tmp_path, capsys):
+    data, model = tmp_path / "k.npz", tmp_path / "mt.npz"
+    code, out, _ = run(capsys, "collect", "--samples", 3000, "--domain", "kuhn", "--out", data)
+    assert code == 0
+    code, out, _ = run(capsys, "fit", data, "--method", "mt", "--out", model)
+    assert code == 0 and json.loads(out)["family"] == "categorical"
+    code, out, _ = run(capsys, "types", model, "--data", data, "--out", tmp_path / "t.png")
+    assert code == 0 and json.loads(out)["adjusted_rand_index"] > 0.5
+    values = {}
+    for policy in ("mt", "true-model", "random"):
+        extra = ("--model", model) if policy == "mt" else ()
+        code, out, _ = run(capsys, "evaluate", "--policy", policy, *extra, "--domain", "kuhn", "--episodes", 3000,
+                           "--json")
+        assert code == 0
+        values[policy] = json.loads(out)["value"]
+    assert values["random"] < values["mt"] and values["random"] < values["true-model"]
+    code, _, err = run(capsys, "evaluate", "--policy", "plain-fqi", "--domain", "kuhn")
+    assert code == 2 and "a population of opponents to play" in err
+    code, _, err = run(capsys, "reproduce", "--preset", "tiny", "--domain", "poker", "--out", tmp_path / "r")
+    assert code == 2 and "python -m benchmarks.poker" in err
+
+
 def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
     data = tmp_path / "c.npz"
     code, out, _ = run(capsys, "collect", "--samples", 50, "--domain", "mtfactors.envs.beads:BeadsOnAWire",
@@ -68,7 +90,7 @@ def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("spec", "message"), [
-    ("pond", "--domain must be one of beads, herding, lake or package.module:factory, got 'pond'"),
+    ("pond", "--domain must be one of beads, herding, kuhn, lake, poker or package.module:factory, got 'pond'"),
     ("no_such_module:make", "--domain no_such_module:make: cannot import 'make' from 'no_such_module'"),
     ("mtfactors.envs.beads:nothing", "cannot import 'nothing' from 'mtfactors.envs.beads'"),
     ("mtfactors.envs.beads:__doc__", "is not callable"),

@@ -90,7 +90,14 @@ def run(args: argparse.Namespace) -> int:
     data_rng, st_rng, mt_rng, q_rng, eval_rng = np.random.default_rng(args.seed).spawn(5)
     info = {"policy": args.policy, "domain": args.domain, "seed": args.seed}
     model = q_function = None
-    if args.policy != "random":
+    opponents = bool(getattr(domain, "plays_opponents", False))  # a population to play: no agent-alone Q
+    if opponents and args.policy == "plain-fqi":
+        raise ValueError(f"--policy plain-fqi needs a Q-function of the agent alone; --domain {args.domain} is a "
+                         "population of opponents to play: use mt, st, true-model or random")
+    if args.policy != "random" and opponents:
+        if args.policy != "true-model":
+            model, _ = _models(args, loaded, domain, data_rng, st_rng, mt_rng, info)
+    elif args.policy != "random":
         model, agent_model = _models(args, loaded, domain, data_rng, st_rng, mt_rng, info)
         q_function = clone(q_template, random_state=q_rng).fit(agent_model, domain=domain, progress=True)
         start_state = np.asarray(domain.sample_initial(np.random.default_rng(0)))[0]

@@ -75,6 +75,10 @@ def run(args: argparse.Namespace) -> None:
     from ..experiments.config import preset_toml, resolve_config
     from ..experiments.reproduce import reproduce
 
+    if getattr(KNOWN_DOMAINS.get(args.domain), "plays_opponents", False):
+        raise ValueError(f"--domain {args.domain}: reproduce runs the paper's experiment (Fitted-Q on the agent "
+                         "alone, the lookahead); a population of opponents is studied by python -m "
+                         "benchmarks.poker (docs/poker.md)")
     if args.domain not in KNOWN_DOMAINS:  # every job rebuilds the domain from the config by its name
         raise ValueError(f"--domain: reproduce runs a domain its jobs can rebuild by name, one of "
                          f"{', '.join(sorted(KNOWN_DOMAINS))}; got {args.domain!r}")

@@ -37,7 +37,7 @@ from .._validation import (
 )
 from .poker_rules import CALL, GAMES, PokerGame, n_infosets
 
-__all__ = ["PokerContexts", "PopulationPoker", "STYLES", "equilibrium_strategy"]
+__all__ = ["KuhnPopulation", "PokerContexts", "PopulationPoker", "STYLES", "equilibrium_strategy"]
 
 #: The opponents' styles, in type order 1..4.
 STYLES = ("rock", "maniac", "calling station", "near-equilibrium")
@@ -171,6 +171,9 @@ class PopulationPoker:
     gamma = 1.0
     entry_kinds: tuple[Any, ...] = ("known", "known", "known", "known", "known", ("categorical", 3))
     hidden_entries = (CARD,)
+    #: The planner is the best response to a model of each opponent (``mtfactors.planning.make_policy``), not a
+    #: lookahead on a Q-function of the agent alone.
+    plays_opponents = True
     bonus_weights: Mapping[str, float] = MappingProxyType({"count": 0.05, "variance": 1.0})
 
     def __init__(self, game: str = "leduc", n_objects_per_style: Sequence[int] = (10, 10, 10, 10), *,
@@ -576,3 +579,10 @@ class PopulationPoker:
     def sample_actions(self, rng: Any, batch_shape: Any = ()) -> np.ndarray:
         rng = check_random_state(rng, "rng")
         return rng.integers(0, self.n_actions, size=check_batch_shape(batch_shape))
+
+
+class KuhnPopulation(PopulationPoker):
+    """:class:`PopulationPoker` of Kuhn poker (``--domain kuhn``); its config is the poker domain's."""
+
+    def __init__(self, n_objects_per_style: Sequence[int] = (10, 10, 10, 10), **kwargs: Any) -> None:
+        super().__init__("kuhn", n_objects_per_style, **kwargs)

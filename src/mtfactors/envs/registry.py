@@ -16,6 +16,7 @@ from ..domain import FactoredDomain, check_provides, protocol_members
 from .beads import BeadsOnAWire
 from .herding import Herding
 from .lake import LakeCrossing
+from .poker import KuhnPopulation, PopulationPoker
 
 __all__ = ["KNOWN_DOMAINS", "domain_from_config", "domain_of", "resolve_domain"]
 
@@ -86,4 +87,5 @@ def domain_from_config(config: Any, *, source: str = "config") -> Any:
 
 
 #: The domains whose ``to_config()`` :func:`domain_from_config` rebuilds, by their config's ``"domain"`` name.
-KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire, "herding": Herding}
+KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire, "herding": Herding,
+                                  "poker": PopulationPoker, "kuhn": KuhnPopulation}

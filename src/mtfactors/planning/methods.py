@@ -9,6 +9,12 @@ method                    policy
 ``"plain-fqi"``           greedy on the Q-function of the agent alone (Plain Fitted-Q)
 ``"random"``              uniform random actions
 ========================  ==========================================================
+
+A domain of opponents to play (``plays_opponents``: the poker population of
+Sec. 6.1) has no Q-function of the agent alone: there ``"mt"`` and ``"st"``
+are the best response to the learned model of each opponent and
+``"true-model"`` the best response to its true strategy
+(:class:`~mtfactors.planning.opponents.ResponsePolicy`); ``"plain-fqi"`` does not exist.
 """
 
 from __future__ import annotations
@@ -50,6 +56,17 @@ def make_policy(method: str, domain: Domain, *, model: TransitionModel | None = 
         raise ValueError(f"method must be one of {POLICIES}, got {method!r}")
     if method == "random":
         return RandomPolicy(domain)
+    if getattr(domain, "plays_opponents", False):
+        from .opponents import ResponsePolicy
+
+        if method == "plain-fqi":
+            raise ValueError("method 'plain-fqi' needs a Q-function of the agent alone, which a domain of opponents "
+                             "to play has not; use 'mt', 'st', 'true-model' or 'random'")
+        if method == "true-model":
+            return ResponsePolicy(domain)
+        if model is None:
+            raise ValueError(f"method {method!r} needs its learned model")
+        return ResponsePolicy(domain, model)
     if q_function is None:
         raise ValueError(f"method {method!r} needs a q_function")
     if method == "plain-fqi":

@@ -20,7 +20,7 @@ import numpy as np
 from .._validation import check_int
 from .poker_solvers import best_response, expected_value
 
-__all__ = ["StrategyPolicy", "model_strategies", "respond", "true_strategy", "value_against"]
+__all__ = ["ResponsePolicy", "StrategyPolicy", "model_strategies", "respond", "true_strategy", "value_against"]
 
 
 def _check(domain: Any, opponent: Any, partner: Any) -> tuple[int, int]:
@@ -155,3 +155,45 @@ class StrategyPolicy:
 
     def __repr__(self) -> str:
         return "StrategyPolicy()"
+
+
+class ResponsePolicy:
+    """The agent's best response to a model of every opponent, looked up by the opponent at its table: the planner
+    of ``mtfactors evaluate`` on a population of opponents (``make_policy``).
+
+    Parameters
+    ----------
+    domain : PopulationPoker
+    model : fitted ST- or MT-factors, optional
+        The learned model; None: the best response to each opponent's true strategy (the True-Model).
+    """
+
+    def __init__(self, domain: Any, model: Any = None) -> None:
+        if not hasattr(domain, "game") or not hasattr(domain, "strategies"):
+            raise TypeError(f"domain must be a PopulationPoker, got {type(domain).__name__}")
+        self.domain, self.model = domain, model
+        self.responses: dict[int, StrategyPolicy] = {}
+        for opponent in range(1, domain.n_factors):
+            if model is None:
+                response = respond(domain, true_strategy(domain, opponent)[None])
+            else:
+                response = respond(domain, *model_strategies(model, domain, opponent))
+            self.responses[opponent] = StrategyPolicy(domain, response)
+
+    def act(self, states: np.ndarray, rngs: Any) -> np.ndarray:
+        """Actions of shape (B,): each state's by the response to the opponent at the agent's table."""
+        from ..envs.poker import PARTNER
+        from .policies import check_state_batch, per_episode_rngs
+
+        states = check_state_batch(states, self.domain)
+        generators = per_episode_rngs(rngs, states.shape[0])
+        partner = states[:, 0, PARTNER].astype(np.int64) - 1
+        out = np.full(states.shape[0], 1, dtype=np.int64)
+        for opponent in np.unique(partner[partner > 0]).tolist():
+            rows = np.flatnonzero(partner == opponent)
+            streams = generators if isinstance(generators, np.random.Generator) else [generators[i] for i in rows]
+            out[rows] = self.responses[opponent].act(states[rows], streams)
+        return out
+
+    def __repr__(self) -> str:
+        return f"ResponsePolicy(model={type(self.model).__name__ if self.model is not None else 'the true strategies'})"
