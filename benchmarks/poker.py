@@ -157,6 +157,46 @@ def newcomers(game: str, seed: int) -> dict:
             "values": {name: np.mean(v, axis=0).tolist() for name, v in values.items()}}
 
 
+#: E2b: the newcomer's hands against other opponents the agent watches before it plays.
+SCOUT_HANDS = 20
+
+
+def scouting(game: str, seed: int, partner_effects: bool) -> dict:
+    """E2b: MT-factors fitted on the population (``POPULATION_HANDS`` hands per opponent against the agent and as
+    many watched) with the partner's type in its rows (``(c_f, c_partner)``, the paper's chatters) and without
+    (``(c_f)``, partner-agnostic); then each opponent in turn is replaced by a newcomer (another draw), whose
+    ``SCOUT_HANDS`` hands against other opponents are watched; its type posterior under each model, and the
+    agent's best response to the posterior's mixture of the types' strategies facing the agent, scored exactly."""
+    aware = PopulationPoker(game=game, partner_effects=partner_effects)
+    agnostic = PopulationPoker(game=game, partner_effects=partner_effects, partner_in_rows=False)
+    population = hands(aware, POPULATION_HANDS, POPULATION_HANDS, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        models = {"aware": (MTFactors(aware, n_components=4, random_state=seed).fit(population), aware),
+                  "agnostic": (MTFactors(agnostic, n_components=4, random_state=seed).fit(population), agnostic)}
+    fresh = PopulationPoker(game=game, partner_effects=partner_effects, individual_seed=2000 + seed,
+                            shuffle_seed=2000 + seed)
+    rng = np.random.default_rng(seed)
+    equilibrium = equilibrium_strategy(game)
+    values: dict[str, list[float]] = {"aware": [], "agnostic": [], "true-model": [], "equilibrium": []}
+    for slot in range(1, aware.n_factors):
+        world = aware.with_newcomer(slot, fresh)
+        others = 1 + (slot - 1 + rng.integers(1, aware.n_factors - 1, size=SCOUT_HANDS)) % (aware.n_factors - 1)
+        first = np.where(np.arange(SCOUT_HANDS) % 2 == 0, slot, others)
+        second = np.where(np.arange(SCOUT_HANDS) % 2 == 0, others, slot)
+        states, actions, following, _ = world.play_tables(first, second, rng)
+        seen = Transitions(states, actions, following, domain=aware.to_config())
+        for name, (model, domain) in models.items():
+            posterior = model.type_posterior(seen, slot)
+            strategies = np.stack([model_strategies_of_type(model, domain, slot, t)
+                                   for t in range(1, model.n_components + 1)])
+            values[name].append(value_against(world, respond(world, strategies, posterior), slot))
+        values["true-model"].append(value_against(world, respond(world, true_strategy(world, slot)[None]), slot))
+        values["equilibrium"].append(value_against(world, (equilibrium, equilibrium), slot))
+    return {"game": game, "seed": seed, "partner_effects": partner_effects, "scout_hands": SCOUT_HANDS,
+            "values": {name: float(np.mean(v)) for name, v in values.items()}}
+
+
 def model_strategies_of_type(model: MTFactors, domain: PopulationPoker, slot: int, type_: int) -> np.ndarray:
     """MT-factors' strategy of an opponent of type ``type_`` facing the agent, read at ``slot``'s place."""
     assignments = np.array(model.assignments_[:1])
@@ -206,6 +246,37 @@ def run(game: str, seeds: int) -> None:
     todo_e2 = [seed for seed in range(seeds) if not _e2_path(game, seed).exists()]
     for seed in tqdm(todo_e2, desc=f"poker E2 ({game})", unit="seed"):
         atomic_write_text(_e2_path(game, seed), json.dumps(newcomers(game, seed), indent=1) + "\n")
+    todo_e2b = [(seed, effects) for effects in (True, False) for seed in range(seeds)
+                if not _e2b_path(game, seed, effects).exists()]
+    for seed, effects in tqdm(todo_e2b, desc=f"poker E2b ({game})", unit="run"):
+        atomic_write_text(_e2b_path(game, seed, effects), json.dumps(scouting(game, seed, effects), indent=1) + "\n")
+
+
+def _e2b_path(game: str, seed: int, partner_effects: bool) -> Path:
+    return OUT / f"{game}-E2b-{'partners' if partner_effects else 'no-partners'}-seed{seed}.json"
+
+
+def e2b_summary(game: str) -> dict | None:
+    """The partner-aware against the partner-agnostic model after watched hands, with and without partner effects."""
+    out = {}
+    for effects in (True, False):
+        records = [json.loads(p.read_text()) for p in sorted(OUT.glob(
+            f"{game}-E2b-{'partners' if effects else 'no-partners'}-seed*.json"))]
+        if not records:
+            return None
+        aware = np.array([r["values"]["aware"] for r in records])
+        agnostic = np.array([r["values"]["agnostic"] for r in records])
+        difference = aware - agnostic
+        half = (float(2.262 * difference.std(ddof=1) / np.sqrt(difference.size)) if difference.size > 1
+                else float("nan"))  # the t quantile of 9 degrees of freedom at 97.5%; exact for 10 seeds
+        out["partners" if effects else "no-partners"] = {
+            "seeds": len(records), "aware": float(aware.mean()), "agnostic": float(agnostic.mean()),
+            "difference": float(difference.mean()), "interval": [float(difference.mean() - half),
+                                                                 float(difference.mean() + half)],
+            "p": float(ttest_rel(aware, agnostic).pvalue) if difference.size > 1 else None,
+            "true-model": float(np.mean([r["values"]["true-model"] for r in records])),
+            "equilibrium": float(np.mean([r["values"]["equilibrium"] for r in records]))}
+    return out
 
 
 def _e2_path(game: str, seed: int) -> Path:
@@ -283,6 +354,19 @@ def render(game: str, rows: list[dict]) -> str:
                   f"ST, paired over the seeds: p = {'' if p is None else f'{p:.2g}'}. After n hands (mean over the "
                   "seeds): " + ", ".join(f"n={n}: MT {e2['curves']['mt'][i]:.3f}, ST {e2['curves']['st-pooled'][i]:.3f}"
                                          for i, n in enumerate(e2["hands"]) if n in (0, 1, 5, 25, 100)) + "."]
+    e2b = e2b_summary(game)
+    if e2b is not None:
+        lines += ["", f"**E2b, watched newcomers** ({SCOUT_HANDS} watched hands of a newcomer against other "
+                  "opponents, then the best response to its type posterior; MT-factors C = 4 with the partner's type "
+                  "in its rows (aware) and without (agnostic)):", "",
+                  "| partner effects | seeds | aware | agnostic | difference (95% interval) | p | True-Model | "
+                  "equilibrium |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for key, shown in (("partners", "on"), ("no-partners", "off")):
+            row = e2b[key]
+            p = row["p"]
+            lines.append(f"| {shown} | {row['seeds']} | {row['aware']:.3f} | {row['agnostic']:.3f} | "
+                         f"{row['difference']:+.3f} ({row['interval'][0]:+.3f}, {row['interval'][1]:+.3f}) | "
+                         f"{'' if p is None else f'{p:.2g}'} | {row['true-model']:.3f} | {row['equilibrium']:.3f} |")
     lines += ["", f"Machine: {machine()}."]
     return "\n".join(lines)
 

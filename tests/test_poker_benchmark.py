@@ -28,3 +28,11 @@ def test_an_e2_seed_and_the_summary(tmp_path, monkeypatch):
     summary = poker.e2_summary("kuhn")
     assert summary["seeds"] == 1 and summary["p_mt_vs_st_pooled"] is None
     assert abs(summary["first_hands_mean"]["equilibrium"] - curves["equilibrium"][0]) < 1e-12
+
+
+def test_an_e2b_run_compares_the_partner_aware_and_agnostic_models():
+    record = poker.scouting("kuhn", 0, True)
+    values = record["values"]
+    assert set(values) == {"aware", "agnostic", "true-model", "equilibrium"} and record["scout_hands"] == 20
+    for name in ("aware", "agnostic"):
+        assert values[name] <= values["true-model"] + 1e-9

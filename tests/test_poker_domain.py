@@ -132,3 +132,18 @@ def test_kuhn_is_the_small_mode():
     mt = fit(MTFactors(KUHN, random_state=0), data)
     assert type_recovery(most_frequent_assignment(mt.assignments_), KUHN.object_types) == 1.0
     assert KUHN.max_steps == 3 and KUHN.game.n_nodes == 4
+
+
+def test_an_individual_plays_every_partner_alike_without_partner_effects():
+    plain = PopulationPoker(game="kuhn", partner_effects=False)
+    tables = plain.strategies[1:]
+    np.testing.assert_allclose(tables, np.broadcast_to(tables[:, :1], tables.shape))
+    # with them, its deviation from its style is the same against every partner: the ratio to the style's
+    effects = PopulationPoker(game="kuhn")
+    assert not np.allclose(effects.strategies[1:, 1], effects.strategies[1:, 2])
+    # a newcomer in a slot: its style and strategies, the rest unchanged
+    other = PopulationPoker(game="kuhn", individual_seed=5, shuffle_seed=5)
+    world = effects.with_newcomer(3, other)
+    np.testing.assert_array_equal(world.strategies[3], other.strategies[3])
+    np.testing.assert_array_equal(world.strategies[4], effects.strategies[4])
+    assert world.object_types[3] == other.object_types[3] and effects.object_types is not world.object_types

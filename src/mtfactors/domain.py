@@ -49,7 +49,11 @@ instead of the uniform box ``[state_low, state_high]``. A :class:`PlanningDomain
 whose actions are not all legal in every state (a game) gives
 ``legal_actions(states)``, a bool array of shape ``states.shape[:-2] +
 (n_actions,)``: the policies of :mod:`mtfactors.planning` then pick legal
-actions only.
+actions only. ``hidden_entries`` (a tuple of a factor's numbers) declares
+what the agent may not see of the other factors (a poker opponent's card);
+a domain with ``plays_opponents = True`` (the poker population) is planned
+by the best response to the model of each opponent, not by a lookahead on a
+Q-function of the agent alone (:func:`mtfactors.planning.make_policy`).
 
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when

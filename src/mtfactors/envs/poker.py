@@ -160,6 +160,10 @@ class PopulationPoker:
     concentration : float or None, default 30.0
         Of the individuals' Dirichlet around their style; None makes every member its style.
     individual_seed, shuffle_seed : int, default 0
+    partner_in_rows : bool, default True
+        ``g_f(s) = (f, partner)`` for the opponent to act (the models see its partner's type: the paper's
+        chatters); False: ``(f,)``, a partner-agnostic model of each opponent (the comparison of E2b). The
+        true strategies depend on the partner's style either way.
     max_steps : int
         The longest hand (Leduc 8 actions, Kuhn 3).
     """
@@ -178,7 +182,7 @@ class PopulationPoker:
 
     def __init__(self, game: str = "leduc", n_objects_per_style: Sequence[int] = (10, 10, 10, 10), *,
                  partner_effects: bool = True, concentration: float | None = 30.0, individual_seed: int = 0,
-                 shuffle_seed: int = 0) -> None:
+                 shuffle_seed: int = 0, partner_in_rows: bool = True) -> None:
         self.game_name = check_choice(game, "game", GAMES)
         counts = check_int_tuple(n_objects_per_style, "n_objects_per_style")
         if len(counts) != len(STYLES) or min(counts) < 0 or sum(counts) < 2:
@@ -186,6 +190,7 @@ class PopulationPoker:
                              f"opponents, got {n_objects_per_style!r}")
         self.n_objects_per_style = counts
         self.partner_effects = check_bool(partner_effects, "partner_effects")
+        self.partner_in_rows = check_bool(partner_in_rows, "partner_in_rows")
         self.concentration = (None if concentration is None
                               else check_float(concentration, "concentration", minimum=0.0, strict_minimum=True))
         self.individual_seed = check_int(individual_seed, "individual_seed", minimum=0)
@@ -210,7 +215,8 @@ class PopulationPoker:
         """JSON-ready description (``domain: "poker"``), rebuilt by :meth:`from_config`."""
         return {"domain": "poker", "game": self.game_name, "n_objects_per_style": list(self.n_objects_per_style),
                 "partner_effects": self.partner_effects, "concentration": self.concentration,
-                "individual_seed": self.individual_seed, "shuffle_seed": self.shuffle_seed}
+                "individual_seed": self.individual_seed, "shuffle_seed": self.shuffle_seed,
+                "partner_in_rows": self.partner_in_rows}
 
     @classmethod
     def from_config(cls, config: Any) -> PopulationPoker:
@@ -256,17 +262,26 @@ class PopulationPoker:
 
     def _individuals(self) -> np.ndarray:
         """``table[factor, partner style, infoset, action]``: each opponent's own strategy (the agent's row is
-        0), its style's drawn from a Dirichlet of ``concentration``."""
+        0). Its strategy against the agent is its style's drawn from a Dirichlet of ``concentration``; against
+        another style, that same draw reweighted by the style's partner effect (``style[p] / style[agent]``), so
+        that an individual's own deviations are the same against every partner, and without partner effects it
+        plays every partner alike."""
         styles = self.style_strategies[self.object_types]  # (F+1, 5, n, 3)
         if self.concentration is None:
             out = styles.copy()
             out[0] = 0.0
             return out
         rng = np.random.default_rng(self.individual_seed)
-        alpha = self.concentration * styles
+        base = styles[:, 0]  # against the agent, the neutral partner
+        alpha = self.concentration * base
         drawn = np.where(alpha > 0, rng.gamma(np.where(alpha > 0, alpha, 1.0)), 0.0)
         total = drawn.sum(-1, keepdims=True)
-        out = np.where(total > 0, drawn / np.where(total > 0, total, 1.0), styles)
+        own = np.where(total > 0, drawn / np.where(total > 0, total, 1.0), base)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(base[:, None] > 0, styles / base[:, None], 0.0)
+        weighted = own[:, None] * ratio
+        norm = weighted.sum(-1, keepdims=True)
+        out = np.where(norm > 0, weighted / np.where(norm > 0, norm, 1.0), styles)
         out[0] = 0.0
         return out
 
@@ -298,8 +313,32 @@ class PopulationPoker:
         f = actor[acting]
         partner = states[rows + (f, np.full(f.shape, PARTNER))].astype(np.int64) - 1
         out[rows + (f, np.zeros_like(f))] = f
-        out[rows + (f, np.ones_like(f))] = partner
+        if self.partner_in_rows:
+            out[rows + (f, np.ones_like(f))] = partner
         return out.reshape(given.shape[:-1] + (2,))
+
+    def with_newcomer(self, slot: int, source: PopulationPoker) -> PopulationPoker:
+        """A copy of this population in which opponent ``slot`` is replaced by ``source``'s individual of that
+        slot (its style and its strategies): a newcomer among the known opponents.
+
+        Parameters
+        ----------
+        slot : int
+            In ``1 .. n_factors - 1``.
+        source : PopulationPoker
+            Of the same game and number of opponents.
+        """
+        slot = check_int(slot, "slot", minimum=1, maximum=self.n_factors - 1)
+        if not isinstance(source, PopulationPoker) or source.game_name != self.game_name or (
+                source.n_factors != self.n_factors):
+            raise ValueError(f"source must be a PopulationPoker of {self.game_name} with {self.n_factors} factors")
+        copy = object.__new__(type(self))
+        copy.__dict__.update(self.__dict__)
+        copy.object_types = self.object_types.copy()
+        copy.object_types[slot] = source.object_types[slot]
+        copy.strategies = self.strategies.copy()
+        copy.strategies[slot] = source.strategies[slot]
+        return copy
 
     def legal_actions(self, states: ArrayLike) -> np.ndarray:
         """The agent's legal actions: the game's at its turn, else only the no-op (check/call)."""
