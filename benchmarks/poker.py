@@ -3,8 +3,11 @@ number of hands per opponent.
 
 Usage::
 
-    python -m benchmarks.poker [--seeds 10] [--game leduc]      # the points (resumable), then the summary
+    python -m benchmarks.poker [--seeds 10] [--game leduc] [--workers 2 | --scheduler ADDRESS]
     python -m benchmarks.poker --summary                          # the summary only
+
+The points are jobs of the experiment's machinery (:func:`mtfactors.experiments.backends.execute`: this
+process, local worker processes, or a Dask cluster); each is deterministic, so any split gives the same files.
 
 For every K in :data:`SIZES` and seed: every opponent of ``PopulationPoker(game)`` (40 in 4 styles, partner
 effects on) plays K hands against the agent (seats alternating, the agent uniform over its legal actions) and
@@ -239,21 +242,39 @@ def _hand_index(domain: PopulationPoker, states: np.ndarray, following: np.ndarr
     return np.r_[0, np.cumsum(ended)[:-1]]
 
 
-def run(game: str, seeds: int) -> None:
-    todo = [(k, seed) for k in SIZES for seed in range(seeds) if not _path(game, k, seed).exists()]
-    for k, seed in tqdm(todo, desc=f"poker E1 ({game})", unit="point"):
-        atomic_write_text(_path(game, k, seed), json.dumps(point(game, k, seed), indent=1) + "\n")
-    todo_e2 = [seed for seed in range(seeds) if not _e2_path(game, seed).exists()]
-    for seed in tqdm(todo_e2, desc=f"poker E2 ({game})", unit="seed"):
-        atomic_write_text(_e2_path(game, seed), json.dumps(newcomers(game, seed), indent=1) + "\n")
-    todo_e2b = [(seed, effects) for effects in (True, False) for seed in range(seeds)
-                if not _e2b_path(game, seed, effects).exists()]
-    for seed, effects in tqdm(todo_e2b, desc=f"poker E2b ({game})", unit="run"):
-        atomic_write_text(_e2b_path(game, seed, effects), json.dumps(scouting(game, seed, effects), indent=1) + "\n")
+def poker_job(job: dict, config: dict, threads: int = 1) -> dict:
+    """One point of E1, E2 or E2b (a job of :func:`mtfactors.experiments.backends.execute`)."""
+    game = config["game"]
+    if job["kind"] == "e1":
+        return point(game, job["k"], job["seed"])
+    if job["kind"] == "e2":
+        return newcomers(game, job["seed"])
+    return scouting(game, job["seed"], job["partner_effects"])
 
 
-def _e2b_path(game: str, seed: int, partner_effects: bool) -> Path:
-    return OUT / f"{game}-E2b-{'partners' if partner_effects else 'no-partners'}-seed{seed}.json"
+def job_name(job: dict) -> str:
+    """The file name (without ``.json``) of a job's result."""
+    if job["kind"] == "e1":
+        return f"K{job['k']}-seed{job['seed']}"
+    if job["kind"] == "e2":
+        return f"E2-seed{job['seed']}"
+    return f"E2b-{'partners' if job['partner_effects'] else 'no-partners'}-seed{job['seed']}"
+
+
+def run(game: str, seeds: int, workers: int = 1, scheduler: str | None = None) -> None:
+    """Every point not yet done, in ``workers`` local processes (or on a Dask ``scheduler``), each written as it
+    finishes."""
+    from mtfactors.experiments.backends import execute
+
+    jobs = ([{"kind": "e1", "k": k, "seed": seed} for k in SIZES for seed in range(seeds)]
+            + [{"kind": "e2", "seed": seed} for seed in range(seeds)]
+            + [{"kind": "e2b", "seed": seed, "partner_effects": effects} for effects in (True, False)
+               for seed in range(seeds)])
+    todo = [job for job in jobs if not (OUT / f"{game}-{job_name(job)}.json").exists()]
+    with tqdm(total=len(todo), desc=f"poker E1, E2, E2b ({game})", unit="point") as bar:
+        for job, result in execute(todo, {"game": game}, workers, scheduler, function=poker_job, name=job_name):
+            atomic_write_text(OUT / f"{game}-{job_name(job)}.json", json.dumps(result, indent=1) + "\n")
+            bar.update()
 
 
 def e2b_summary(game: str) -> dict | None:
@@ -279,10 +300,6 @@ def e2b_summary(game: str) -> dict | None:
     return out
 
 
-def _e2_path(game: str, seed: int) -> Path:
-    return OUT / f"{game}-E2-seed{seed}.json"
-
-
 def e2_summary(game: str) -> dict | None:
     """The newcomers' curves (mean over the seeds) and the goals over their first ``FIRST_HANDS`` hands."""
     records = [json.loads(path.read_text()) for path in sorted(OUT.glob(f"{game}-E2-seed*.json"))]
@@ -303,10 +320,6 @@ def e2_summary(game: str) -> dict | None:
             "mt_vs_true_type": float(per_seed["mt"].mean() / per_seed["mt-true-type"].mean() - 1),
             "p_mt_vs_st_pooled": float(ttest_rel(per_seed["mt"], per_seed["st-pooled"]).pvalue)
             if len(records) > 1 else None}
-
-
-def _path(game: str, k: int, seed: int) -> Path:
-    return OUT / f"{game}-K{k}-seed{seed}.json"
 
 
 def summary(game: str) -> list[dict]:
@@ -375,12 +388,14 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--game", choices=("leduc", "kuhn"), default="leduc")
     parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    parser.add_argument("--scheduler", default=None, help="a Dask scheduler's address (instead of --workers)")
     parser.add_argument("--summary", action="store_true", help="only the summary of the points already run")
     args = parser.parse_args(argv)
     if not args.summary:
         start = time.perf_counter()
-        run(args.game, args.seeds)
-        print(f"E1 and E2 points in {time.perf_counter() - start:.0f} s")
+        run(args.game, args.seeds, args.workers, args.scheduler)
+        print(f"E1, E2 and E2b points in {time.perf_counter() - start:.0f} s")
     rows = summary(args.game)
     if rows:
         write_csv(OUT / f"{args.game}-summary.csv", list(rows[0]), rows)

@@ -36,3 +36,18 @@ def test_an_e2b_run_compares_the_partner_aware_and_agnostic_models():
     assert set(values) == {"aware", "agnostic", "true-model", "equilibrium"} and record["scout_hands"] == 20
     for name in ("aware", "agnostic"):
         assert values[name] <= values["true-model"] + 1e-9
+
+
+def test_the_points_run_as_jobs_in_worker_processes(tmp_path, monkeypatch):
+    from mtfactors.experiments.backends import execute
+
+    jobs = [{"kind": "e1", "k": 2, "seed": 0}, {"kind": "e2b", "seed": 0, "partner_effects": False}]
+    results = dict((poker.job_name(job), result) for job, result in
+                   execute(jobs, {"game": "kuhn"}, 2, None, function=poker.poker_job, name=poker.job_name))
+    assert set(results) == {"K2-seed0", "E2b-no-partners-seed0"}
+    alone = poker.point("kuhn", 2, 0)
+    assert results["K2-seed0"]["values"] == alone["values"]  # deterministic: the same in a worker
+    monkeypatch.setattr(poker, "OUT", tmp_path)
+    (tmp_path / "kuhn-K2-seed0.json").write_text(json.dumps(alone))
+    rows = poker.summary("kuhn")
+    assert rows[0]["k"] == 2 and rows[0]["p_mt_vs_st_pooled"] is None

@@ -28,8 +28,15 @@ KILLED_RETRIES = 2
 
 def execute(jobs: Iterable[dict[str, Any]], config: dict[str, Any], workers: int | None,
             scheduler: str | Client | None, *, killed_retries: int = KILLED_RETRIES,
-            log: Callable[[str], object] | None = None) -> Generator[tuple[dict[str, Any], dict[str, Any]], None, None]:
+            log: Callable[[str], object] | None = None,
+            function: Callable[[dict[str, Any], dict[str, Any], int], dict[str, Any]] = run_job,
+            name: Callable[[dict[str, Any]], str] = job_name,
+            ) -> Generator[tuple[dict[str, Any], dict[str, Any]], None, None]:
     """Run ``jobs``; yield ``(job, result)`` as each finishes.
+
+    ``function(job, config, threads)`` computes a job (the experiment's :func:`~mtfactors.experiments.jobs.run_job`
+    by default; any module-level function of that signature, e.g. the studies' in ``benchmarks/``), ``name(job)``
+    names it in messages and Dask keys.
 
     ``scheduler`` (an address or a ``distributed.Client``) runs them on Dask;
     else ``workers`` local processes (1: in this process; None: one per CPU).
@@ -52,20 +59,22 @@ def execute(jobs: Iterable[dict[str, Any]], config: dict[str, Any], workers: int
 
         client = scheduler if isinstance(scheduler, Client) else Client(scheduler, timeout="30s")
         try:
-            yield from _on_dask(client, jobs, config, killed_retries, log)
+            yield from _on_dask(client, jobs, config, killed_retries, log, function, name)
         finally:
             if client is not scheduler:
                 client.close()
     elif workers == 1:
         for job in jobs:
-            yield job, _result(job, functools.partial(run_job, job, config, os.cpu_count() or 1))
+            yield job, _result(job, functools.partial(function, job, config, os.cpu_count() or 1), name)
     else:
         assert workers is not None  # set above when there is no scheduler
-        yield from _on_local_pool(list(jobs), config, workers, killed_retries, log)
+        yield from _on_local_pool(list(jobs), config, workers, killed_retries, log, function, name)
 
 
 def _on_local_pool(jobs: list[dict[str, Any]], config: dict[str, Any], workers: int, killed_retries: int,
-                   log: Callable[[str], object] | None) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+                   log: Callable[[str], object] | None, function: Callable[..., dict[str, Any]] = run_job,
+                   name: Callable[[dict[str, Any]], str] = job_name
+                   ) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
     """``workers`` local processes. A worker that dies (killed, out of memory) breaks the whole pool
     (``BrokenProcessPool``: which job it ran is not known); the jobs not finished then run again on a new pool,
     up to ``killed_retries`` times."""
@@ -80,7 +89,7 @@ def _on_local_pool(jobs: list[dict[str, Any]], config: dict[str, Any], workers: 
                                                       initializer=_die_with_parent)
         finished, broken = False, None
         try:
-            running = {pool.submit(run_job, job, config, threads): index for index, job in remaining.items()}
+            running = {pool.submit(function, job, config, threads): index for index, job in remaining.items()}
             for done in concurrent.futures.as_completed(running):
                 try:
                     result = done.result()
@@ -88,7 +97,7 @@ def _on_local_pool(jobs: list[dict[str, Any]], config: dict[str, Any], workers: 
                     broken = error
                     break
                 except Exception as error:
-                    raise JobError(f"job {job_name(remaining[running[done]])} failed: {type(error).__name__}: "
+                    raise JobError(f"job {name(remaining[running[done]])} failed: {type(error).__name__}: "
                                    f"{error}") from error
                 yield remaining.pop(running[done]), result
             if broken is not None:  # jobs that finished before the pool broke are kept
@@ -121,14 +130,15 @@ class JobError(RuntimeError):
 
 
 def _on_dask(client: Client, jobs: Iterable[dict[str, Any]], config: dict[str, Any], killed_retries: int,
-             log: Callable[[str], object] | None) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+             log: Callable[[str], object] | None, function: Callable[..., dict[str, Any]] = run_job,
+             name: Callable[[dict[str, Any]], str] = job_name) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
     from distributed import KilledWorker, as_completed
 
     digest = config_digest(config)
 
     def submit(job, attempt):
         retry = f"-retry{attempt}" if attempt else ""
-        return client.submit(run_job, job, config, 1, key=f"mtfactors-{job_name(job)}-{digest}{retry}", pure=False)
+        return client.submit(function, job, config, 1, key=f"mtfactors-{name(job)}-{digest}{retry}", pure=False)
 
     running = {submit(job, 0): (job, 0) for job in jobs}
     submitted = list(running)
@@ -141,10 +151,10 @@ def _on_dask(client: Client, jobs: Iterable[dict[str, Any]], config: dict[str, A
             except KilledWorker as error:
                 if attempt >= killed_retries:
                     raise JobError(
-                        f"job {job_name(job)} failed: the workers running it died {attempt + 1} times "
+                        f"job {name(job)} failed: the workers running it died {attempt + 1} times "
                         f"(killed, or out of memory: see the workers' logs); {error}") from error
                 if log is not None:
-                    log(f"job {job_name(job)}: its worker died (killed, or out of memory); "
+                    log(f"job {name(job)}: its worker died (killed, or out of memory); "
                         f"running it again ({attempt + 1} of {killed_retries})")
                 again = submit(job, attempt + 1)
                 running[again] = (job, attempt + 1)
@@ -152,17 +162,17 @@ def _on_dask(client: Client, jobs: Iterable[dict[str, Any]], config: dict[str, A
                 finished.add(again)
                 continue
             except Exception as error:
-                raise JobError(f"job {job_name(job)} failed: {type(error).__name__}: {error}") from error
+                raise JobError(f"job {name(job)} failed: {type(error).__name__}: {error}") from error
             yield job, result
     finally:
         client.cancel(submitted)
 
 
-def _result(job, get):
+def _result(job, get, name=job_name):
     try:
         return get()
     except Exception as error:
-        raise JobError(f"job {job_name(job)} failed: {type(error).__name__}: {error}") from error
+        raise JobError(f"job {name(job)} failed: {type(error).__name__}: {error}") from error
 
 
 def _die_with_parent():
