@@ -455,12 +455,19 @@ MUTATIONS = {
 def test_every_crafted_array_is_refused_at_load_or_works(model_files, beads_test, tmp_path, kind):
     """A battery over every array of the file and every mutation: the load either refuses with a
     ValueError naming the file, or gives a model that scores, samples, saves and reloads."""
-    with np.load(model_files[kind], allow_pickle=False) as handle:
+    outcomes = _battery(model_files[kind], beads_test, tmp_path)
+    assert outcomes["refused"] > 0 and outcomes["works"] > 0
+
+
+def _battery(model_file, test, tmp_path):
+    """Every mutation of every array of ``model_file``: refused at load (the message names the file) or a model
+    that works; returns how many of each."""
+    with np.load(model_file, allow_pickle=False) as handle:
         names = [name for name in handle.files if name != "__meta__"]
-    outcomes = {"refused": 0, "works": 0}
+    outcomes = {"refused": 0, "works": 0, "names": names}
     for name in names:
         for mutation, change in MUTATIONS.items():
-            path = _rewrite(model_files[kind], tmp_path / f"{name}-{mutation}.npz", _set_array(name, change))
+            path = _rewrite(model_file, tmp_path / f"{name}-{mutation}.npz", _set_array(name, change))
             try:
                 model = load_model(path)
             except ValueError as error:
@@ -468,11 +475,11 @@ def test_every_crafted_array_is_refused_at_load_or_works(model_files, beads_test
                 outcomes["refused"] += 1
                 continue
             try:
-                _works(model, beads_test, tmp_path)
+                _works(model, test, tmp_path)
             except Exception as error:  # pragma: no cover  (the message says which file)
                 raise AssertionError(f"{name} {mutation}: loaded but does not work: {error!r}") from error
             outcomes["works"] += 1
-    assert outcomes["refused"] > 0 and outcomes["works"] > 0
+    return outcomes
 
 
 @pytest.fixture(scope="module")
@@ -496,24 +503,8 @@ def test_every_crafted_array_of_a_categorical_model_is_refused_at_load_or_works(
     """The same battery on the categorical family's files (counts and prior centres instead of weights and
     covariances)."""
     files, test = herding_files
-    with np.load(files[kind], allow_pickle=False) as handle:
-        names = [name for name in handle.files if name != "__meta__"]
-    assert {"counts_1", "centre_1", "counts_2", "centre_2"} <= set(names)
-    outcomes = {"refused": 0, "works": 0}
-    for name in names:
-        for mutation, change in MUTATIONS.items():
-            path = _rewrite(files[kind], tmp_path / f"{name}-{mutation}.npz", _set_array(name, change))
-            try:
-                model = load_model(path)
-            except ValueError as error:
-                assert f"{name}-{mutation}.npz" in str(error)
-                outcomes["refused"] += 1
-                continue
-            try:
-                _works(model, test, tmp_path)
-            except Exception as error:  # pragma: no cover  (the message says which file)
-                raise AssertionError(f"{name} {mutation}: loaded but does not work: {error!r}") from error
-            outcomes["works"] += 1
+    outcomes = _battery(files[kind], test, tmp_path)
+    assert {"counts_1", "centre_1", "counts_2", "centre_2"} <= set(outcomes["names"])
     assert outcomes["refused"] > 0 and outcomes["works"] > 0
 
 
