@@ -7,6 +7,7 @@ import pytest
 from scipy.stats import chisquare
 from sklearn.exceptions import ConvergenceWarning
 
+from benchmarks.poker import hands
 from mtfactors.domain import Domain, check_provides
 from mtfactors.envs.poker import ACTION, CARD, NODE, PUBLIC, PopulationPoker
 from mtfactors.models import MTFactors, STFactors, load_model, most_frequent_assignment, type_recovery
@@ -14,13 +15,6 @@ from mtfactors.planning import RandomPolicy, evaluate
 
 LEDUC = PopulationPoker()
 KUHN = PopulationPoker(game="kuhn", n_objects_per_style=(2, 2, 2, 2))
-
-def hands(domain, *args, **kwargs):
-    """``domain.play_hands(...)`` as the models' Transitions."""
-    from mtfactors import Transitions
-
-    return Transitions(*domain.play_hands(*args, **kwargs), object_types=domain.object_types,
-                       domain=domain.to_config())
 
 
 
@@ -123,8 +117,16 @@ def test_mt_factors_finds_the_styles_and_beats_st(tmp_path):
     np.testing.assert_array_equal(load_model(path, domain=LEDUC).log_likelihood(test), mt.log_likelihood(test))
     # the model steps a hand as the simulator does: a learned draw, then the rules
     states = LEDUC.sample_initial(np.random.default_rng(2), (50,))
-    following = mt.sample_next(states, np.ones(50, dtype=int), 3)
-    np.testing.assert_array_equal(following[..., NODE] >= 0, True)
+    actions = np.where(states[:, 0, 1] == 0, 2, 1)  # the agent bets at its turn, else the no-op
+    following = mt.sample_next(states, actions, 3)
+    # the node moves by the actor's action (the agent's, or the opponent's learned draw), at both seated players
+    node = following[:, 0, NODE].astype(int)
+    first = states[:, 0, 1] == 0
+    np.testing.assert_array_equal(node[first], LEDUC.game.node_children[0, 2])
+    drawn = following[np.arange(50), states[:, 0, 0].astype(int) - 1, ACTION].astype(int)
+    np.testing.assert_array_equal(node[~first], LEDUC.game.node_children[0, drawn[~first]])
+    opponent = states[:, 0, 0].astype(int) - 1
+    np.testing.assert_array_equal(following[np.arange(50), opponent, NODE], following[:, 0, NODE])
 
 
 def test_kuhn_is_the_small_mode():

@@ -6,19 +6,13 @@ import numpy as np
 import pytest
 from sklearn.exceptions import ConvergenceWarning
 
+from benchmarks.poker import hands
 from mtfactors.envs.poker import PopulationPoker, equilibrium_strategy
 from mtfactors.models import MTFactors, STFactors
 from mtfactors.planning.opponents import infoset_states, model_strategies, respond, true_strategy, value_against
 from mtfactors.planning.poker_solvers import best_response, expected_value
 
 KUHN = PopulationPoker(game="kuhn", n_objects_per_style=(3, 3, 3, 3))
-
-def hands(domain, *args, **kwargs):
-    """``domain.play_hands(...)`` as the models' Transitions."""
-    from mtfactors import Transitions
-
-    return Transitions(*domain.play_hands(*args, **kwargs), object_types=domain.object_types,
-                       domain=domain.to_config())
 
 
 

@@ -244,8 +244,8 @@ class CategoricalFamily:
 
     def __init__(self, entry_kinds: Sequence[Any], n_actions: int, alpha: float, prior: str,
                  context_map: ContextMap | None = None) -> None:
-        self.contexts = ContextMap(entry_kinds, n_actions) if context_map is None else context_map
-        default = ContextMap(entry_kinds, n_actions)
+        default = ContextMap(entry_kinds, n_actions)  # the numbers learned and their sizes, whatever the contexts
+        self.contexts = default if context_map is None else context_map
         self.entries, self.sizes = default.entries, default.sizes
         self.offsets = np.r_[0, np.cumsum(self.sizes)[:-1]].astype(np.int64)
         self.n_slots = int(self.sizes.sum())
