@@ -200,6 +200,51 @@ def scouting(game: str, seed: int, partner_effects: bool) -> dict:
             "values": {name: float(np.mean(v)) for name, v in values.items()}}
 
 
+#: E3: rollouts per action of the lookahead, and its draws per information set (the induced strategy's).
+LOOKAHEAD_ROLLOUTS = 8
+LOOKAHEAD_DRAWS = 2
+#: E3: the rollout policies the lookahead improves on.
+ROLLOUT_POLICIES = ("random", "equilibrium")
+
+
+def lookahead_check(game: str, seed: int) -> dict:
+    """E3, the generic lookahead as a cross-check of the exact best response, all on one model: MT-factors (C = 4)
+    fitted on ``POPULATION_HANDS`` hands per opponent; for each rollout policy (uniform legal play, the
+    equilibrium) the lookahead with ``LOOKAHEAD_ROLLOUTS`` rollouts per action to the hand's end on the model
+    (its rollouts drawing the opponent's card and type sample from the model's posterior given the agent's view,
+    common random numbers, no leaf value); against every opponent's true strategy, the exact values of the
+    rollout policy and of the Bayesian best response to the model, and the lookahead's: the exact value of its
+    induced strategy (its action frequencies over ``LOOKAHEAD_DRAWS`` calls at every information set of the
+    agent, an unbiased estimate of its value in play)."""
+    from mtfactors.planning import LookaheadPolicy, RandomPolicy, ZeroQ
+    from mtfactors.planning.opponents import StrategyPolicy, induced_strategy
+
+    domain = PopulationPoker(game=game)
+    population = hands(domain, POPULATION_HANDS, POPULATION_HANDS, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        mt = MTFactors(domain, n_components=4, random_state=seed).fit(population)
+    equilibrium = equilibrium_strategy(game)
+    strategies = {"random": (uniform_strategy(domain.game, 0), uniform_strategy(domain.game, 1)),
+                  "equilibrium": (equilibrium, equilibrium)}
+    policies = {"random": RandomPolicy(domain), "equilibrium": StrategyPolicy(domain, strategies["equilibrium"])}
+    opponents = range(1, domain.n_factors)
+    start = time.perf_counter()
+    values = {"best-response": [value_against(domain, respond(domain, *model_strategies(mt, domain, o)), o)
+                                for o in opponents]}
+    for name in ROLLOUT_POLICIES:
+        lookahead = LookaheadPolicy(mt, ZeroQ(domain.n_actions), depth=domain.max_steps,
+                                    n_rollouts=LOOKAHEAD_ROLLOUTS, domain=domain, rollout_policy=policies[name],
+                                    common_random_numbers=True)
+        values[name] = [value_against(domain, strategies[name], o) for o in opponents]
+        values[f"lookahead-{name}"] = [value_against(domain, induced_strategy(
+            lookahead, domain, o, LOOKAHEAD_DRAWS, random_state=np.random.default_rng([seed, o])), o)
+            for o in opponents]
+    return {"game": game, "seed": seed, "rollouts": LOOKAHEAD_ROLLOUTS, "draws": LOOKAHEAD_DRAWS,
+            "values": {name: float(np.mean(v)) for name, v in values.items()},
+            "seconds": time.perf_counter() - start}
+
+
 def model_strategies_of_type(model: MTFactors, domain: PopulationPoker, slot: int, type_: int) -> np.ndarray:
     """MT-factors' strategy of an opponent of type ``type_`` facing the agent, read at ``slot``'s place."""
     assignments = np.array(model.assignments_[:1])
@@ -243,12 +288,14 @@ def _hand_index(domain: PopulationPoker, states: np.ndarray, following: np.ndarr
 
 
 def poker_job(job: dict, config: dict, threads: int = 1) -> dict:
-    """One point of E1, E2 or E2b (a job of :func:`mtfactors.experiments.backends.execute`)."""
+    """One point of E1, E2, E2b or E3 (a job of :func:`mtfactors.experiments.backends.execute`)."""
     game = config["game"]
     if job["kind"] == "e1":
         return point(game, job["k"], job["seed"])
     if job["kind"] == "e2":
         return newcomers(game, job["seed"])
+    if job["kind"] == "e3":
+        return lookahead_check(game, job["seed"])
     return scouting(game, job["seed"], job["partner_effects"])
 
 
@@ -258,20 +305,37 @@ def job_name(job: dict) -> str:
         return f"K{job['k']}-seed{job['seed']}"
     if job["kind"] == "e2":
         return f"E2-seed{job['seed']}"
+    if job["kind"] == "e3":
+        return f"E3-seed{job['seed']}"
     return f"E2b-{'partners' if job['partner_effects'] else 'no-partners'}-seed{job['seed']}"
 
 
-def run(game: str, seeds: int, workers: int = 1, scheduler: str | None = None) -> None:
+#: The experiments of the script, in the order they run.
+EXPERIMENTS = ("e1", "e2", "e2b", "e3")
+
+
+def jobs_of(experiments: tuple[str, ...], seeds: int) -> list[dict]:
+    """Every point of the experiments."""
+    out = []
+    for experiment in experiments:
+        if experiment == "e1":
+            out += [{"kind": "e1", "k": k, "seed": seed} for k in SIZES for seed in range(seeds)]
+        elif experiment == "e2b":
+            out += [{"kind": "e2b", "seed": seed, "partner_effects": effects} for effects in (True, False)
+                    for seed in range(seeds)]
+        else:
+            out += [{"kind": experiment, "seed": seed} for seed in range(seeds)]
+    return out
+
+
+def run(game: str, seeds: int, workers: int = 1, scheduler: str | None = None,
+        experiments: tuple[str, ...] = EXPERIMENTS) -> None:
     """Every point not yet done, in ``workers`` local processes (or on a Dask ``scheduler``), each written as it
     finishes."""
     from mtfactors.experiments.backends import execute
 
-    jobs = ([{"kind": "e1", "k": k, "seed": seed} for k in SIZES for seed in range(seeds)]
-            + [{"kind": "e2", "seed": seed} for seed in range(seeds)]
-            + [{"kind": "e2b", "seed": seed, "partner_effects": effects} for effects in (True, False)
-               for seed in range(seeds)])
-    todo = [job for job in jobs if not (OUT / f"{game}-{job_name(job)}.json").exists()]
-    with tqdm(total=len(todo), desc=f"poker E1, E2, E2b ({game})", unit="point") as bar:
+    todo = [job for job in jobs_of(experiments, seeds) if not (OUT / f"{game}-{job_name(job)}.json").exists()]
+    with tqdm(total=len(todo), desc=f"poker {', '.join(experiments)} ({game})", unit="point") as bar:
         for job, result in execute(todo, {"game": game}, workers, scheduler, function=poker_job, name=job_name):
             atomic_write_text(OUT / f"{game}-{job_name(job)}.json", json.dumps(result, indent=1) + "\n")
             bar.update()
@@ -297,6 +361,26 @@ def e2b_summary(game: str) -> dict | None:
             "p": float(ttest_rel(aware, agnostic).pvalue) if difference.size > 1 else None,
             "true-model": float(np.mean([r["values"]["true-model"] for r in records])),
             "equilibrium": float(np.mean([r["values"]["equilibrium"] for r in records]))}
+    return out
+
+
+def e3_summary(game: str) -> dict | None:
+    """The lookahead against its rollout policy and the best response to the same model (means over the seeds,
+    paired t-tests, and the seeds where it lies strictly between)."""
+    records = [json.loads(path.read_text()) for path in sorted(OUT.glob(f"{game}-E3-seed*.json"))]
+    if not records:
+        return None
+    values = {name: np.array([r["values"][name] for r in records]) for name in records[0]["values"]}
+    out: dict = {"seeds": len(records), "rollouts": records[0]["rollouts"], "draws": records[0]["draws"],
+                 "best-response": float(values["best-response"].mean()),
+                 "seconds": float(np.sum([r["seconds"] for r in records]))}
+    for name in ROLLOUT_POLICIES:
+        base, planned, best = values[name], values[f"lookahead-{name}"], values["best-response"]
+        two = len(records) > 1
+        out[name] = {"base": float(base.mean()), "lookahead": float(planned.mean()),
+                     "between": int(((base < planned) & (planned < best)).sum()),
+                     "p_vs_base": float(ttest_rel(planned, base).pvalue) if two else None,
+                     "p_vs_best_response": float(ttest_rel(planned, best).pvalue) if two else None}
     return out
 
 
@@ -380,6 +464,22 @@ def render(game: str, rows: list[dict]) -> str:
             lines.append(f"| {shown} | {row['seeds']} | {row['aware']:.3f} | {row['agnostic']:.3f} | "
                          f"{row['difference']:+.3f} ({row['interval'][0]:+.3f}, {row['interval'][1]:+.3f}) | "
                          f"{'' if p is None else f'{p:.2g}'} | {row['true-model']:.3f} | {row['equilibrium']:.3f} |")
+    e3 = e3_summary(game)
+    if e3 is not None:
+        lines += ["", f"**E3, the generic lookahead on the same model** ({e3['seeds']} seeds; MT-factors C = 4 on "
+                  f"{POPULATION_HANDS} hands per opponent; {e3['rollouts']} rollouts per action to the hand's end, the "
+                  "opponent's card and type sample drawn from the model's posterior; the lookahead's value is the "
+                  f"exact value of its induced strategy, {e3['draws']} calls per information set): mean chips per hand "
+                  "over the 40 opponents. The exact best response to the model: "
+                  f"{e3['best-response']:.3f}.", "",
+                  "| rollout policy | its value | the lookahead's | seeds strictly between | p vs the rollout "
+                  "policy | p vs the best response |", "|---|---:|---:|---:|---:|---:|"]
+        for name in ROLLOUT_POLICIES:
+            row = e3[name]
+            p_base, p_best = ("" if row[key] is None else f"{row[key]:.2g}" for key in ("p_vs_base",
+                                                                                      "p_vs_best_response"))
+            lines.append(f"| {name} | {row['base']:.3f} | {row['lookahead']:.3f} | {row['between']} of "
+                         f"{e3['seeds']} | {p_base} | {p_best} |")
     lines += ["", f"Machine: {machine()}."]
     return "\n".join(lines)
 
@@ -391,11 +491,17 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
     parser.add_argument("--scheduler", default=None, help="a Dask scheduler's address (instead of --workers)")
     parser.add_argument("--summary", action="store_true", help="only the summary of the points already run")
+    parser.add_argument("--experiments", default=",".join(EXPERIMENTS),
+                        help=f"which to run, comma-separated (default all: {','.join(EXPERIMENTS)})")
     args = parser.parse_args(argv)
+    experiments = tuple(part.strip() for part in args.experiments.split(",") if part.strip())
+    unknown = sorted(set(experiments) - set(EXPERIMENTS))
+    if unknown or not experiments:
+        parser.error(f"--experiments must be some of {','.join(EXPERIMENTS)}, got {args.experiments!r}")
     if not args.summary:
         start = time.perf_counter()
-        run(args.game, args.seeds, args.workers, args.scheduler)
-        print(f"E1, E2 and E2b points in {time.perf_counter() - start:.0f} s")
+        run(args.game, args.seeds, args.workers, args.scheduler, experiments)
+        print(f"{', '.join(experiments)} points in {time.perf_counter() - start:.0f} s")
     rows = summary(args.game)
     if rows:
         write_csv(OUT / f"{args.game}-summary.csv", list(rows[0]), rows)

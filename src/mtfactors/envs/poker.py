@@ -351,6 +351,14 @@ class PopulationPoker:
         out[mine] = self.game.node_legal[node[mine]]
         return out.reshape(given.shape[:-2] + (3,))
 
+    def hidden_posterior(self, model: Any) -> Any:
+        """The posterior of the opponent's card (and the model's type sample) given what the agent has seen, under
+        ``model`` (a fitted ST- or MT-factors, or a simulator): what a lookahead's rollouts draw instead of
+        reading the card (:class:`~mtfactors.planning.opponents.HiddenCardPosterior`)."""
+        from ..planning.opponents import HiddenCardPosterior
+
+        return HiddenCardPosterior(self, model)
+
     # ---------------------------------------------------------------- dynamics
     def action_probabilities(self, states: ArrayLike) -> np.ndarray:
         """The true distribution of the acting opponent's action (shape ``states.shape[:-2] + (3,)``; zeros where

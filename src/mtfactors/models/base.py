@@ -506,7 +506,7 @@ class FactoredModel(UncertaintyMixin, Parameters):
         lengths, model = self._resolve(dependency, np.asarray(type_sample).reshape(-1))
         flat_actions = actions.reshape(-1)
         flat_noise = noise.reshape(flat.shape)
-        without = lengths == 0
+        without = (lengths == 0) & (not self.family_.samples_empty_rows)  # else the family leaves them alone
         if without.any():  # rows without a learned model: drawn as the pooled model's, then left as they are
             lengths, model = lengths.copy(), model.copy()
             lengths[without], model[without] = 1, self.parameters_[1].n_models - 1

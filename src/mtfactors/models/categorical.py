@@ -239,6 +239,7 @@ class CategoricalFamily:
 
     name = "categorical"
     needs_rows_alone = False
+    samples_empty_rows = True
     #: :meth:`fit_pooled` marginalises all rows of every length.
     needs_length_statistics = True
 

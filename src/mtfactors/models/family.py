@@ -107,6 +107,9 @@ class FactorFamily(Protocol):
     name: str
     #: Whether the pooled fallback is fitted on the rows of factors alone only (then data need such rows).
     needs_rows_alone: bool
+    #: Whether :meth:`sample` leaves rows of length 0 as they are (else every row must have a model: a kernel over
+    #: the whole grid, the Gaussian family's).
+    samples_empty_rows: bool
     @property
     def uncertainty_needs(self) -> Mapping[str, str]:
         """The model attribute each form of the uncertainty needs beyond the parameters (set by a fit), if any."""
@@ -198,8 +201,8 @@ class FactorFamily(Protocol):
 
     def sample(self, states: np.ndarray, actions: np.ndarray, dependency: np.ndarray, lengths: np.ndarray,
                model: np.ndarray, noise: np.ndarray, parameters: Mapping[int, Any]) -> np.ndarray:
-        """Next states (N, F, D) of every row (all of length >= 1) from standard-normal ``noise`` (N, F, D), the
-        learned numbers drawn and the others as in ``states``."""
+        """Next states (N, F, D) of every row of length >= 1 from standard-normal ``noise`` (N, F, D), the
+        learned numbers drawn and the others as in ``states`` (rows of length 0 only if ``samples_empty_rows``)."""
         ...
 
     def sample_alone(self, x: np.ndarray, actions: np.ndarray, params: Any, model: np.ndarray,

@@ -86,6 +86,7 @@ class GaussianFamily:
 
     name = "gaussian"
     needs_rows_alone = True
+    samples_empty_rows = False
     #: Rows whose features are formed at once by :meth:`block_statistics`.
     chunk_rows = 16384
 

@@ -113,6 +113,7 @@ class ProductFamily:
     def __init__(self, parts: Sequence[Any]) -> None:
         self.parts = tuple(parts)
         self.needs_rows_alone = any(part.needs_rows_alone for part in self.parts)
+        self.samples_empty_rows = all(part.samples_empty_rows for part in self.parts)
         self.needs_length_statistics = any(part.needs_length_statistics for part in self.parts)
         self.uses_prefix = any(part.uses_prefix for part in self.parts)
         self.uncertainty_needs: dict[str, str] = {}

@@ -238,6 +238,7 @@ class LookaheadPolicy:
             raise TypeError("rollout_policy must provide action_probabilities(states) (e.g. a RandomPolicy), got "
                             f"{type(rollout_policy).__name__}")
         self.rollout_policy = rollout_policy
+        self.hidden_posterior = _hidden_posterior(self.domain, model)
         if self._bonus_on and not callable(getattr(model, "uncertainty", None)):
             raise ValueError(
                 f"bonus={bonus!r} needs a model with uncertainty(states, actions, kind=..., type_sample=...) "
@@ -283,7 +284,12 @@ class LookaheadPolicy:
         type_sample, noise, batch_rng = self._draw(generators, batch, n_types, transition is not None)
         uniform = self._draw_uniforms(generators, batch) if self.rollout_policy is not None else None
 
-        current = np.broadcast_to(states[:, None, None], shape + states.shape[1:])
+        if self.hidden_posterior is None:
+            current = np.broadcast_to(states[:, None, None], shape + states.shape[1:])
+        else:  # every rollout draws what the agent cannot see (and the type sample with it) from the posterior
+            hidden_uniform = self._draw_uniforms(generators, batch, per_step=False)
+            current, drawn = self.hidden_posterior.sample(states, hidden_uniform)
+            type_sample = drawn if drawn is not None else type_sample
         actions = first
         total = np.zeros(shape)
         alive = np.ones(shape, dtype=bool)
@@ -291,7 +297,7 @@ class LookaheadPolicy:
         bonus_on = self._bonus_on
         for t in range(depth):
             if bonus_on:  # the rows of this step's transition (current, actions)
-                if t == 0 and type_sample is None:  # every rollout of an action starts alike: score one
+                if t == 0 and type_sample is None and self.hidden_posterior is None:  # rollouts start alike
                     uncertainty = self.model.uncertainty(current[:, :, :1], actions[:, :, :1], kind=self.bonus)
                 else:
                     uncertainty = self.model.uncertainty(current, actions, kind=self.bonus, type_sample=type_sample)
@@ -324,8 +330,20 @@ class LookaheadPolicy:
 
     def act(self, states: ArrayLike, rngs: Rngs) -> np.ndarray:
         """The action with the highest average rollout return (ties: the
-        lowest index): int array of shape (B,)."""
-        return self.scores(states, rngs).argmax(axis=-1).astype(np.int64)
+        lowest index): int array of shape (B,). A state with one legal action
+        (``legal_actions``: a game, the opponent to act) takes it without
+        rollouts and draws no random numbers."""
+        states = check_state_batch(states, self.domain)
+        legal = legal_mask(self.domain, states)
+        if legal is None:
+            return self.scores(states, rngs).argmax(axis=-1).astype(np.int64)
+        out = legal.argmax(axis=-1).astype(np.int64)
+        choose = np.flatnonzero(legal.sum(axis=-1) > 1)
+        if choose.size:
+            generators = per_episode_rngs(rngs, states.shape[0])
+            streams = generators if isinstance(generators, np.random.Generator) else [generators[i] for i in choose]
+            out[choose] = self.scores(states[choose], streams).argmax(axis=-1)
+        return out
 
     def _draw(self, generators, batch, n_types, with_noise):
         """Type samples (B, A, R) or None, noise (B, depth, A, R, F, D) or None,
@@ -359,16 +377,31 @@ class LookaheadPolicy:
         return type_sample, noise, batch_rng
 
 
-    def _draw_uniforms(self, generators, batch):
-        """The rollout policy's uniform numbers (B, depth, A, R), each episode's from its own Generator (after its
-        noise), shared by the actions with common random numbers."""
+    def _draw_uniforms(self, generators, batch, per_step=True):
+        """Uniform numbers (B, depth, A, R) (the rollout policy's) or, ``per_step=False``, (B, A, R) (the hidden
+        entries' draws), each episode's from its own Generator (after its noise), shared by the actions with
+        common random numbers."""
         drawn_actions = 1 if self.common_random_numbers else self.domain.n_actions
-        shape = (self.depth, drawn_actions, self.n_rollouts)
+        steps = (self.depth,) if per_step else ()
+        shape = steps + (drawn_actions, self.n_rollouts)
         if isinstance(generators, np.random.Generator):
             uniform = generators.random((batch,) + shape)
         else:
             uniform = np.stack([rng.random(shape) for rng in generators])
-        return np.broadcast_to(uniform, (batch, self.depth, self.domain.n_actions, self.n_rollouts))
+        return np.broadcast_to(uniform, (batch,) + steps + (self.domain.n_actions, self.n_rollouts))
+
+
+def _hidden_posterior(domain, model):
+    """The domain's sampler of its ``hidden_entries`` under ``model`` (``domain.hidden_posterior(model)``), None
+    for a domain that hides nothing; a domain that hides entries without one is refused (the rollouts would read
+    them)."""
+    if not tuple(getattr(domain, "hidden_entries", ()) or ()):
+        return None
+    make = getattr(domain, "hidden_posterior", None)
+    if not callable(make):
+        raise ValueError(f"{type(domain).__name__} declares hidden_entries but no hidden_posterior(model): the "
+                         "lookahead's rollouts would read what the agent cannot see")
+    return make(model)
 
 
 def _noise_transition(model):
