@@ -268,7 +268,7 @@ class ResponsePolicy:
 def _paths(game: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The betting path to every decision node: ``(nodes, actions, valid)`` of shape (n_nodes, L), the node of
     each earlier decision of the hand and the action taken there, root first (``valid`` False beyond the path)."""
-    parent = {0: None}
+    parent: dict[int, tuple[int, int] | None] = {0: None}
     frontier = [0]
     while frontier:
         node = frontier.pop()
@@ -280,9 +280,10 @@ def _paths(game: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     paths = []
     for node in range(game.n_nodes):
         steps = []
-        while parent.get(node) is not None:
-            node, action = parent[node]
-            steps.append((node, action))
+        step = parent.get(node)
+        while step is not None:
+            steps.append(step)
+            step = parent.get(step[0])
         paths.append(steps[::-1])
     length = max(1, max(len(path) for path in paths))
     nodes = np.zeros((game.n_nodes, length), dtype=np.int64)
