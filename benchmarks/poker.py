@@ -100,6 +100,23 @@ def point(game: str, k: int, seed: int) -> dict:
             "selected": mt.selected_, "fit_seconds": fit_seconds, "seconds": time.perf_counter() - start}
 
 
+#: E1: the hands per opponent whose co-assignments of the opponents are drawn (Figure 5's analogue).
+COASSIGNMENT_SIZES = (5, 20)
+
+
+def types_point(game: str, k: int, seed: int) -> dict:
+    """E1's MT-factors at ``k`` hands per opponent and ``seed`` again (the same data and fit as :func:`point`):
+    how often two opponents share a type (``coassignment_``), for the figure of the grouping."""
+    domain = PopulationPoker(game=game)
+    data = hands(domain, k, k, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        mt = select_model(data, "mt", random_state=seed, domain=domain)
+    return {"game": game, "k": k, "seed": seed, "coassignment": mt.coassignment_.tolist(),
+            "object_types": domain.object_types[1:].tolist(),
+            "ari": type_recovery(most_frequent_assignment(mt.assignments_), domain.object_types)}
+
+
 #: E2: the hands of a newcomer after which its type posterior and the responses are scored.
 NEWCOMER_HANDS = tuple(range(26)) + (50, 100)
 #: E2: the newcomer's first hands over which the goals average (the responses after 0..24 of its hands).
@@ -296,6 +313,8 @@ def poker_job(job: dict, config: dict, threads: int = 1) -> dict:
         return newcomers(game, job["seed"])
     if job["kind"] == "e3":
         return lookahead_check(game, job["seed"])
+    if job["kind"] == "types":
+        return types_point(game, job["k"], job["seed"])
     return scouting(game, job["seed"], job["partner_effects"])
 
 
@@ -307,11 +326,13 @@ def job_name(job: dict) -> str:
         return f"E2-seed{job['seed']}"
     if job["kind"] == "e3":
         return f"E3-seed{job['seed']}"
+    if job["kind"] == "types":
+        return f"types-K{job['k']}-seed{job['seed']}"
     return f"E2b-{'partners' if job['partner_effects'] else 'no-partners'}-seed{job['seed']}"
 
 
 #: The experiments of the script, in the order they run.
-EXPERIMENTS = ("e1", "e2", "e2b", "e3")
+EXPERIMENTS = ("e1", "e2", "e2b", "e3", "types")
 
 
 def jobs_of(experiments: tuple[str, ...], seeds: int) -> list[dict]:
@@ -320,6 +341,8 @@ def jobs_of(experiments: tuple[str, ...], seeds: int) -> list[dict]:
     for experiment in experiments:
         if experiment == "e1":
             out += [{"kind": "e1", "k": k, "seed": seed} for k in SIZES for seed in range(seeds)]
+        elif experiment == "types":
+            out += [{"kind": "types", "k": k, "seed": seed} for k in COASSIGNMENT_SIZES for seed in range(seeds)]
         elif experiment == "e2b":
             out += [{"kind": "e2b", "seed": seed, "partner_effects": effects} for effects in (True, False)
                     for seed in range(seeds)]
@@ -484,6 +507,78 @@ def render(game: str, rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+FIGURES = Path(__file__).resolve().parent.parent / "docs" / "figures"
+#: E1's curves in the figure, with their labels.
+CURVES = {"true-model": "True-Model (ceiling)", "style": "oracle library of styles", "mt": "MT-factors",
+          "st-pooled": "strong ST", "pooled": "one pooled model (C = 1)", "st-uniform": "ST, uniform prior",
+          "equilibrium": "equilibrium"}
+
+
+def figures(game: str) -> list[Path]:
+    """E1's chips per hand against K, E2's newcomer curves and the co-assignments of the opponents (ordered by
+    style), as PNGs in ``docs/figures`` (each written atomically); the figures whose points exist."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mtfactors._io import save_figure
+    from mtfactors.experiments.figures import plot_coassignment
+
+    written = []
+    records = [json.loads(path.read_text()) for path in sorted(OUT.glob(f"{game}-K*-seed*.json"))]
+    if records:
+        figure, axes = plt.subplots(figsize=(7.2, 3.8))
+        sizes = [k for k in SIZES if any(r["k"] == k for r in records)]
+        for name, label in CURVES.items():
+            per_k = [np.array([r["values"][name] for r in records if r["k"] == k]) for k in sizes]
+            means = np.array([v.mean() for v in per_k])
+            errors = np.array([v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else 0.0 for v in per_k])
+            style = "--" if name in ("true-model", "style", "equilibrium") else "-"
+            axes.errorbar(sizes, means, yerr=errors, linestyle=style, marker="o", markersize=3, capsize=2,
+                          label=label)
+        axes.set_xscale("log")
+        axes.set_xlabel("hands per opponent against the agent (K; as many watched)")
+        axes.set_ylabel("chips per hand")
+        axes.set_title(f"E1 ({game}): the best response to each model against the true opponents")
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                    title="mean ± s.e. over the seeds", title_fontsize=8)
+        save_figure(figure, FIGURES / f"poker_{game}_e1.png")
+        plt.close(figure)
+        written.append(FIGURES / f"poker_{game}_e1.png")
+    e2 = e2_summary(game)
+    if e2 is not None:
+        figure, axes = plt.subplots(figsize=(7.2, 3.8))
+        shown = [i for i, n in enumerate(e2["hands"]) if n <= FIRST_HANDS]
+        for name, label in (("true-model", "True-Model (ceiling)"), ("mt-true-type", "MT given the true type"),
+                            ("mt", "MT-factors (type posterior)"), ("st-pooled", "strong ST"),
+                            ("equilibrium", "equilibrium")):
+            axes.plot([e2["hands"][i] for i in shown], [e2["curves"][name][i] for i in shown], marker="o",
+                      markersize=3, linestyle="--" if name in ("true-model", "equilibrium") else "-", label=label)
+        axes.set_xlabel("the newcomer's hands against the agent so far")
+        axes.set_ylabel("chips per hand")
+        axes.set_title(f"E2 ({game}): 40 newcomers, mean over {e2['seeds']} seeds")
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+        save_figure(figure, FIGURES / f"poker_{game}_e2.png")
+        plt.close(figure)
+        written.append(FIGURES / f"poker_{game}_e2.png")
+    for k in COASSIGNMENT_SIZES:
+        points = [json.loads(path.read_text()) for path in sorted(OUT.glob(f"{game}-types-K{k}-seed*.json"))]
+        if not points:
+            continue
+        types = np.array(points[0]["object_types"])
+        order = np.argsort(types, kind="stable")
+        mean = np.mean([np.array(p["coassignment"]) for p in points], axis=0)[np.ix_(order, order)]
+        path = FIGURES / f"poker_{game}_coassignment_K{k}.png"
+        plot_coassignment(mean, path, true_types=types[order],
+                          title=f"Opponents sharing a type, K = {k} (mean over {len(points)} seeds; "
+                          f"ARI {np.mean([p['ari'] for p in points]):.2f})")
+        written.append(path)
+    return written
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--game", choices=("leduc", "kuhn"), default="leduc")
@@ -506,6 +601,8 @@ def main(argv=None):
     if rows:
         write_csv(OUT / f"{args.game}-summary.csv", list(rows[0]), rows)
         write_section(f"poker-e1-{args.game}", render(args.game, rows))
+    for path in figures(args.game):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -51,3 +51,25 @@ def test_the_points_run_as_jobs_in_worker_processes(tmp_path, monkeypatch):
     (tmp_path / "kuhn-K2-seed0.json").write_text(json.dumps(alone))
     rows = poker.summary("kuhn")
     assert rows[0]["k"] == 2 and rows[0]["p_mt_vs_st_pooled"] is None
+
+
+def test_an_e3_point_the_grouping_and_the_figures(tmp_path, monkeypatch):
+    # Kuhn: the lookahead between its rollout policy and the best response to the same model, for both rollout
+    # policies; the co-assignment job refits E1's MT (the same ARI); the summary, the section and the figures
+    record = poker.lookahead_check("kuhn", 0)
+    values = record["values"]
+    for name in poker.ROLLOUT_POLICIES:
+        assert values[name] < values[f"lookahead-{name}"] <= values["best-response"] + 0.02, name
+    types = poker.types_point("kuhn", 5, 0)
+    assert abs(types["ari"] - poker.point("kuhn", 5, 0)["ari"]) < 1e-12
+    assert len(types["coassignment"]) == len(types["object_types"]) == 40
+    monkeypatch.setattr(poker, "OUT", tmp_path)
+    monkeypatch.setattr(poker, "FIGURES", tmp_path)
+    for job, result in (({"kind": "e3", "seed": 0}, record), ({"kind": "types", "k": 5, "seed": 0}, types)):
+        (tmp_path / f"kuhn-{poker.job_name(job)}.json").write_text(json.dumps(result))
+    summary = poker.e3_summary("kuhn")
+    assert summary["seeds"] == 1 and summary["random"]["between"] in (0, 1)
+    assert "E3, the generic lookahead" in poker.render("kuhn", [])
+    written = poker.figures("kuhn")
+    assert [path.name for path in written] == ["poker_kuhn_coassignment_K5.png"] and written[0].stat().st_size > 0
+    assert {job["kind"] for job in poker.jobs_of(poker.EXPERIMENTS, 1)} == set(poker.EXPERIMENTS)

@@ -212,6 +212,11 @@ class LookaheadPolicy:
     with ``legal_actions(states)`` (:mod:`mtfactors.planning.policies`) has
     its illegal first actions scored ``-inf`` (never chosen), and the
     rollouts' greedy actions and leaf values range over the legal actions only.
+    A domain with ``hidden_entries`` (a poker opponent's card) needs
+    ``hidden_posterior(model)``: every rollout starts from the state with the
+    hidden entries drawn from the model's posterior given what the agent sees
+    (and the type sample drawn jointly with them), so the scores never depend
+    on the hidden entries themselves.
     """
 
     def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
