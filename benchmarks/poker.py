@@ -234,7 +234,7 @@ def lookahead_check(game: str, seed: int) -> dict:
     induced strategy (its action frequencies over ``LOOKAHEAD_DRAWS`` calls at every information set of the
     agent, an unbiased estimate of its value in play)."""
     from mtfactors.planning import LookaheadPolicy, RandomPolicy, ZeroQ
-    from mtfactors.planning.opponents import StrategyPolicy, induced_strategy
+    from mtfactors.planning.opponents import HiddenCardPosterior, StrategyPolicy, induced_strategy
 
     domain = PopulationPoker(game=game)
     population = hands(domain, POPULATION_HANDS, POPULATION_HANDS, random_state=seed)
@@ -252,7 +252,7 @@ def lookahead_check(game: str, seed: int) -> dict:
     for name in ROLLOUT_POLICIES:
         lookahead = LookaheadPolicy(mt, ZeroQ(domain.n_actions), depth=domain.max_steps,
                                     n_rollouts=LOOKAHEAD_ROLLOUTS, domain=domain, rollout_policy=policies[name],
-                                    common_random_numbers=True)
+                                    common_random_numbers=True, hidden_posterior=HiddenCardPosterior(domain, mt))
         values[name] = [value_against(domain, strategies[name], o) for o in opponents]
         values[f"lookahead-{name}"] = [value_against(domain, induced_strategy(
             lookahead, domain, o, LOOKAHEAD_DRAWS, random_state=np.random.default_rng([seed, o])), o)

@@ -127,6 +127,7 @@ def test_the_draws_follow_the_posterior(leduc_models):
 def test_the_lookahead_never_reads_the_hidden_card(which, leduc_models):
     model = {"mt": leduc_models[0], "st": leduc_models[1], "simulator": LEDUC}[which]
     policy = LookaheadPolicy(model, ZeroQ(3), depth=LEDUC.max_steps, n_rollouts=3, domain=LEDUC,
+                             hidden_posterior=HiddenCardPosterior(LEDUC, model),
                              rollout_policy=RandomPolicy(LEDUC))
     states = _agent_to_act(LEDUC, 40, seed=3)
     swapped = states.copy()
@@ -139,17 +140,23 @@ def test_the_lookahead_never_reads_the_hidden_card(which, leduc_models):
 
 
 def test_a_domain_that_hides_entries_needs_a_posterior():
-    class Hiding(PopulationPoker):
-        hidden_posterior = None
-
-    domain = Hiding(game="kuhn", n_objects_per_style=(1, 1, 1, 1))
-    with pytest.raises(ValueError, match="hidden_entries but no hidden_posterior"):
+    domain = PopulationPoker(game="kuhn", n_objects_per_style=(1, 1, 1, 1))
+    with pytest.raises(ValueError, match="declares hidden_entries: give hidden_posterior"):
         LookaheadPolicy(domain, ZeroQ(3), depth=3, domain=domain)
+    with pytest.raises(TypeError, match="hidden_posterior must provide sample"):
+        LookaheadPolicy(domain, ZeroQ(3), depth=3, domain=domain, hidden_posterior=object())
+    from mtfactors.envs import BeadsOnAWire
+
+    beads = BeadsOnAWire()
+    with pytest.raises(ValueError, match="has none"):
+        LookaheadPolicy(beads, ZeroQ(beads.n_actions), depth=1, domain=beads,
+                        hidden_posterior=HiddenCardPosterior(domain, domain))
 
 
 def test_one_legal_action_is_taken_without_rollouts(leduc_models):
     mt, _ = leduc_models
-    policy = LookaheadPolicy(mt, ZeroQ(3), depth=LEDUC.max_steps, n_rollouts=2, domain=LEDUC)
+    policy = LookaheadPolicy(mt, ZeroQ(3), depth=LEDUC.max_steps, n_rollouts=2, domain=LEDUC,
+                             hidden_posterior=HiddenCardPosterior(LEDUC, mt))
     states, _, _, _ = LEDUC.play_tables(np.zeros(20, int), np.arange(1, 21) % 8 + 1, np.random.default_rng(4))
     waiting = states[LEDUC.legal_actions(states).sum(-1) == 1]
     rngs = [np.random.default_rng(i) for i in range(len(waiting))]
@@ -174,7 +181,8 @@ def test_the_lookahead_lies_between_its_rollout_policy_and_the_best_response():
     # of the Bayesian best response to the model, and the lookahead's induced strategy (unbiased), on one model
     mt, _ = _fit(KUHN, 30, seed=1)
     lookahead = LookaheadPolicy(mt, ZeroQ(3), depth=KUHN.max_steps, n_rollouts=16, domain=KUHN,
-                                rollout_policy=RandomPolicy(KUHN), common_random_numbers=True)
+                                rollout_policy=RandomPolicy(KUHN), common_random_numbers=True,
+                                hidden_posterior=HiddenCardPosterior(KUHN, mt))
     uniform = (uniform_strategy(KUHN.game, 0), uniform_strategy(KUHN.game, 1))
     opponents = range(1, KUHN.n_factors)
     base = np.mean([value_against(KUHN, uniform, o) for o in opponents])
@@ -196,7 +204,8 @@ def test_the_lookahead_lies_between_its_rollout_policy_and_the_best_response():
 
     table = Against(game="kuhn", n_objects_per_style=(3, 3, 3, 3))
     played = evaluate(LookaheadPolicy(mt, ZeroQ(3), depth=3, n_rollouts=16, domain=table,
-                                      rollout_policy=RandomPolicy(table), common_random_numbers=True),
+                                      rollout_policy=RandomPolicy(table), common_random_numbers=True,
+                                      hidden_posterior=HiddenCardPosterior(table, mt)),
                       n_episodes=3000, max_steps=3, random_state=2, domain=table)
     exact = value_against(KUHN, strategy, opponent)
     assert abs(played["value"] - exact) < 4 * played["returns"].std() / np.sqrt(3000) + 0.02

@@ -51,11 +51,11 @@ whose actions are not all legal in every state (a game) gives
 (n_actions,)``: the policies of :mod:`mtfactors.planning` then pick legal
 actions only. ``hidden_entries`` (a tuple of a factor's numbers) declares
 what the agent may not see of the other factors (a poker opponent's card),
-and ``hidden_posterior(model)`` gives what a lookahead's rollouts draw them
-from: an object whose ``sample(states, uniform)`` returns the states with
-the hidden entries drawn from the model's posterior given the agent's view
-(shape ``uniform.shape + (n_factors, D)``, one draw per uniform number) and
-the type samples drawn with them (or None);
+and a lookahead on it needs a ``hidden_posterior``: an object whose
+``sample(states, uniform)`` returns the states with the hidden entries drawn
+from the model's posterior given the agent's view (shape ``uniform.shape +
+(n_factors, D)``, one draw per uniform number) and the type samples drawn
+with them (or None);
 a domain with ``plays_opponents = True`` (the poker population) is planned
 by the best response to the model of each opponent, not by a lookahead on a
 Q-function of the agent alone (:func:`mtfactors.planning.make_policy`).

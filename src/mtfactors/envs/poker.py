@@ -134,7 +134,8 @@ class PopulationPoker:
     | 4   | betting node (a terminal code at the hand end) | known (rules)                     |
     | 5   | the factor's last action                       | categorical, 3 values (learned)   |
 
-    ``hidden_entries = (2,)``: an opponent's card is not the agent's to see (policies must not read it).
+    ``hidden_entries = (2,)``: an opponent's card is not the agent's to see (policies must not read it; a
+    lookahead draws it from :class:`~mtfactors.planning.opponents.HiddenCardPosterior`).
     ``g_f(s) = (f, partner)`` for the opponent to act; every other row has no learned model (-1): the rules
     and the agent's action move them (:meth:`complete`). The context of a learned row is the actor's
     information set (:class:`PokerContexts`).
@@ -350,14 +351,6 @@ class PopulationPoker:
         mine = live & (actor == 0)
         out[mine] = self.game.node_legal[node[mine]]
         return out.reshape(given.shape[:-2] + (3,))
-
-    def hidden_posterior(self, model: Any) -> Any:
-        """The posterior of the opponent's card (and the model's type sample) given what the agent has seen, under
-        ``model`` (a fitted ST- or MT-factors, or a simulator): what a lookahead's rollouts draw instead of
-        reading the card (:class:`~mtfactors.planning.opponents.HiddenCardPosterior`)."""
-        from ..planning.opponents import HiddenCardPosterior
-
-        return HiddenCardPosterior(self, model)
 
     # ---------------------------------------------------------------- dynamics
     def action_probabilities(self, states: ArrayLike) -> np.ndarray:

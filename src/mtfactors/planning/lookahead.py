@@ -206,23 +206,26 @@ class LookaheadPolicy:
         :class:`~mtfactors.planning.ZeroQ` as the Q-function, the rollouts
         estimate the value of the rollout policy after each first action (a
         rollout improvement of it), for episodes that end within the depth.
+    hidden_posterior : object with ``sample(states, uniform)``, optional
+        Needed for (and only for) a domain with ``hidden_entries`` (a poker
+        opponent's card): every rollout starts from the state with the hidden
+        entries drawn from the model's posterior given what the agent sees,
+        and the type sample drawn jointly with them, so that the scores never
+        depend on the hidden entries themselves
+        (:class:`~mtfactors.planning.opponents.HiddenCardPosterior` of the
+        same model).
 
     ``common_random_numbers`` and ``noise_scale`` need a model driven by
     pre-drawn noise (``transition_with_noise``, or the simulator). A domain
     with ``legal_actions(states)`` (:mod:`mtfactors.planning.policies`) has
     its illegal first actions scored ``-inf`` (never chosen), and the
     rollouts' greedy actions and leaf values range over the legal actions only.
-    A domain with ``hidden_entries`` (a poker opponent's card) needs
-    ``hidden_posterior(model)``: every rollout starts from the state with the
-    hidden entries drawn from the model's posterior given what the agent sees
-    (and the type sample drawn jointly with them), so the scores never depend
-    on the hidden entries themselves.
     """
 
     def __init__(self, model: TransitionModel, q_function: QFunction, depth: int = 5, n_rollouts: int = 4,
                  domain: PlanningDomain | None = None, *, common_random_numbers: bool = False,
                  noise_scale: float = 1.0, bonus: str | None = None, bonus_beta: float | None = None,
-                 rollout_policy: Any = None) -> None:
+                 rollout_policy: Any = None, hidden_posterior: Any = None) -> None:
         settings = LookaheadSettings(depth=depth, n_rollouts=n_rollouts, common_random_numbers=common_random_numbers,
                                      noise_scale=noise_scale, bonus=bonus, bonus_beta=bonus_beta)
         self.model = check_provides(model, TransitionModel, "model")
@@ -243,7 +246,7 @@ class LookaheadPolicy:
             raise TypeError("rollout_policy must provide action_probabilities(states) (e.g. a RandomPolicy), got "
                             f"{type(rollout_policy).__name__}")
         self.rollout_policy = rollout_policy
-        self.hidden_posterior = _hidden_posterior(self.domain, model)
+        self.hidden_posterior = _check_hidden_posterior(self.domain, hidden_posterior)
         if self._bonus_on and not callable(getattr(model, "uncertainty", None)):
             raise ValueError(
                 f"bonus={bonus!r} needs a model with uncertainty(states, actions, kind=..., type_sample=...) "
@@ -396,17 +399,22 @@ class LookaheadPolicy:
         return np.broadcast_to(uniform, (batch,) + steps + (self.domain.n_actions, self.n_rollouts))
 
 
-def _hidden_posterior(domain, model):
-    """The domain's sampler of its ``hidden_entries`` under ``model`` (``domain.hidden_posterior(model)``), None
-    for a domain that hides nothing; a domain that hides entries without one is refused (the rollouts would read
-    them)."""
-    if not tuple(getattr(domain, "hidden_entries", ()) or ()):
+def _check_hidden_posterior(domain, hidden_posterior):
+    """``hidden_posterior`` checked against the domain: needed (with ``sample``) where the domain declares
+    ``hidden_entries``, else the rollouts would read what the agent cannot see; refused where it hides nothing."""
+    hides = bool(tuple(getattr(domain, "hidden_entries", ()) or ()))
+    if hidden_posterior is None:
+        if hides:
+            raise ValueError(f"{type(domain).__name__} declares hidden_entries: give hidden_posterior= (for a poker "
+                             "population mtfactors.planning.opponents.HiddenCardPosterior(domain, model)), else "
+                             "the lookahead's rollouts would read what the agent cannot see")
         return None
-    make = getattr(domain, "hidden_posterior", None)
-    if not callable(make):
-        raise ValueError(f"{type(domain).__name__} declares hidden_entries but no hidden_posterior(model): the "
-                         "lookahead's rollouts would read what the agent cannot see")
-    return make(model)
+    if not hides:
+        raise ValueError(f"hidden_posterior is for a domain with hidden_entries; {type(domain).__name__} has none")
+    if not callable(getattr(hidden_posterior, "sample", None)):
+        raise TypeError("hidden_posterior must provide sample(states, uniform) -> (states, type_sample), got "
+                        f"{type(hidden_posterior).__name__}")
+    return hidden_posterior
 
 
 def _noise_transition(model):

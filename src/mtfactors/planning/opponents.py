@@ -298,7 +298,7 @@ def _paths(game: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 class HiddenCardPosterior:
     """The posterior of the opponent's hidden card, jointly with the model's stored type sample, given what the
     agent has seen of the hand: what the lookahead's rollouts draw instead of reading the card
-    (``PopulationPoker.hidden_posterior``, ``hidden_entries``).
+    (``LookaheadPolicy(..., hidden_posterior=HiddenCardPosterior(domain, model))``; ``hidden_entries``).
 
     For the agent seated against opponent ``o`` with its own card ``a``, the public card and the betting so far
     ``h``, stored type sample ``s`` and card ``c``::
