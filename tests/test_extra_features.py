@@ -61,7 +61,7 @@ def test_the_boat_alone_is_exact_with_extras_and_not_without(lake, extra_feature
     actions = rng.integers(0, lake.n_actions, 3000)
     alone = np.full((3000, 1, lake.max_dependencies), -1)
     alone[..., 0] = 0
-    target = (lake._expected_next_reference(boat, actions, alone, lake._constants.pair_weight[:1, :1]) - boat)[:, 0]
+    target = (lake._expected_next_reference(boat, actions, alone, lake._constants.types[:1]) - boat)[:, 0]
     assert _least_squares_residual(extra_features.transform(boat, actions), target) < 1e-6
     quadratic = FeatureMap.for_domain(lake).transform(boat, actions)
     assert _least_squares_residual(quadratic, target) > 1e-2  # the paper's features only approximate it

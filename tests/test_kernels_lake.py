@@ -15,13 +15,46 @@ def _positions(rng, n_states, n_factors, grid):
 
 @pytest.mark.parametrize("max_neighbours", [0, 1, 2, 3, 45])
 @pytest.mark.parametrize("grid", [False, True])
-def test_nearest_within_equals_the_numpy_reference(max_neighbours, grid):
+@pytest.mark.parametrize("use_grid", [False, True])
+def test_nearest_within_equals_the_numpy_reference(max_neighbours, grid, use_grid):
+    # the scan and the cell grid, with exact ties (integer positions), the cap, one and two factors
     rng = np.random.default_rng(max_neighbours + 10 * grid)
-    for n_factors in (1, 2, 41):
+    for n_factors in (1, 2, 41, 300):
         positions = _positions(rng, 30, n_factors, grid)
-        out = _kernels.nearest_within(positions, 25.0, max_neighbours)
+        out = _kernels.nearest_within(positions, 25.0, max_neighbours, use_grid)
         assert out.shape == (30, n_factors, 1 + max_neighbours) and out.dtype == np.int64
         np.testing.assert_array_equal(out, _kernels.nearest_within_reference(positions, 25.0, max_neighbours))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_grid_finds_the_scans_tuples_on_any_layout(seed):
+    # a lake of 4,001 factors at the paper's density, clusters, far outliers (objects float past the shore),
+    # pairs at exactly the radius, everything at one point
+    rng = np.random.default_rng(seed)
+    layouts = [rng.uniform(0, 2000, (2, 4001, 2)), 50 + rng.normal(0, 3, (2, 500, 2)),
+               np.concatenate([rng.uniform(0, 200, (2, 300, 2)), rng.uniform(-1e6, 1e6, (2, 5, 2))], axis=1),
+               np.round(rng.uniform(0, 60, (2, 400, 2)) / 5) * 5, np.full((2, 150, 2), 7.0)]
+    for positions in layouts:
+        grid = _kernels.nearest_within(positions, 25.0, 2, True)
+        np.testing.assert_array_equal(grid, _kernels.nearest_within(positions, 25.0, 2, False))
+        if positions.shape[1] <= 500:
+            np.testing.assert_array_equal(grid, _kernels.nearest_within_reference(positions, 25.0, 2))
+
+
+def test_a_large_lake_steps_with_the_grid_as_with_the_scan():
+    lake = LakeCrossing(LakeParams(n_objects_per_type=(60, 60, 60, 60), size=200 * np.sqrt(6)))
+    assert lake._constants.use_grid
+    rng = np.random.default_rng(0)
+    states = lake.sample_uniform(rng, (20,))
+    actions = lake.sample_actions(rng, (20,)).astype(np.int64)
+    noise = rng.standard_normal(states.shape)
+    scan = lake._constants._replace(use_grid=False)
+    for with_noise in (False, True):
+        np.testing.assert_array_equal(_kernels.transition(states, actions, noise, with_noise, lake._constants),
+                                      _kernels.transition(states, actions, noise, with_noise, scan))
+    np.testing.assert_allclose(_kernels.transition(states, actions, noise, True, lake._constants),
+                               _kernels.transition_reference(states, actions, noise, True, lake._constants),
+                               rtol=1e-12, atol=1e-12)
 
 
 def test_the_lakes_constants_are_its_parameters():
@@ -32,7 +65,8 @@ def test_the_lakes_constants_are_its_parameters():
     types = lake.object_types
     inertia = np.asarray(p.inertia)
     expected = np.where(types[:, None] == types[None, :], 1.0, 0.3) * inertia[types][None, :]
-    np.testing.assert_array_equal(constants.pair_weight, expected)
+    np.testing.assert_array_equal(constants.type_weight[constants.types[:, None], constants.types[None, :]], expected)
+    assert constants.type_weight.shape == (5, 5) and not constants.use_grid  # 41 factors: the scan
     np.testing.assert_array_equal(constants.action_table, lake.action_table)
     np.testing.assert_array_equal(constants.noise_std, [1, 2, 3, 4, 5])
     assert (constants.radius2, constants.max_neighbours, constants.boat_inertia) == (16.0, 3, p.inertia[0])

@@ -5,7 +5,12 @@ methods); this module holds the loops of its hot path and the equations in
 numpy that the tests hold them to:
 
 * :func:`nearest_within` (the dependency tuples ``g_f(s)``, eq. 5):
-  :func:`nearest_within_reference`, all pairwise distances at once;
+  :func:`nearest_within_reference`, all pairwise distances at once. Beyond
+  :data:`GRID_MIN_FACTORS` factors the kernels look only into the 3 x 3
+  cells around a factor of a uniform grid of cells at least the interaction
+  radius wide (about one object per cell), O(F) per state instead of the
+  O(F^2) scan, with the same tuples (ties included: the order is by distance,
+  then by index, whatever order the candidates come in);
 * :func:`transition` (the whole step of Sec. 5.1, with or without noise):
   :func:`transition_reference`, built from :func:`expected_next_reference`
   (the paper's equations), :func:`add_noise_and_clip` and the shore rule.
@@ -34,8 +39,11 @@ class LakeConstants(NamedTuple):
 
     Attributes
     ----------
-    pair_weight : float64 array of shape (F, F)
-        ``rho[type_f, type_f'] * inertia[type_f']``, the unnormalised weights.
+    type_weight : float64 array of shape (T + 1, T + 1)
+        ``rho[t, t'] * inertia[t']``: the unnormalised weight of a factor of type ``t'`` on one of type ``t``.
+    types : int64 array of shape (F,)
+        The type of every factor (0 the boat); the weight of ``f'`` on ``f`` is
+        ``type_weight[types[f], types[f']]`` (no (F, F) table: memory linear in F).
     action_table : float64 array of shape (n_actions, 2)
         ``(a1, a2)`` of each action.
     noise_std : float64 array of shape (5,)
@@ -52,9 +60,12 @@ class LakeConstants(NamedTuple):
         The lake is ``[0, size]^2``.
     reflect : bool
         Objects bounce at the shore (``object_shore="reflect"``).
+    use_grid : bool
+        Find the neighbours in a cell grid (more than :data:`GRID_MIN_FACTORS` factors) instead of a scan.
     """
 
-    pair_weight: np.ndarray
+    type_weight: np.ndarray
+    types: np.ndarray
     action_table: np.ndarray
     noise_std: np.ndarray
     radius2: float
@@ -64,9 +75,40 @@ class LakeConstants(NamedTuple):
     max_rotation: float
     size: float
     reflect: bool
+    use_grid: bool
+
+
+#: Above this many factors the neighbours are found in a cell grid; at the paper's 41 the scan is faster
+#: (41 ns against 109 ns per factor-row on the benchmark machine, ``docs/benchmarks.md``).
+GRID_MIN_FACTORS = 100
 
 
 # ---------------------------------------------------------------- dependency
+@numba.njit(cache=True, nogil=True, inline="always")
+def _insert(best_d, best_i, count, max_neighbours, dist2, g):
+    """Insert ``(dist2, g)`` into the sorted list (by distance, then index) of ``count`` entries, keeping at
+    most ``max_neighbours``; returns the new count."""
+    j = count
+    while j > 0 and (best_d[j - 1] > dist2 or (best_d[j - 1] == dist2 and best_i[j - 1] > g)):
+        best_d[j] = best_d[j - 1]
+        best_i[j] = best_i[j - 1]
+        j -= 1
+    best_d[j] = dist2
+    best_i[j] = g
+    return count + 1 if count < max_neighbours else count
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _consider(positions, f, g, radius2, max_neighbours, best_d, best_i, count):
+    """Insert factor ``g`` among ``f``'s neighbours if it is another factor closer than the radius."""
+    if g == f:
+        return count
+    db = positions[g, 0] - positions[f, 0]
+    dd = positions[g, 1] - positions[f, 1]
+    dist2 = db * db + dd * dd
+    return _insert(best_d, best_i, count, max_neighbours, dist2, g) if dist2 < radius2 else count
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _nearest_into(positions, f, radius2, max_neighbours, best_d, best_i):
     """The at most ``max_neighbours`` factors other than ``f`` with squared
@@ -75,38 +117,70 @@ def _nearest_into(positions, f, radius2, max_neighbours, best_d, best_i):
 
     positions : (F, 2). One O(F) scan with insertion into a short sorted list.
     """
-    n = positions.shape[0]
     count = 0
-    bf = positions[f, 0]
-    df = positions[f, 1]
-    for g in range(n):
-        if g == f:
-            continue
-        db = positions[g, 0] - bf
-        dd = positions[g, 1] - df
-        dist2 = db * db + dd * dd
-        if dist2 >= radius2:
-            continue
-        j = count
-        while j > 0 and best_d[j - 1] > dist2:
-            best_d[j] = best_d[j - 1]
-            best_i[j] = best_i[j - 1]
-            j -= 1
-        best_d[j] = dist2
-        best_i[j] = g
-        if count < max_neighbours:
-            count += 1
+    for g in range(positions.shape[0]):
+        count = _consider(positions, f, g, radius2, max_neighbours, best_d, best_i, count)
     return count
 
 
 @numba.njit(cache=True, nogil=True)
-def nearest_within(positions, radius2, max_neighbours):
+def _build_grid(positions, radius, cell_of, order, start):
+    """A uniform grid over the bounding box of ``positions`` (F, 2): cells at least ``radius`` wide (so that two
+    factors closer than it are in neighbouring cells) and at most ``ceil(sqrt(F))`` per side (about one factor
+    per cell at any density). Fills ``cell_of`` (F,), ``order`` (F,: the factors cell by cell, by index within a
+    cell) and ``start[:n_cells + 1]`` (where each cell's factors begin in ``order``); returns ``(nx, ny)``."""
+    n = positions.shape[0]
+    x0 = x1 = positions[0, 0]
+    y0 = y1 = positions[0, 1]
+    for f in range(1, n):
+        x0 = min(x0, positions[f, 0])
+        x1 = max(x1, positions[f, 0])
+        y0 = min(y0, positions[f, 1])
+        y1 = max(y1, positions[f, 1])
+    side = int(math.ceil(math.sqrt(n)))
+    nx = max(1, min(int((x1 - x0) / radius), side))
+    ny = max(1, min(int((y1 - y0) / radius), side))
+    cx = (x1 - x0) / nx if x1 > x0 else 1.0
+    cy = (y1 - y0) / ny if y1 > y0 else 1.0
+    n_cells = nx * ny
+    start[:n_cells + 1] = 0
+    for f in range(n):
+        cell = min(int((positions[f, 1] - y0) / cy), ny - 1) * nx + min(int((positions[f, 0] - x0) / cx), nx - 1)
+        cell_of[f] = cell
+        start[cell + 1] += 1
+    for c in range(n_cells):
+        start[c + 1] += start[c]
+    fill = start[:n_cells].copy()
+    for f in range(n):  # a counting sort, stable in the index
+        order[fill[cell_of[f]]] = f
+        fill[cell_of[f]] += 1
+    return nx, ny
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _nearest_in_grid(positions, f, radius2, max_neighbours, nx, ny, cell_of, order, start, best_d, best_i):
+    """:func:`_nearest_into` from the factors of the 3 x 3 cells around ``f`` (:func:`_build_grid`)."""
+    cell = cell_of[f]
+    ix = cell % nx
+    iy = cell // nx
+    count = 0
+    for jy in range(max(iy - 1, 0), min(iy + 2, ny)):
+        for jx in range(max(ix - 1, 0), min(ix + 2, nx)):
+            c = jy * nx + jx
+            for k in range(start[c], start[c + 1]):
+                count = _consider(positions, f, order[k], radius2, max_neighbours, best_d, best_i, count)
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_within(positions, radius2, max_neighbours, use_grid=False):
     """Dependency tuples: for each factor itself, then the at most
     ``max_neighbours`` other factors with squared distance below ``radius2``,
     nearest first (ties: lower index first), padded with -1.
 
-    A numba kernel: the O(F^2) pair scan per state is the simulator's hot
-    spot, and numpy needs several passes over an (N, F, F) array for it.
+    A numba kernel: a scan of all pairs per state (O(F^2)), or with
+    ``use_grid`` the cell grid (O(F); :data:`GRID_MIN_FACTORS`); both give the
+    reference's tuples.
 
     positions : (N, F, 2) float64 -> (N, F, 1 + max_neighbours) int64.
     """
@@ -114,10 +188,21 @@ def nearest_within(positions, radius2, max_neighbours):
     out = np.full((n_states, n, 1 + max_neighbours), -1, dtype=np.int64)
     best_d = np.empty(max_neighbours + 1)
     best_i = np.empty(max_neighbours + 1, dtype=np.int64)
+    cell_of = np.empty(n, dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
+    side = int(math.ceil(math.sqrt(n)))
+    start = np.empty(side * side + 1, dtype=np.int64)
+    radius = math.sqrt(radius2) * (1.0 + 1e-9)  # cells a little wider: rounding never splits a close pair
     for s in range(n_states):
+        x = positions[s, :, :2]
+        nx, ny = _build_grid(x, radius, cell_of, order, start) if use_grid and n > 0 else (1, 1)
         for f in range(n):
             out[s, f, 0] = f
-            count = _nearest_into(positions[s, :, :2], f, radius2, max_neighbours, best_d, best_i)
+            if use_grid:
+                count = _nearest_in_grid(x, f, radius2, max_neighbours, nx, ny, cell_of, order, start, best_d,
+                                         best_i)
+            else:
+                count = _nearest_into(x, f, radius2, max_neighbours, best_d, best_i)
             for j in range(count):
                 out[s, f, 1 + j] = best_i[j]
     return out
@@ -183,30 +268,42 @@ def transition(states, actions, noise, with_noise, constants):
     -------
     float64 array of shape (N, F, 5)
     """
-    (pair_weight, action_table, noise_std, radius2, max_neighbours, boat_inertia, max_speed, max_rotation, size,
-     reflect) = constants
+    (type_weight, types, action_table, noise_std, radius2, max_neighbours, boat_inertia, max_speed, max_rotation,
+     size, reflect, use_grid) = constants
     n_states, n, dim = states.shape
     out = np.empty_like(states)
     rotated = np.empty((n, 2))
     best_d = np.empty(max_neighbours + 1)
     best_i = np.empty(max_neighbours + 1, dtype=np.int64)
     weight = np.empty(max_neighbours + 1)
+    cell_of = np.empty(n, dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
+    side = int(math.ceil(math.sqrt(n)))
+    start = np.empty(side * side + 1, dtype=np.int64)
+    radius = math.sqrt(radius2) * (1.0 + 1e-9)
     for s in range(n_states):
         x = states[s]
         y = out[s]
+        positions = x[:, :2]
+        nx, ny = _build_grid(positions, radius, cell_of, order, start) if use_grid and n > 0 else (1, 1)
         for f in range(n):
             c = math.cos(x[f, 4])
             sn = math.sin(x[f, 4])
             rotated[f, 0] = x[f, 2] * c - x[f, 3] * sn
             rotated[f, 1] = x[f, 2] * sn + x[f, 3] * c
         for f in range(n):
-            count = _nearest_into(x[:, :2], f, radius2, max_neighbours, best_d, best_i)
-            total = pair_weight[f, f]
+            if use_grid:
+                count = _nearest_in_grid(positions, f, radius2, max_neighbours, nx, ny, cell_of, order, start,
+                                         best_d, best_i)
+            else:
+                count = _nearest_into(positions, f, radius2, max_neighbours, best_d, best_i)
+            own = type_weight[types[f], types[f]]
+            total = own
             for j in range(count):
-                weight[j] = pair_weight[f, best_i[j]]
+                weight[j] = type_weight[types[f], types[best_i[j]]]
                 total += weight[j]
-            vb = (pair_weight[f, f] / total) * rotated[f, 0]
-            vd = (pair_weight[f, f] / total) * rotated[f, 1]
+            vb = (own / total) * rotated[f, 0]
+            vd = (own / total) * rotated[f, 1]
             for j in range(count):
                 g = best_i[j]
                 vb += (weight[j] / total) * rotated[g, 0]
@@ -251,7 +348,7 @@ def expected_next_reference(states, actions, dependency, constants):
 
     Positions advance by the velocity; the velocity becomes the mean of the
     rotated velocities ``R(nu) (db, dd)`` of the factors of ``dependency``
-    weighted by ``pair_weight`` normalised to sum to one; ``nu`` is kept; the
+    weighted by ``type_weight`` (by the two factors' types) normalised to sum to one; ``nu`` is kept; the
     boat (factor 0) adds ``(a1 - v) I_0 (db, dd) / v`` (0 at ``v = 0``) and
     ``(a2 - nu) v / v_max``.
 
@@ -262,22 +359,22 @@ def expected_next_reference(states, actions, dependency, constants):
     dependency : int array of shape (..., F, L)
         ``g_f(s)``, padded with -1.
     constants : LakeConstants
-        Its ``pair_weight`` (of shape (F, F)), ``action_table``,
+        Its ``type_weight``, ``types`` (of shape (F,)), ``action_table``,
         ``boat_inertia`` and ``max_speed`` are used.
 
     Returns
     -------
     float64 array of shape (..., F, 5)
     """
-    pair_weight, action_table = constants.pair_weight, constants.action_table
+    type_weight, types, action_table = constants.type_weight, constants.types, constants.action_table
     boat_inertia, max_speed = constants.boat_inertia, constants.max_speed
     db, dd, nu = states[..., 2], states[..., 3], states[..., 4]
     cos, sin = np.cos(nu), np.sin(nu)
     rotated = np.stack([db * cos - dd * sin, db * sin + dd * cos], axis=-1)  # (..., F, 2)
     valid = dependency >= 0
     index = np.where(valid, dependency, 0)
-    factor = np.arange(pair_weight.shape[0])[:, None]
-    weight = np.where(valid, pair_weight[factor, index], 0.0)  # (..., F, L)
+    factor = np.arange(types.shape[0])[:, None]
+    weight = np.where(valid, type_weight[types[factor], types[index]], 0.0)  # (..., F, L)
     weight = weight / weight.sum(axis=-1, keepdims=True)
     neighbour_velocity = _gather_factors(rotated, index)  # (..., F, L, 2)
     velocity = np.einsum("...fl,...flk->...fk", weight, neighbour_velocity)

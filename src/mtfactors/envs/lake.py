@@ -48,6 +48,8 @@ _OBJECT_SHORE_RULES = ("none", "reflect")
 
 #: Default off-diagonal interaction strength (calibrated, see docs/lake.md).
 DEFAULT_RHO = 0.1
+#: The paper's lake: its side and its number of objects (the density :meth:`LakeParams.with_density` keeps).
+PAPER_SIZE, PAPER_OBJECTS = 200.0, 40
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,6 +215,28 @@ class LakeParams:
         }
 
     @classmethod
+    def with_density(cls, n_objects_per_type: Any, **fields: Any) -> LakeParams:
+        """A lake of any number of objects at the paper's density: the side grows as the square root of the number
+        of objects, ``size = 200 sqrt(n_objects / 40)`` (one object per 1,000 square units, as 40 on 200 x 200),
+        while the boat's start, the goal and every other constant stay the paper's: the crossing is the paper's,
+        in the lake's lower-left 200 x 200 corner, among objects as dense as there; only the top and right shores
+        move away. ``(10, 10, 10, 10)`` gives the paper's lake exactly.
+
+        Parameters
+        ----------
+        n_objects_per_type : tuple of int
+        **fields
+            Any other field of :class:`LakeParams` (not ``size``).
+        """
+        if "size" in fields:
+            raise TypeError("LakeParams.with_density sets size from the number of objects; do not pass size")
+        counts = cls(n_objects_per_type=n_objects_per_type).n_objects_per_type
+        total = sum(counts)
+        if total < 1:
+            raise ValueError(f"LakeParams.with_density needs at least one object, got {n_objects_per_type!r}")
+        return cls(n_objects_per_type=counts, size=PAPER_SIZE * math.sqrt(total / PAPER_OBJECTS), **fields)
+
+    @classmethod
     def from_dict(cls, values: dict[str, Any]) -> LakeParams:
         """Rebuild from :meth:`to_dict` output, rejecting unknown fields."""
         if not isinstance(values, dict):
@@ -285,8 +309,9 @@ class LakeCrossing:
         rho = np.asarray(p.rho)
         # What the kernel of the step and its references take, built once.
         self._constants = LakeConstants(
-            # pair_weight[f, g] = rho[type_f, type_g] * inertia[type_g] (unnormalised w).
-            pair_weight=rho[self.object_types[:, None], self.object_types[None, :]] * inertia[None, :],
+            # type_weight[t, t'] = rho[t, t'] * inertia[t'] (the unnormalised w of a type-t' factor on a type t one).
+            type_weight=rho * np.asarray(p.inertia)[None, :],
+            types=self.object_types,
             action_table=self.action_table,
             noise_std=np.asarray(p.noise_std),
             radius2=float(p.radius**2),
@@ -296,6 +321,7 @@ class LakeCrossing:
             max_rotation=float(p.max_rotation),
             size=float(p.size),
             reflect=p.object_shore == "reflect",
+            use_grid=self.n_factors > _kernels.GRID_MIN_FACTORS,
         )
 
     # ------------------------------------------------------------------ config
@@ -346,7 +372,8 @@ class LakeCrossing:
         n = self.n_factors
         batch = states.shape[:-2]
         flat = np.ascontiguousarray(states.reshape((-1, n, self.factor_dim))[..., :2])
-        out = _kernels.nearest_within(flat, self.params.radius**2, self.params.max_neighbours)
+        out = _kernels.nearest_within(flat, self.params.radius**2, self.params.max_neighbours,
+                                      self._constants.use_grid)
         return out.reshape(batch + (n, 1 + self.params.max_neighbours))
 
     # -------------------------------------------------------------- dynamics
@@ -423,17 +450,17 @@ class LakeCrossing:
         states, actions = self._check(states, actions)
         return self._transition(states, actions, None)
 
-    def _expected_next_reference(self, states, actions, dependency, pair_weight=None):
+    def _expected_next_reference(self, states, actions, dependency, types=None):
         """Numpy reference of the paper's equations (readable, not the hot path):
         :func:`mtfactors.envs._kernels.expected_next_reference` with this lake's constants.
 
         :meth:`expected_next` and :meth:`step` run the numba kernel
         :func:`mtfactors.envs._kernels.transition`; the tests check it against
         this function and :meth:`transition_with_noise_reference`.
-        ``pair_weight`` replaces the lake's (the boat in an empty lake uses
-        its ``[:1, :1]`` corner).
+        ``types`` replaces the lake's factor types (the boat in an empty lake
+        uses its first, ``[:1]``).
         """
-        constants = self._constants if pair_weight is None else self._constants._replace(pair_weight=pair_weight)
+        constants = self._constants if types is None else self._constants._replace(types=types)
         return _kernels.expected_next_reference(states, actions, dependency, constants)
 
     def step(self, states: ArrayLike, actions: ArrayLike, rng: RandomState) -> np.ndarray:
@@ -595,7 +622,7 @@ class LakeCrossing:
         rng = check_random_state(rng, "rng")
         alone = np.zeros(agent_states.shape[:-2] + (1, 1 + self.params.max_neighbours), dtype=np.int64) - 1
         alone[..., 0] = 0
-        out = self._expected_next_reference(agent_states, actions, alone, self._constants.pair_weight[:1, :1])
+        out = self._expected_next_reference(agent_states, actions, alone, self._constants.types[:1])
         return self._add_noise_and_clip(out, rng.standard_normal(out.shape))[..., 0, :]
 
     def _add_noise_and_clip(self, out, noise):

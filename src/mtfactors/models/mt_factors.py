@@ -47,6 +47,7 @@ from .._threads import single_threaded_blas
 from .._validation import RandomState, check_choice, check_float, check_int, check_memory, check_random_state
 from ..data import Transitions
 from ..domain import FactoredDomain
+from ._gibbs import SweepLayout, gibbs_sweeps, sweep_layout
 from .base import FactoredModel, require_rows_alone
 from .files import stored_array
 from .groups import GroupBlock
@@ -66,6 +67,7 @@ class _EMData:
     occurrences: dict[int, list[tuple[np.ndarray, np.ndarray]]]
     strides: dict[int, np.ndarray]
     pooled: Any
+    layout: SweepLayout
 
 
 class MTFactors(FactoredModel):
@@ -266,7 +268,9 @@ class MTFactors(FactoredModel):
         pooled = family.fit_pooled(alone, by_length)
         occurrences = reuse(transitions, domain, self._tag("mt-occurrences"),
                             lambda: self._find_occurrences(blocks, n_factors))
-        fit = _EMData(blocks, occurrences, strides, pooled)
+        layout = sweep_layout({length: block.keys for length, block in blocks.items()}, occurrences, strides,
+                              {length: self._base**length for length in blocks}, n_factors)
+        fit = _EMData(blocks, occurrences, strides, pooled, layout)
         types = self._analytic_phase(fit, rng)
         self._gibbs_phase(fit, types, rng)
         self.coassignment_ = (self.assignments_[:, :, None] == self.assignments_[:, None, :]).mean(axis=0)
@@ -362,24 +366,8 @@ class MTFactors(FactoredModel):
     def _gibbs_e_step(self, fit, tables, types, rng):
         """K Gibbs sweeps (eq. 7) from ``types``; returns samples (K, F+1) and
         the mean complete log-likelihood of the samples."""
-        n_factors = types.size
-        candidates = np.arange(1, self.n_components + 1)
-        samples = np.empty((self.n_gibbs_samples, n_factors), dtype=np.int64)
-        types = types.copy()
-        for k in range(self.n_gibbs_samples):
-            for f in range(1, n_factors):
-                score = np.zeros(self.n_components)
-                for length, block in fit.blocks.items():
-                    group, position = fit.occurrences[length][f]
-                    if group.size == 0:
-                        continue
-                    stride = fit.strides[length][position]
-                    base = types[block.keys[group]] @ fit.strides[length] - types[f] * stride
-                    score += tables[length][group[:, None], base[:, None] + stride[:, None] * candidates].sum(0)
-                probability = np.exp(score - score.max())
-                probability /= probability.sum()
-                types[f] = 1 + min(np.searchsorted(np.cumsum(probability), rng.random()), self.n_components - 1)
-            samples[k] = types
+        uniform = rng.random((self.n_gibbs_samples, types.size - 1))
+        samples = gibbs_sweeps(types, self.n_components, fit.layout, tables, uniform)
         mean_ll = np.mean([self._complete_log_likelihood(fit, tables, sample) for sample in samples])
         return samples, float(mean_ll)
 
