@@ -148,3 +148,27 @@ def test_the_legend_strip_keys_every_type_and_keeps_the_gif_palette():
     for colour in TYPE_COLOURS:  # a swatch of the boat and of each of the 4 types
         assert np.any(np.all(strip == colour, axis=1))
     assert _to_palette([keyed])[0].mode == "P"  # only the module's colours: the fixed palette still serves
+
+
+def test_a_lake_of_many_objects_from_the_command_line(tmp_path, capsys):
+    # collect at the paper's density with 30 objects per type; fit reads the lake from the file; evaluate needs
+    # the same lake; the option is refused for another domain and below one object
+    from mtfactors.envs.lake import LakeParams
+
+    data_path, model_path = tmp_path / "big.npz", tmp_path / "st.npz"
+    code, _, stderr = run_cli(capsys, "collect", "--samples", "40", "--objects-per-type", "30", "--out", str(data_path))
+    assert code == 0 and stderr == ""
+    data = Transitions.load(data_path)
+    assert data.states.shape == (40, 121, 5)
+    assert data.domain["params"]["size"] == LakeParams.with_density((30,) * 4).size == pytest.approx(200 * 3 ** 0.5)
+    code, _, _ = run_cli(capsys, "fit", str(data_path), "--method", "st", "--out", str(model_path))
+    assert code == 0
+    code, stdout, _ = run_cli(capsys, "evaluate", "--policy", "st", "--model", str(model_path), "--objects-per-type",
+                              "30", "--episodes", "2", "--fqi-samples", "500", "--max-steps", "3")
+    assert code == 0 and "over 2 episodes" in stdout
+    code, _, stderr = run_cli(capsys, "evaluate", "--policy", "st", "--model", str(model_path), "--episodes", "2",
+                              "--fqi-samples", "500", "--max-steps", "3")
+    assert code == 2 and stderr.count("\n") == 1
+    for extra in (["--objects-per-type", "0"], ["--objects-per-type", "3", "--domain", "beads"]):
+        code, _, stderr = run_cli(capsys, "collect", "--samples", "5", "--out", str(tmp_path / "x.npz"), *extra)
+        assert code == 2 and "--objects-per-type" in stderr and stderr.count("\n") == 1

@@ -24,6 +24,27 @@ def add_domain_option(parser: argparse.ArgumentParser, *, default: str | None = 
     parser.add_argument("--domain", default=default, help=f"{DOMAIN_HELP} ({shown})")
 
 
+def add_objects_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--objects-per-type K``: the lake with K objects of each type at the paper's density."""
+    parser.add_argument("--objects-per-type", type=int, default=None, metavar="K",
+                        help="the lake with K objects of each of its 4 types at the paper's density (its side "
+                        "200 sqrt(4K / 40); LakeParams.with_density); default the paper's 10")
+
+
+def domain_with_objects(args: argparse.Namespace, protocol: type) -> Any:
+    """The domain of ``--domain`` and ``--objects-per-type`` (:func:`add_objects_option`)."""
+    if args.objects_per_type is None:
+        return domain_from_option(args.domain, protocol)
+    if args.domain != "lake":
+        raise ValueError(f"--objects-per-type is for the lake, got --domain {args.domain}")
+    from .._validation import check_int
+    from ..envs import LakeCrossing
+    from ..envs.lake import LakeParams
+
+    per_type = check_int(args.objects_per_type, "--objects-per-type", minimum=1)
+    return LakeCrossing(LakeParams.with_density((per_type,) * 4))
+
+
 def domain_from_option(spec: str | None, protocol: type, *, data: Any = None, path: Any = None) -> Any:
     """The domain of ``--domain spec``: a known domain by name, or ``package.module:factory()``.
 

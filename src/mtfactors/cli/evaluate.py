@@ -23,7 +23,14 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, add_planning_options, domain_from_option, fitted_q_option, lookahead_option
+from ._options import (
+    add_domain_option,
+    add_objects_option,
+    add_planning_options,
+    domain_with_objects,
+    fitted_q_option,
+    lookahead_option,
+)
 
 if TYPE_CHECKING:
     import argparse
@@ -52,6 +59,7 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
     add_planning_options(parser, fqi_samples_help="Fitted-Q transitions of the agent alone (default {default}, "
                          "footnote 5)")
     add_domain_option(parser)
+    add_objects_option(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     parser.set_defaults(run=run)
 
@@ -74,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{option} must be >= {minimum}, got {value}")
     q_template = fitted_q_option(args)
     lookahead = lookahead_option(args)
-    domain = domain_from_option(args.domain, Domain)
+    domain = domain_with_objects(args, Domain)
     check_memory(8 * args.episodes * (args.max_steps + 2) * domain.n_factors * domain.factor_dim,
                  f"--episodes {args.episodes} x --max-steps {args.max_steps}", "evaluate fewer episodes")
     loaded = None
