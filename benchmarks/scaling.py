@@ -5,6 +5,7 @@ Usage::
 
     python -m benchmarks.scaling [--rows 1000000] [--sizes 10,100,1000]   # objects per type
     python -m benchmarks.scaling --summary                                 # the table and figure only
+    python -m benchmarks.scaling --sharing                                 # MT against ST by population size
 
 For K objects of each of the 4 types (``LakeParams.with_density``: the lake's side 200 sqrt(4K / 40), the start and
 the goal the paper's) and N = rows / F transitions, each measured in a fresh process (its peak resident memory is
@@ -122,6 +123,69 @@ def run(sizes: tuple[int, ...], rows: int) -> None:
             f"{stage} {record['ns_per_factor_row'][stage]:.0f} ns" for stage in STAGES), flush=True)
 
 
+#: The sharing experiment: objects per type, and transitions.
+SHARING_SIZES = (10, 100)
+SHARING_SAMPLES = (2000, 8000)
+
+
+def sharing_point(per_type: int, n_samples: int) -> dict:
+    """ST-factors and MT-factors (C = 4, the paper's start and the start from all rows) on ``n_samples``
+    transitions of the lake with ``per_type`` objects of each type: MT's ARI and every model's held-out
+    log-likelihood per factor-row (``HELD_OUT`` other transitions)."""
+    from sklearn.exceptions import ConvergenceWarning
+
+    from mtfactors import collect_uniform
+    from mtfactors.envs import LakeCrossing
+    from mtfactors.envs.lake import LakeParams
+    from mtfactors.models import MTFactors, STFactors, most_frequent_assignment, type_recovery
+
+    lake = LakeCrossing(LakeParams.with_density((per_type,) * 4))
+    data = collect_uniform(n_samples, 1, domain=lake)
+    held_out = collect_uniform(HELD_OUT, 5, domain=lake)
+    rows = HELD_OUT * lake.n_factors
+    models = {"st": STFactors(lake)}
+    for start in ("paper", "all"):
+        models[f"mt-{start}"] = MTFactors(lake, n_components=4, random_state=0, analytic_rows=start)
+    out = {"objects_per_type": per_type, "n_factors": lake.n_factors, "n_samples": n_samples, "held_out": {},
+           "ari": {}, "seconds": {}}
+    for name, model in models.items():
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            model.fit(data)
+        out["seconds"][name] = time.perf_counter() - start
+        out["held_out"][name] = float(model.log_likelihood(held_out).sum() / rows)
+        if name != "st":
+            out["ari"][name] = type_recovery(most_frequent_assignment(model.assignments_), lake.object_types)
+    return out
+
+
+def run_sharing() -> None:
+    OUT.mkdir(exist_ok=True)
+    for per_type in SHARING_SIZES:
+        for n_samples in SHARING_SAMPLES:
+            path = OUT / f"sharing-K{per_type}-N{n_samples}.json"
+            if not path.exists():
+                record = sharing_point(per_type, n_samples)
+                atomic_write_text(path, json.dumps(record, indent=1) + "\n")
+                print(f"K={per_type} N={n_samples}: ARI {record['ari']}, held-out {record['held_out']}", flush=True)
+
+
+def render_sharing(records: list[dict]) -> str:
+    lines = ["", "**Sharing by population size** (`--sharing`): ST-factors and MT-factors (C = 4; the paper's analytic "
+             "start, from the rows of an object alone and with the boat, and the start from all its rows, "
+             "`analytic_rows=\"all\"`) on N transitions of the lake with F factors at the paper's density; MT's ARI "
+             f"and the held-out log-likelihood per factor-row ({HELD_OUT:,} other transitions).", "",
+             "| F | N | ARI (paper start) | ARI (all rows) | held-out ST | MT (paper start) | MT (all rows) | "
+             "seconds ST / MT / MT |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in records:
+        ll, sec = r["held_out"], r["seconds"]
+        lines.append(f"| {r['n_factors']} | {r['n_samples']:,} | {r['ari']['mt-paper']:.2f} | "
+                     f"{r['ari']['mt-all']:.2f} | {ll['st']:.3f} | {ll['mt-paper']:.3f} | {ll['mt-all']:.3f} | "
+                     f"{sec['st']:.0f} / {sec['mt-paper']:.0f} / {sec['mt-all']:.0f} |")
+    return "\n".join(lines)
+
+
 def slopes(records: list[dict]) -> dict[str, float]:
     """The least-squares slope of log cost per factor-row against log F, per stage."""
     f = np.log([r["n_factors"] for r in records])
@@ -152,8 +216,12 @@ def render(records: list[dict]) -> str:
         ratio = {stage: last["ns_per_factor_row"][stage] / first["ns_per_factor_row"][stage] for stage in STAGES}
         lines += ["", f"F = {last['n_factors']:,} against F = {first['n_factors']}: "
                   + ", ".join(f"{stage} {ratio[stage]:.1f}x" for stage in STAGES) + "."]
-    lines += ["", "![cost per factor-row against F](figures/scaling.png)", "",
-              f"Machine: {records[-1]['machine']}."]
+    lines += ["", "![cost per factor-row against F](figures/scaling.png)"]
+    shared = sorted((json.loads(path.read_text()) for path in OUT.glob("sharing-*.json")),
+                    key=lambda r: (r["n_factors"], r["n_samples"]))
+    if shared:
+        lines.append(render_sharing(shared))
+    lines += ["", f"Machine: {records[-1]['machine']}."]
     return "\n".join(lines)
 
 
@@ -189,9 +257,12 @@ def main(argv=None):
     parser.add_argument("--rows", type=int, default=1_000_000, help="factor-rows at every size (default 10^6)")
     parser.add_argument("--sizes", default="10,100,1000", help="objects per type, comma-separated")
     parser.add_argument("--summary", action="store_true", help="only the table and figure of the sizes measured")
+    parser.add_argument("--sharing", action="store_true", help="MT against ST by population size (not the costs)")
     args = parser.parse_args(argv)
     sizes = tuple(int(part) for part in args.sizes.split(","))
-    if not args.summary:
+    if args.sharing:
+        run_sharing()
+    elif not args.summary:
         run(sizes, args.rows)
     records = sorted((json.loads(path.read_text()) for path in OUT.glob("K*.json")), key=lambda r: r["n_factors"])
     if records:
