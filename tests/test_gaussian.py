@@ -141,6 +141,34 @@ def test_statistics_add_over_rows_and_groups():
     assert half.count == 120
 
 
+@pytest.mark.parametrize("fresh", [False, True])
+@pytest.mark.parametrize("weighted", [False, True])
+def test_groups_of_one_row_are_the_per_group_products_bit_for_bit(weighted, fresh, monkeypatch):
+    # most groups of one row, some of several, unsorted, chunked: every group's statistics are exactly those of
+    # Statistics.from_rows on its rows (the loop the one-row groups skip), added into existing statistics
+    import mtfactors.gaussian as gaussian
+
+    monkeypatch.setattr(gaussian, "_SINGLE_CHUNK", 7)
+    phi, dx = make_rows(n=300, b=6, d=3, seed=8)
+    rng = np.random.default_rng(2)
+    group = rng.permutation(np.r_[np.arange(250), rng.integers(0, 250, 50)])
+    weight = rng.random(300) if weighted else None
+    start = Statistics.zeros((260,), 6, 3)
+    start.xtx += 0.5
+    offset = 0.0 if fresh else 0.5
+    stats = grouped_statistics(phi, dx, group, 260, weight, out=None if fresh else start)
+    for g in range(260):
+        rows = np.flatnonzero(group == g)
+        if rows.size == 0:
+            assert stats.count[g] == 0 and (stats.xtx[g] == offset).all()
+            continue
+        own = Statistics.from_rows(phi[rows], dx[rows], None if weight is None else weight[rows])
+        np.testing.assert_array_equal(stats.xtx[g], offset + own.xtx)
+        np.testing.assert_array_equal(stats.xty[g], own.xty)
+        np.testing.assert_array_equal(stats.yty[g], own.yty)
+        assert stats.count[g] == own.count
+
+
 def test_weighted_and_sparse_combinations():
     phi, dx = make_rows(n=60, b=4, d=2, seed=6)
     weight = np.random.default_rng(1).random(60)

@@ -145,6 +145,7 @@ def grouped_statistics(phi: np.ndarray, dx: np.ndarray, group: np.ndarray, n_gro
     -------
     Statistics with leading axis ``n_groups`` (empty groups are zero).
     """
+    fresh = out is None  # zeros: a one-row group's statistics are written, not added
     if out is None:
         out = Statistics.zeros((n_groups,), phi.shape[1], dx.shape[1])
     if phi.shape[0] == 0:
@@ -157,7 +158,10 @@ def grouped_statistics(phi: np.ndarray, dx: np.ndarray, group: np.ndarray, n_gro
         phi, dx = phi[order], dx[order]
         weight = None if weight is None else weight[order]
     bounds = np.flatnonzero(np.r_[True, sorted_group[1:] != sorted_group[:-1], True])
-    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
+    single = np.diff(bounds) == 1
+    if single.any():  # groups of one row (most of them with many objects): outer products, no loop
+        _add_single_rows(out, phi, dx, weight, sorted_group, bounds[:-1][single], fresh)
+    for start, stop in zip(bounds[:-1][~single], bounds[1:][~single], strict=True):
         g = sorted_group[start]
         w = None if weight is None else weight[start:stop]
         s = Statistics.from_rows(phi[start:stop], dx[start:stop], w)
@@ -166,6 +170,33 @@ def grouped_statistics(phi: np.ndarray, dx: np.ndarray, group: np.ndarray, n_gro
         out.yty[g] += s.yty
         out.count[g] += s.count
     return out
+
+
+#: Rows of single-row groups whose outer products are formed at once (bounds the temporary memory).
+_SINGLE_CHUNK = 1024
+
+
+def _add_single_rows(out: Statistics, phi: np.ndarray, dx: np.ndarray, weight: np.ndarray | None,
+                     group: np.ndarray, rows: np.ndarray, fresh: bool) -> None:
+    """Add the statistics of one-row groups (``rows`` of ``phi``, each its own group ``group[rows]``) into
+    ``out`` (written where ``fresh``: ``out`` is zeros there): the products :meth:`Statistics.from_rows` forms
+    for one row, the same numbers bit for bit."""
+    for begin in range(0, rows.size, _SINGLE_CHUNK):
+        at = rows[begin:begin + _SINGLE_CHUNK]
+        g, p, d = group[at], phi[at], dx[at]
+        if weight is None:
+            wp, wd, count = p, d, 1.0
+        else:
+            w = weight[at]
+            wp, wd, count = p * w[:, None], d * w[:, None], w
+        parts = (wp[:, :, None] * p[:, None, :], wp[:, :, None] * d[:, None, :], wd[:, :, None] * d[:, None, :],
+                 count)
+        for name, value in zip(("xtx", "xty", "yty", "count"), parts, strict=True):
+            target = getattr(out, name)
+            if fresh:
+                target[g] = value
+            else:
+                target[g] += value
 
 
 @dataclasses.dataclass

@@ -31,7 +31,7 @@ def add_objects_option(parser: argparse.ArgumentParser) -> None:
                         "200 sqrt(4K / 40); LakeParams.with_density); default the paper's 10")
 
 
-def domain_with_objects(args: argparse.Namespace, protocol: type) -> Any:
+def sized_domain_option(args: argparse.Namespace, protocol: type) -> Any:
     """The domain of ``--domain`` and ``--objects-per-type`` (:func:`add_objects_option`)."""
     if args.objects_per_type is None:
         return domain_from_option(args.domain, protocol)

@@ -6,7 +6,7 @@ import json
 import time
 from typing import TYPE_CHECKING, Any
 
-from ._options import add_domain_option, add_objects_option, domain_with_objects
+from ._options import add_domain_option, add_objects_option, sized_domain_option
 
 if TYPE_CHECKING:
     import argparse
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> None:
     rng = check_random_state(args.seed, "--seed")
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out must end with .npz, got {args.out!r}")
-    domain = domain_with_objects(args, CollectingDomain)
+    domain = sized_domain_option(args, CollectingDomain)
     data = collect_uniform(samples, random_state=rng, domain=domain)
     data.save(args.out)
     print(json.dumps({"out": args.out, "domain": args.domain, "samples": data.n_samples, "seed": args.seed,

@@ -27,9 +27,9 @@ from ._options import (
     add_domain_option,
     add_objects_option,
     add_planning_options,
-    domain_with_objects,
     fitted_q_option,
     lookahead_option,
+    sized_domain_option,
 )
 
 if TYPE_CHECKING:
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{option} must be >= {minimum}, got {value}")
     q_template = fitted_q_option(args)
     lookahead = lookahead_option(args)
-    domain = domain_with_objects(args, Domain)
+    domain = sized_domain_option(args, Domain)
     check_memory(8 * args.episodes * (args.max_steps + 2) * domain.n_factors * domain.factor_dim,
                  f"--episodes {args.episodes} x --max-steps {args.max_steps}", "evaluate fewer episodes")
     loaded = None
