@@ -127,21 +127,25 @@ def check_states(states: ArrayLike, n_factors: int, factor_dim: int, name: str =
     return array
 
 
+def integer_array(values: ArrayLike, name: str, what: str) -> np.ndarray:
+    """``values`` as an int64 array: integers, or floats that are whole numbers; else a TypeError saying ``name``
+    must be ``what`` (e.g. "integer action indices")."""
+    array = np.asarray(values)
+    if array.dtype == object or not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise TypeError(f"{name} must be {what}, got dtype {array.dtype}")
+    if np.issubdtype(array.dtype, np.floating):
+        if not np.all(np.isfinite(array)) or not np.all(array == np.round(array)):
+            raise TypeError(f"{name} must be {what}, got non-integer values")
+    return array.astype(np.int64)
+
+
 def check_actions(actions: ArrayLike, n_actions: int, batch_shape: tuple[int, ...],
                   name: str = "actions") -> np.ndarray:
     """Check action indices: integers in ``[0, n_actions)`` of shape ``batch_shape``.
 
     Returns the actions as an int64 array of shape ``batch_shape``.
     """
-    array = np.asarray(actions)
-    if array.dtype == object or not (
-        np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
-    ):
-        raise TypeError(f"{name} must be integer action indices, got dtype {array.dtype}")
-    if np.issubdtype(array.dtype, np.floating):
-        if not np.all(np.isfinite(array)) or not np.all(array == np.round(array)):
-            raise TypeError(f"{name} must be integer action indices, got non-integer values")
-    array = array.astype(np.int64)
+    array = integer_array(actions, name, "integer action indices")
     if array.shape != tuple(batch_shape):
         raise ValueError(f"{name} must have shape {tuple(batch_shape)}, got shape {array.shape}")
     if array.size and (array.min() < 0 or array.max() >= n_actions):

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._validation import RandomState, check_actions, check_batch_shape, check_choice, check_random_state
+from .._validation import RandomState, check_actions, check_batch_shape, check_choice, check_random_state, integer_array
 
 __all__ = [
     "CALL",
@@ -73,15 +73,7 @@ def _readonly(array: np.ndarray) -> np.ndarray:
 
 def _check_int_array(values: ArrayLike, name: str, low: int, high: int, what: str) -> np.ndarray:
     """``values`` as an int64 array of integers in ``[low, high]`` (``what`` names the range in the message)."""
-    array = np.asarray(values)
-    if array.dtype == object or array.dtype == bool or not (
-        np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
-    ):
-        raise TypeError(f"{name} must be an array of integer codes, got dtype {array.dtype}")
-    if np.issubdtype(array.dtype, np.floating):
-        if not np.all(np.isfinite(array)) or not np.all(array == np.round(array)):
-            raise TypeError(f"{name} must be an array of integer codes, got non-integer values")
-    array = array.astype(np.int64)
+    array = integer_array(values, name, "an array of integer codes")
     if array.size and (array.min() < low or array.max() > high):
         bad = array[(array < low) | (array > high)].ravel()[0]
         raise ValueError(f"{name} must be {what} (in [{low}, {high}]), got {bad}")
