@@ -57,12 +57,19 @@ def _infoset_states(domain: Any, player: int, partner: int) -> tuple[np.ndarray,
     for factor in (seat_0, seat_1):
         states[rows, factor, NODE] = game.infoset_node[codes]
         states[rows, factor, PUBLIC] = game.infoset_public[codes]
-    rank, public = game.infoset_rank[codes], game.infoset_public[codes] - 1
+    rank = game.infoset_rank[codes]
     states[rows, player, CARD] = rank
-    per_rank = game.deck_size // 3
-    taken = (rank[:, None] == np.arange(3)).astype(int) + (public[:, None] == np.arange(3))
-    states[rows, partner, CARD] = np.argmax(per_rank - taken > 0, axis=-1)  # the lowest rank left
+    left = _ranks_left(game, rank, game.infoset_public[codes])
+    states[rows, partner, CARD] = np.argmax(left > 0, axis=-1)  # the lowest rank left
     return codes, states
+
+
+def _ranks_left(game: Any, rank: np.ndarray, public: np.ndarray) -> np.ndarray:
+    """The copies of each rank left in the deck (..., 3) for a player holding ``rank`` with ``public`` shown (the
+    public rank + 1, 0 for none): what the other player may hold."""
+    ranks = np.arange(3)
+    taken = (np.asarray(rank)[..., None] == ranks).astype(np.int64) + (np.asarray(public)[..., None] - 1 == ranks)
+    return np.clip(game.deck_size // 3 - taken, 0, None)
 
 
 def true_strategy(domain: Any, opponent: int, partner: int = 0) -> np.ndarray:
@@ -155,9 +162,8 @@ def induced_strategy(policy: Any, domain: Any, opponent: int, n_draws: int = 1,
         counts[np.arange(codes.size), actions] += 1.0
     out = np.zeros((domain.strategies.shape[2], 3))
     out[codes] = counts / n_draws
-    seat = domain.game.infoset_player[codes]
-    return np.where(np.isin(np.arange(out.shape[0]), codes[seat == 0])[:, None], out, 0.0), np.where(
-        np.isin(np.arange(out.shape[0]), codes[seat == 1])[:, None], out, 0.0)
+    player = domain.game.infoset_player[:, None]  # -1 where a code does not occur
+    return np.where(player == 0, out, 0.0), np.where(player == 1, out, 0.0)
 
 
 class StrategyPolicy:
@@ -342,14 +348,12 @@ class HiddenCardPosterior:
         live = (agent[:, PARTNER] > 0) & (node < game.n_nodes)
         node = np.where(live, node, 0)
         public = agent[:, PUBLIC].astype(np.int64)
-        ranks = np.arange(3)
-        per_rank = game.deck_size // 3
-        left = (per_rank - (agent[:, CARD, None].astype(np.int64) == ranks)
-                - (public[:, None] - 1 == ranks)).clip(min=0).astype(float)  # (B, 3)
+        left = _ranks_left(game, agent[:, CARD].astype(np.int64), public).astype(float)  # (B, 3)
         nodes, taken, valid = (array[node] for array in _paths(game))  # (B, L)
         theirs = valid & (game.node_player[nodes] != agent[:, SEAT, None].astype(np.int64))
-        public_then = np.where(game.node_round[nodes] == 1, public[:, None], 0)  # (B, L)
-        infoset = (ranks[None, None, :] * 4 + public_then[..., None]) * game.n_nodes + nodes[..., None]  # (B, L, 3)
+        # the opponent's information set at each earlier decision with each card (the public card shown in round 2)
+        infoset = game.infosets(nodes[..., None], np.arange(3), None if game.name == "kuhn"
+                                else np.clip(public - 1, -1, 2)[:, None, None])  # (B, L, 3)
         samples = np.arange(self.n_type_samples)
         chance = self.tables[opponent[:, None, None, None], samples[None, :, None, None], infoset[:, None],
                              taken[:, None, :, None]]  # (B, S, L, 3)
