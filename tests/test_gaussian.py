@@ -11,8 +11,10 @@ from sklearn.linear_model import Ridge
 from mtfactors.features import FeatureMap
 from mtfactors.gaussian import (
     GaussianParameters,
+    SetStatistics,
     Statistics,
     fit_ridge,
+    fit_ridge_rows,
     grouped_matmul,
     grouped_statistics,
     log_density_assigned,
@@ -351,3 +353,71 @@ def test_an_indefinite_covariance_is_repaired_not_fatal():
     covariance = np.array([[[1.0, 1.0], [1.0, 1.0 - 1e-17]]])  # singular/indefinite by round-off
     params = GaussianParameters.from_weights_and_covariance(np.zeros((1, 3, 2)), covariance)
     assert np.all(np.isfinite(params.log_norm)) and np.all(np.linalg.eigvalsh(params.covariance) > 0)
+
+
+def _statistics_of_sets(phi, dx):
+    """Plain statistics of row sets phi (M, L, B), dx (M, L, D)."""
+    t = np.swapaxes(phi, -1, -2)
+    return Statistics(t @ phi, t @ dx, np.swapaxes(dx, -1, -2) @ dx, np.full(phi.shape[0], float(phi.shape[1])))
+
+
+@pytest.mark.parametrize("n_rows", [1, 2, 7, 11])
+@pytest.mark.parametrize("centred", [False, True])
+def test_the_dual_form_equals_the_primal_ridge_fit(n_rows, centred):
+    """W = Phi^T K^-1 (dX - s Phi W_0) + s W_0 and the residuals' RSS: the fit_ridge of the same rows."""
+    rng = np.random.default_rng(n_rows)
+    m, b, d = 6, 12, 3
+    phi, dx = rng.normal(size=(m, n_rows, b)), rng.normal(size=(m, n_rows, d))
+    prior_weights = rng.normal(size=(b, d)) if centred else None
+    settings = (0.3, 1e-6, 5.0, np.diag([1.0, 2.0, 0.5]), prior_weights)
+    weights, covariance = fit_ridge_rows(phi, dx, *settings)
+    reference = fit_ridge(_statistics_of_sets(phi, dx), *settings)
+    np.testing.assert_allclose(weights, reference.weights, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(covariance, reference.covariance, rtol=1e-10, atol=1e-12)
+
+
+def test_the_dual_form_without_ridge_is_the_minimum_norm_interpolant():
+    """ridge = 0 with fewer rows than features: the jittered solution is the pseudo-inverse's (rows fitted
+    exactly, RSS 0, the covariance the floor) to the jitter's accuracy."""
+    rng = np.random.default_rng(4)
+    phi, dx = rng.normal(size=(3, 4, 10)), rng.normal(size=(3, 4, 2))
+    weights, covariance = fit_ridge_rows(phi, dx, 0.0, 1e-6)
+    np.testing.assert_allclose(weights, np.linalg.pinv(phi) @ dx, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(covariance, np.broadcast_to(1e-6 * np.eye(2), covariance.shape), atol=1e-12)
+
+
+def _set_statistics(rng, sizes, b=12, d=3):
+    """SetStatistics of sets of ``sizes`` rows (the sets of at least b rows dense) and the rows of every set."""
+    rows = [(rng.normal(size=(size, b)), rng.normal(size=(size, d))) for size in sizes]
+    sizes = np.asarray(sizes)
+    dense_sets, few_sets = np.flatnonzero(sizes >= b), np.flatnonzero(sizes < b)
+    dense = (Statistics.concatenate([_batched(*rows[i]) for i in dense_sets]) if dense_sets.size
+             else Statistics.zeros((0,), b, d))
+    phi = np.concatenate([rows[i][0] for i in few_sets])
+    dx = np.concatenate([rows[i][1] for i in few_sets])
+    return SetStatistics(dense, dense_sets, phi, dx, few_sets, sizes[few_sets], sizes.size), rows
+
+
+def test_set_statistics_fit_count_combine_and_gram_equal_plain_statistics():
+    rng = np.random.default_rng(5)
+    stats, rows = _set_statistics(rng, [1, 30, 3, 1, 12, 5, 3, 20])
+    plain = Statistics.concatenate([_batched(p, x) for p, x in rows])
+    np.testing.assert_array_equal(stats.count, plain.count)
+    settings = (0.2, 1e-6, 5.0, np.eye(3), rng.normal(size=(12, 3)))
+    fitted, reference = stats.fit(*settings), fit_ridge(plain, *settings)
+    np.testing.assert_allclose(fitted.weights, reference.weights, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fitted.covariance, reference.covariance, rtol=1e-9, atol=1e-12)
+    weights = rng.uniform(size=(2, 8))
+    for name in ("xtx", "xty", "yty", "count"):
+        np.testing.assert_allclose(getattr(stats.combine(weights), name), getattr(plain.combine(weights), name),
+                                   rtol=1e-12, atol=1e-12)
+    order = np.array([6, 1, 0, 4, 6])
+    np.testing.assert_allclose(stats.gram(order), plain.xtx[order], rtol=1e-12, atol=1e-12)
+
+
+def test_set_statistics_of_few_row_sets_only():
+    """No set with B rows: the dense part is empty and everything still works."""
+    stats, rows = _set_statistics(np.random.default_rng(6), [1, 2, 1])
+    plain = Statistics.concatenate([_batched(p, x) for p, x in rows])
+    np.testing.assert_allclose(stats.combine(np.ones((1, 3))).xtx, plain.combine(np.ones((1, 3))).xtx, atol=1e-12)
+    np.testing.assert_allclose(stats.fit(0.1).weights, fit_ridge(plain, 0.1).weights, rtol=1e-10, atol=1e-12)

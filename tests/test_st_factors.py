@@ -273,3 +273,28 @@ def test_empty_or_nan_data_is_refused_by_transitions():
     nxt[1, 2, 2] = np.nan
     with pytest.raises(ValueError, match="next_states must be finite"):
         Transitions(states, np.zeros(3, int), nxt)
+
+
+@pytest.mark.parametrize("shrink", [False, True])
+def test_tuples_kept_as_rows_fit_as_their_statistics(monkeypatch, shrink):
+    """A lake of 121 factors, where most pairs and triples of objects occur once: the tuples of fewer rows than
+    features, fitted in the dual form from their rows, give the models (and the variance form of the
+    uncertainty) of the plain statistics."""
+    from mtfactors.envs.lake import LakeParams
+    from mtfactors.models.gaussian_family import GaussianFamily
+
+    lake = LakeCrossing(LakeParams.with_density((30,) * 4))
+    data = collect_uniform(150, random_state=0, domain=lake)
+    query = collect_uniform(20, random_state=1, domain=lake)
+    dual = STFactors(lake, shrink_to_pooled=shrink).fit(data)
+    assert type(dual.gram_[2]).__name__ == "SetGrams" and int((dual.n_rows_[2] == 1).sum()) > 100
+    monkeypatch.setattr(GaussianFamily, "set_statistics", GaussianFamily.block_statistics)
+    plain = STFactors(lake, shrink_to_pooled=shrink).fit(data)
+    assert isinstance(plain.gram_[2], np.ndarray)
+    for length, params in plain.parameters_.items():
+        np.testing.assert_array_equal(dual.keys_[length], plain.keys_[length])
+        np.testing.assert_array_equal(dual.n_rows_[length], plain.n_rows_[length])
+        np.testing.assert_allclose(dual.parameters_[length].weights, params.weights, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(dual.parameters_[length].covariance, params.covariance, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(dual.uncertainty(query.states, query.actions, kind="variance"),
+                               plain.uncertainty(query.states, query.actions, kind="variance"), rtol=1e-7)

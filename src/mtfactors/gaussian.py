@@ -58,6 +58,10 @@ class Statistics:
     yty: np.ndarray
     count: np.ndarray
 
+    @property
+    def n_features(self) -> int:
+        return self.xtx.shape[-1]
+
     @classmethod
     def from_rows(cls, phi: np.ndarray, dx: np.ndarray, weight: np.ndarray | None = None) -> Statistics:
         """Statistics of rows ``phi (n, B)``, ``dx (n, D)``, optionally weighted."""
@@ -200,6 +204,127 @@ def _add_single_rows(out: Statistics, phi: np.ndarray, dx: np.ndarray, weight: n
 
 
 @dataclasses.dataclass
+class SetStatistics:
+    """Statistics of row sets that each get their own model (ST-factors' tuples), a set with fewer rows than
+    features kept as its rows.
+
+    With many objects most dependency tuples occur once or twice: a ``(B, B)``
+    Gram matrix per tuple would cost ``B^2`` numbers per row (91 x 91 for a
+    pair of lake objects) and its solve ``B^3`` per row, where the rows
+    themselves hold ``B + D`` numbers and the dual form of the ridge MAP
+    (:func:`fit_ridge_rows`) costs ``L^2 B`` for a set of ``L`` rows.
+
+    Attributes
+    ----------
+    dense : Statistics with leading axis n_dense
+        The sets of at least ``B`` rows.
+    dense_sets : int ndarray of shape (n_dense,)
+        Their positions among the sets.
+    phi : ndarray of shape (R, B)
+    dx : ndarray of shape (R, D)
+        The rows of the other sets, sorted by set.
+    few_sets : int ndarray of shape (n_few,)
+        Their positions among the sets, increasing.
+    few_sizes : int ndarray of shape (n_few,)
+        Rows of each (1 .. B - 1); set ``few_sets[i]`` has rows ``few_starts[i] ...`` of ``phi``.
+    n_sets : int
+    """
+
+    dense: Statistics
+    dense_sets: np.ndarray
+    phi: np.ndarray
+    dx: np.ndarray
+    few_sets: np.ndarray
+    few_sizes: np.ndarray
+    n_sets: int
+
+    @property
+    def few_starts(self) -> np.ndarray:
+        return np.r_[0, np.cumsum(self.few_sizes)[:-1]].astype(np.int64)
+
+    @property
+    def n_features(self) -> int:
+        return self.phi.shape[1]
+
+    @property
+    def count(self) -> np.ndarray:
+        """Rows of every set (n_sets,)."""
+        out = np.zeros(self.n_sets)
+        out[self.dense_sets] = self.dense.count
+        out[self.few_sets] = self.few_sizes
+        return out
+
+    def combine(self, weights: Any) -> Statistics:
+        """Weighted sums over the sets, ``weights (M, n_sets)`` (dense): as :meth:`Statistics.combine`."""
+        weights = np.asarray(weights, dtype=float)
+        out = (self.dense.combine(weights[:, self.dense_sets]) if self.dense_sets.size
+               else Statistics.zeros((weights.shape[0],), self.n_features, self.dx.shape[1]))
+        row_weight = np.repeat(weights[:, self.few_sets], self.few_sizes, axis=1)  # (M, R)
+        for m, w in enumerate(row_weight):
+            part = Statistics.from_rows(self.phi, self.dx, w)
+            out.xtx[m] += part.xtx
+            out.xty[m] += part.xty
+            out.yty[m] += part.yty
+            out.count[m] += part.count
+        return out
+
+    def _by_size(self):
+        """``(positions among the few sets, row indices (n, L))`` for every size ``L`` of the few sets."""
+        starts = self.few_starts
+        for size in np.unique(self.few_sizes).tolist():
+            which = np.flatnonzero(self.few_sizes == size)
+            yield which, starts[which][:, None] + np.arange(size)
+
+    def gram(self, sets: np.ndarray) -> np.ndarray:
+        """``Phi^T Phi`` (n, B, B) of the sets ``sets`` (n,)."""
+        sets = np.asarray(sets, dtype=np.int64)
+        b = self.n_features
+        out = np.empty((sets.size, b, b))
+        position = np.full(self.n_sets, -1, dtype=np.int64)  # among the dense sets, or -2 - among the few
+        position[self.dense_sets] = np.arange(self.dense_sets.size)
+        position[self.few_sets] = -2 - np.arange(self.few_sets.size)
+        at = position[sets]
+        dense = at >= 0
+        out[dense] = self.dense.xtx[at[dense]]
+        targets = np.flatnonzero(~dense)
+        few = -2 - at[targets]
+        starts, sizes = self.few_starts[few], self.few_sizes[few]
+        for size in np.unique(sizes).tolist():
+            which = sizes == size
+            rows = self.phi[starts[which][:, None] + np.arange(size)]  # (n, L, B)
+            out[targets[which]] = np.swapaxes(rows, -1, -2) @ rows
+        return out
+
+    def fit(self, ridge: float, covariance_floor: float = DEFAULT_COVARIANCE_FLOOR, prior_count: float = 0.0,
+            prior_covariance: np.ndarray | None = None, prior_weights: np.ndarray | None = None
+            ) -> GaussianParameters:
+        """:func:`fit_ridge` of every set: the dense sets from their statistics, the others in the dual form
+        (:func:`fit_ridge_rows`, one batched solve per number of rows)."""
+        b, d = self.n_features, self.dx.shape[1]
+        weights, covariance = np.empty((self.n_sets, b, d)), np.empty((self.n_sets, d, d))
+        settings = (ridge, covariance_floor, prior_count, prior_covariance, prior_weights)
+        if self.dense_sets.size:
+            dense = fit_ridge(self.dense, *settings)
+            weights[self.dense_sets], covariance[self.dense_sets] = dense.weights, dense.covariance
+        for which, rows in self._by_size():
+            at = self.few_sets[which]
+            weights[at], covariance[at] = fit_ridge_rows(self.phi[rows], self.dx[rows], *settings)
+        return GaussianParameters.from_weights_and_covariance(weights, covariance)
+
+
+class SetGrams:
+    """The ``Phi^T Phi`` of every set of a :class:`SetStatistics`, formed when indexed (what the variance form of
+    the uncertainty reads: ``shape`` and ``grams[index]``), so that a fit keeps no ``(B, B)`` matrix per tuple."""
+
+    def __init__(self, stats: SetStatistics) -> None:
+        self.stats = stats
+        self.shape = (stats.n_sets, stats.n_features, stats.n_features)
+
+    def __getitem__(self, index: np.ndarray) -> np.ndarray:
+        return self.stats.gram(index)
+
+
+@dataclasses.dataclass
 class GaussianParameters:
     """Fitted Gaussian factor models, batched over a leading model axis.
 
@@ -293,18 +418,72 @@ def fit_ridge(stats: Statistics, ridge: float, covariance_floor: float = DEFAULT
     -------
     GaussianParameters with M models.
     """
-    d = stats.xty.shape[-1]
     lhs = regularised_gram(stats.xtx, ridge)
     rhs = stats.xty if prior_weights is None else stats.xty + ridge * prior_weights
     weights = np.linalg.solve(lhs, rhs)
     cross = np.swapaxes(stats.xty, -1, -2) @ weights
     rss = stats.yty - cross - np.swapaxes(cross, -1, -2) + np.swapaxes(weights, -1, -2) @ stats.xtx @ weights
+    covariance = _covariance(rss, stats.count, covariance_floor, prior_count, prior_covariance)
+    return GaussianParameters.from_weights_and_covariance(weights, covariance)
+
+
+def _covariance(rss: np.ndarray, count: np.ndarray, covariance_floor: float, prior_count: float,
+                prior_covariance: np.ndarray | None) -> np.ndarray:
+    """``Sigma = (RSS + nu Sigma_0) / (L + nu) + floor I`` of :func:`fit_ridge` from the residual sums of squares
+    ``RSS`` (M, D, D) (symmetrised) and the row counts ``L`` (M,)."""
     rss = 0.5 * (rss + np.swapaxes(rss, -1, -2))
     if prior_count > 0:
         rss = rss + prior_count * prior_covariance  # type: ignore[operator]  # required when prior_count > 0
-    covariance = rss / np.maximum(stats.count + prior_count, 1e-300)[..., None, None]
-    covariance = covariance + covariance_floor * _eye(d)
-    return GaussianParameters.from_weights_and_covariance(weights, covariance)
+    covariance = rss / np.maximum(count + prior_count, 1e-300)[..., None, None]
+    return covariance + covariance_floor * _eye(rss.shape[-1])
+
+
+def fit_ridge_rows(phi: np.ndarray, dx: np.ndarray, ridge: float, covariance_floor: float = DEFAULT_COVARIANCE_FLOOR,
+                   prior_count: float = 0.0, prior_covariance: np.ndarray | None = None,
+                   prior_weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fit_ridge` of row sets of ``L`` rows each, from the rows, in the dual form (for ``L < B``).
+
+    With ``A = Phi^T Phi + lambda' I`` and ``K = Phi Phi^T + lambda' I`` (L, L)
+    (``lambda'`` of :func:`regularised_gram`, the same for both), the
+    identity ``A^-1 Phi^T = Phi^T K^-1`` gives the ridge MAP as::
+
+        W = Phi^T K^-1 (dX - s Phi W_0) + s W_0,    s = lambda / lambda'
+
+    and ``RSS = (dX - Phi W)^T (dX - Phi W)`` from the residuals themselves:
+    ``L^2 B + L^3`` operations per set instead of ``L B^2 + B^3``, and no
+    ``(B, B)`` matrix (a set of one row, most sets when objects are many,
+    costs ``O(B D)``).
+
+    Parameters
+    ----------
+    phi : ndarray of shape (M, L, B)
+    dx : ndarray of shape (M, L, D)
+    ridge, covariance_floor, prior_count, prior_covariance, prior_weights
+        As for :func:`fit_ridge`.
+
+    Returns
+    -------
+    weights : ndarray of shape (M, B, D)
+    covariance : ndarray of shape (M, D, D)
+    """
+    n_rows = phi.shape[1]
+    kernel = phi @ np.swapaxes(phi, -1, -2)  # (M, L, L)
+    if ridge == 0:
+        scale = 1e-10 * np.maximum(np.einsum("mlb,mlb->m", phi, phi), 1.0)  # the jitter of regularised_gram
+    else:
+        scale = np.full(phi.shape[0], float(ridge))
+    kernel = kernel + scale[:, None, None] * _eye(n_rows)
+    if prior_weights is None:
+        weights = np.swapaxes(phi, -1, -2) @ np.linalg.solve(kernel, dx)
+    else:
+        shrink = (ridge / scale)[:, None, None]
+        weights = (np.swapaxes(phi, -1, -2) @ np.linalg.solve(kernel, dx - shrink * (phi @ prior_weights))
+                   + shrink * prior_weights)
+    resid = dx - phi @ weights
+    rss = np.swapaxes(resid, -1, -2) @ resid
+    covariance = _covariance(rss, np.full(phi.shape[0], float(n_rows)), covariance_floor, prior_count,
+                             prior_covariance)
+    return weights, covariance
 
 
 def regularised_gram(xtx: np.ndarray, ridge: float) -> np.ndarray:

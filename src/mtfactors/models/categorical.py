@@ -273,6 +273,9 @@ class CategoricalFamily:
     def block_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int) -> CountStatistics:
         return self.statistics(block.data, group, n_groups)
 
+    #: A table per set is as small as the set's rows allow: the sets of ST-factors are plain statistics.
+    set_statistics = block_statistics
+
     def statistics(self, data: CategoricalRows, group: np.ndarray, n_groups: int,
                    weight: np.ndarray | None = None) -> CountStatistics:
         if data.slots is None:

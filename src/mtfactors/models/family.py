@@ -128,6 +128,12 @@ class FactorFamily(Protocol):
         """Statistics of each group of a block's rows (without forming every row's inputs at once if costly)."""
         ...
 
+    def set_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int) -> Any:
+        """Statistics of row sets that each get their own model (ST-factors' tuples): what :meth:`fit` takes and
+        ``count``, ``combine`` and :meth:`uncertainty_statistics` read (the Gaussian family keeps a set of fewer
+        rows than features as its rows)."""
+        ...
+
     def statistics(self, data: Any, group: np.ndarray, n_groups: int, weight: np.ndarray | None = None) -> Any:
         """Statistics of each group of rows ``data`` (``group`` (R,) in [0, n_groups)), optionally weighted."""
         ...

@@ -23,6 +23,8 @@ from ..data import Transitions
 from ..features import FeatureMap
 from ..gaussian import (
     GaussianParameters,
+    SetGrams,
+    SetStatistics,
     Statistics,
     fit_ridge,
     grouped_matmul,
@@ -124,21 +126,53 @@ class GaussianFamily:
         dx = None if block.next_states is None else self._change(block.next_states, block.x_h[:, 0])
         return GaussianRows(self.features.transform(self._inputs(block.x_h), block.actions), dx)
 
-    def block_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int) -> Statistics:
+    def block_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int,
+                         rows: np.ndarray | None = None) -> Statistics:
         """Statistics of the rows of each group, forming the features chunk by chunk (never all rows' features
-        at once: the rows of factors alone are most of the data)."""
+        at once: the rows of factors alone are most of the data). With ``rows``, of those rows of the block only
+        (``group`` then gives their groups)."""
         if block.next_states is None:
             raise ValueError("statistics need rows with next states")
         dx = self._change(block.next_states, block.x_h[:, 0])
-        if "data" in block.__dict__:
+        cached = "data" in block.__dict__
+        if rows is None and cached:
             return grouped_statistics(block.data.phi, dx, group, n_groups)
-        order = None if np.all(group[1:] >= group[:-1]) else np.argsort(group, kind="stable")
+        if rows is None:
+            order = None if np.all(group[1:] >= group[:-1]) else np.argsort(group, kind="stable")
+            count = block.n_rows
+        else:  # the groups of all rows (-1: not used), the chosen rows in order of group
+            order, count = rows[np.argsort(group, kind="stable")], rows.size
+            full = np.full(block.n_rows, -1, dtype=np.int64)
+            full[rows] = group
+            group = full
         out = Statistics.zeros((n_groups,), self.features.n_features(block.length), dx.shape[1])
-        for start in range(0, block.n_rows, self.chunk_rows):
-            rows = slice(start, start + self.chunk_rows) if order is None else order[start:start + self.chunk_rows]
-            phi = self.features.transform(self._inputs(block.x_h[rows]), block.actions[rows])
-            grouped_statistics(phi, dx[rows], group[rows], n_groups, out=out)
+        for start in range(0, count, self.chunk_rows):
+            part = slice(start, start + self.chunk_rows) if order is None else order[start:start + self.chunk_rows]
+            phi = (block.data.phi[part] if cached
+                   else self.features.transform(self._inputs(block.x_h[part]), block.actions[part]))
+            grouped_statistics(phi, dx[part], group[part], n_groups, out=out)
         return out
+
+    def set_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int) -> Statistics | SetStatistics:
+        """Statistics of row sets that each get their own model (ST-factors' tuples, every group non-empty): a
+        group of fewer rows than features is kept as its rows (:class:`~mtfactors.gaussian.SetStatistics`, fitted
+        in the dual form), the others as :meth:`block_statistics`; all groups large: plain statistics."""
+        sizes = np.bincount(group, minlength=n_groups)
+        few = sizes < self.features.n_features(block.length)
+        if not few.any():
+            return self.block_statistics(block, group, n_groups)
+        if block.next_states is None:
+            raise ValueError("statistics need rows with next states")
+        dense_sets, few_sets = np.flatnonzero(~few), np.flatnonzero(few)
+        in_few = few[group]
+        dense_rows, few_rows = np.flatnonzero(~in_few), np.flatnonzero(in_few)
+        position = np.cumsum(~few) - 1  # a dense group's position among the dense groups
+        dense = self.block_statistics(block, position[group[dense_rows]], dense_sets.size, rows=dense_rows)
+        few_rows = few_rows[np.argsort(group[few_rows], kind="stable")]
+        phi = (block.data.phi[few_rows] if "data" in block.__dict__
+               else self.features.transform(self._inputs(block.x_h[few_rows]), block.actions[few_rows]))
+        dx = self._change(block.next_states[few_rows], block.x_h[few_rows, 0])
+        return SetStatistics(dense, dense_sets, phi, dx, few_sets, sizes[few_sets], n_groups)
 
     def statistics(self, data: GaussianRows, group: np.ndarray, n_groups: int,
                    weight: np.ndarray | None = None) -> Statistics:
@@ -178,8 +212,9 @@ class GaussianFamily:
     def fit(self, stats: Statistics, length: int, prefix: GaussianParameters | None = None) -> GaussianParameters:
         """Ridge MAP (App. B) of every model in ``stats``, with the covariance prior (and, with
         ``shrink_to_pooled``, the ridge centred on the pooled model of the tuple length)."""
-        prior = self.prior_weights.get(stats.xtx.shape[-1])
-        return fit_ridge(stats, self.ridge, self.covariance_floor, self.prior_count, self.prior_covariance, prior)
+        prior = self.prior_weights.get(stats.n_features)
+        settings = (self.ridge, self.covariance_floor, self.prior_count, self.prior_covariance, prior)
+        return stats.fit(*settings) if isinstance(stats, SetStatistics) else fit_ridge(stats, *settings)
 
     def fit_alone(self, stats: Statistics) -> GaussianParameters:
         """The fit of :meth:`fit` for models of length 1 (the agent alone in the analytic phase)."""
@@ -274,10 +309,10 @@ class GaussianFamily:
             gram = np.zeros((0,) + (self.features.n_features(block.length),) * 2)
         return self.variance(block, model, {"gram": gram}, inputs["cache"])
 
-    def uncertainty_statistics(self, stats: Statistics) -> dict[str, np.ndarray]:
+    def uncertainty_statistics(self, stats: Statistics | SetStatistics) -> dict[str, Any]:
         """What the variance form of the uncertainty keeps of a final fit's statistics: ``Phi^T Phi`` (kept,
-        not copied)."""
-        return {"gram": stats.xtx}
+        not copied; of sets kept as rows, formed when a model's factor is first needed)."""
+        return {"gram": SetGrams(stats) if isinstance(stats, SetStatistics) else stats.xtx}
 
     def empty_uncertainty_statistics(self, length: int) -> dict[str, np.ndarray]:
         b = self.features.n_features(length)

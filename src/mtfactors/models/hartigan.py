@@ -62,12 +62,17 @@ class HartiganSearch:
         one_hot = np.eye(c)[types].T  # (C, n_objects)
         sums = [stats.combine(one_hot) for _, stats in self.roles]  # per role: (C, ...)
         owns = [[stats[np.array([f])] for f in range(n_objects)] for _, stats in self.roles]
-        objective = np.array([own_log_likelihood(self.family, total, length)
-                              for (length, _), total in zip(self.roles, sums, strict=True)]).sum(0)
+        # f's rows in each role: a role without any keeps every type's value when f joins or leaves it
+        has_rows = np.array([stats.count > 1e-12 for _, stats in self.roles]).T  # (n_objects, n_roles)
+        values = np.array([own_log_likelihood(self.family, total, length)
+                           for (length, _), total in zip(self.roles, sums, strict=True)])  # (n_roles, C)
+        objective = values.sum(0)
         version = np.zeros(c, dtype=np.int64)
         with_cache = np.zeros((n_objects, c))
+        with_roles = np.zeros((n_objects, c, len(self.roles)))
         with_version = np.full((n_objects, c), -1, dtype=np.int64)
         without_cache = np.zeros(n_objects)
+        without_roles = np.zeros((n_objects, len(self.roles)))
         without_key = np.full((n_objects, 2), -1, dtype=np.int64)  # (type, its version)
         for _ in range(self.max_sweeps):
             moved = False
@@ -77,11 +82,14 @@ class HartiganSearch:
                 stale = stale[stale != old]
                 need_without = without_key[f, 0] != old or without_key[f, 1] != version[old]
                 if stale.size or need_without:
-                    with_f, without = self._trial(f, old, stale, need_without, sums, owns)
+                    with_f, without, by_role = self._trial(f, old, stale, need_without, sums, owns, values,
+                                                           has_rows[f])
                     with_cache[f, stale] = with_f
+                    with_roles[f, stale] = by_role[:, :stale.size].T
                     with_version[f, stale] = version[stale]
                     if need_without:
                         without_cache[f] = without
+                        without_roles[f] = by_role[:, stale.size]
                         without_key[f] = old, version[old]
                 with_f = with_cache[f].copy()
                 without = without_cache[f]
@@ -93,6 +101,7 @@ class HartiganSearch:
                     for index, total in enumerate(sums):
                         sums[index] = total.moved(old, best, owns[index][f])
                     objective[old], objective[best] = without, with_f[best]
+                    values[:, old], values[:, best] = without_roles[f], with_roles[f, best]
                     types[f] = best
                     version[old] += 1
                     version[best] += 1
@@ -101,22 +110,29 @@ class HartiganSearch:
                 break
         return types, float(objective.sum())
 
-    def _trial(self, f, old, stale, need_without, sums, owns):
-        """The objective of the stale types with ``f`` added, and of ``f``'s type without it."""
+    def _trial(self, f, old, stale, need_without, sums, owns, values, has_rows):
+        """The objective of the stale types with ``f`` added, and of ``f``'s type without it; and each role's
+        part of them (n_roles, targets). A role in which ``f`` has no rows keeps its value (``values``, the
+        current objective of every role and type): its statistics do not change."""
         with_f = np.zeros(stale.size)
         without = 0.0
         targets = stale.size + (1 if need_without else 0)
+        columns = np.r_[stale, old][:targets]
+        by_role = values[:, columns]  # (n_roles, targets), a copy
         for batch in self.batches:  # roles of one tuple length: one call
-            parts = []
-            for index in batch:
-                own, total = owns[index][f], sums[index]
-                statistics = type(total)
-                # f added to the stale types, and f removed from its own
-                parts.append(statistics.concatenate([total[stale] + own, total[[old]] - own])[:targets])
-            trial = type(parts[0]).concatenate(parts)
-            length = self.roles[batch[0]][0]
-            value = own_log_likelihood(self.family, trial, length).reshape(len(batch), targets).sum(0)
+            fresh = [index for index in batch if has_rows[index]]
+            if fresh:
+                parts = []
+                for index in fresh:
+                    own, total = owns[index][f], sums[index]
+                    statistics = type(total)
+                    # f added to the stale types, and f removed from its own
+                    parts.append(statistics.concatenate([total[stale] + own, total[[old]] - own])[:targets])
+                trial = type(parts[0]).concatenate(parts)
+                length = self.roles[batch[0]][0]
+                by_role[fresh] = own_log_likelihood(self.family, trial, length).reshape(len(fresh), targets)
+            value = by_role[batch].sum(0)
             with_f += value[:stale.size]
             if need_without:
                 without += value[stale.size]
-        return with_f, without
+        return with_f, without, by_role

@@ -137,6 +137,10 @@ class ProductFamily:
         return ProductStatistics([part.block_statistics(_PartBlock(block, i), group, n_groups)
                                   for i, part in enumerate(self.parts)])
 
+    def set_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int) -> ProductStatistics:
+        return ProductStatistics([part.set_statistics(_PartBlock(block, i), group, n_groups)
+                                  for i, part in enumerate(self.parts)])
+
     def statistics(self, data: ProductRows, group: np.ndarray, n_groups: int,
                    weight: np.ndarray | None = None) -> ProductStatistics:
         return ProductStatistics([part.statistics(data.part(i), group, n_groups, weight)

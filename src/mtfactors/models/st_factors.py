@@ -100,7 +100,7 @@ class STFactors(FactoredModel):
                 block = blocks[length]
                 codes, first, group = np.unique(encode_keys(block.keys, domain.n_factors), return_index=True,
                                                 return_inverse=True)
-                out[length] = block.keys[first], block.statistics(group.ravel(), codes.size)
+                out[length] = block.keys[first], family.set_statistics(block, group.ravel(), codes.size)
             return out
 
         self.parameters_, self.keys_, self.n_rows_ = {}, {}, {}
