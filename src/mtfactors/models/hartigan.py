@@ -117,7 +117,7 @@ class HartiganSearch:
         with_f = np.zeros(stale.size)
         without = 0.0
         targets = stale.size + (1 if need_without else 0)
-        columns = np.r_[stale, old][:targets]
+        columns = np.append(stale, old)[:targets]
         by_role = values[:, columns]  # (n_roles, targets), a copy
         for batch in self.batches:  # roles of one tuple length: one call
             fresh = [index for index in batch if has_rows[index]]
