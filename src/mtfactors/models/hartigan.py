@@ -19,7 +19,12 @@ from typing import Any
 
 import numpy as np
 
+from . import _hartigan_kernel
 from .family import FactorFamily
+
+#: Objects from which the Gaussian family's search runs compiled by default (:mod:`._hartigan_kernel`); below,
+#: the family-generic search (with the paper's 40 objects: the fits of every earlier version, bit for bit).
+COMPILED_MIN_OBJECTS = 100
 
 
 def own_log_likelihood(family: FactorFamily, stats: Any, length: int) -> np.ndarray:
@@ -41,6 +46,9 @@ class HartiganSearch:
         The rows ``I(f)`` of every object by role (App. C).
     n_objects, n_components : int
     max_sweeps : int, default 50
+    compiled : bool or None, default None
+        Run the Gaussian family's search compiled (the same moves, the values to round-off); None: from
+        :data:`COMPILED_MIN_OBJECTS` objects. Other families always run the generic search.
 
     The value of "type t with object f added" (and of "f's type without f")
     changes only when type t's members change, so it is kept until then
@@ -48,8 +56,9 @@ class HartiganSearch:
     """
 
     def __init__(self, family: FactorFamily, roles: Sequence[tuple[int, Any]], n_objects: int, n_components: int,
-                 max_sweeps: int = 50) -> None:
+                 max_sweeps: int = 50, compiled: bool | None = None) -> None:
         self.family, self.roles = family, list(roles)
+        self.compiled = n_objects >= COMPILED_MIN_OBJECTS if compiled is None else bool(compiled)
         self.n_objects, self.n_components, self.max_sweeps = n_objects, n_components, max_sweeps
         lengths = [length for length, _ in self.roles]
         # roles of one tuple length have statistics of one shape: scored in one call
@@ -57,6 +66,69 @@ class HartiganSearch:
 
     def run(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
         """Types (n_objects,) in 0..C-1 from a random start, and the objective at the end."""
+        if self.compiled and getattr(self.family, "name", None) == "gaussian":
+            state = rng.bit_generator.state
+            result = self._run_compiled(rng)
+            if result is not None:
+                return result
+            rng.bit_generator.state = state  # a factorisation failed: the same start, by the generic search
+        return self._run_generic(rng)
+
+    def _run_compiled(self, rng: np.random.Generator) -> tuple[np.ndarray, float] | None:
+        """:meth:`run` with the sweeps in :func:`~._hartigan_kernel.hartigan_sweep` (None if a factorisation
+        failed: the fit's own error handling then comes from the generic search)."""
+        family: Any = self.family  # a GaussianFamily: its fit's settings
+        c, n_objects = self.n_components, self.n_objects
+        types = rng.integers(c, size=n_objects)
+        one_hot = np.eye(c)[types].T
+        sums = [stats.combine(one_hot) for _, stats in self.roles]
+        owns = [stats for _, stats in self.roles]
+        dim = owns[0].xty.shape[-1]
+        prior_covariance = (np.zeros((dim, dim)) if family.prior_covariance is None
+                            else np.ascontiguousarray(family.prior_covariance, dtype=np.float64))
+        centre = [family.prior_weights.get(stats.n_features) for stats in owns]
+        prior_weights = tuple(np.zeros((stats.n_features, dim)) if w is None else np.ascontiguousarray(w)
+                              for stats, w in zip(owns, centre, strict=True))
+        centred = np.array([w is not None for w in centre])
+        settings = (float(family.ridge), float(family.covariance_floor), float(family.prior_count),
+                    prior_covariance)
+        field = lambda parts, name: tuple(np.ascontiguousarray(getattr(p, name), dtype=np.float64)  # noqa: E731
+                                          for p in parts)
+        sums_xtx, sums_xty, sums_yty = field(sums, "xtx"), field(sums, "xty"), field(sums, "yty")
+        sums_count = np.array([part.count for part in sums], dtype=float)
+        values = np.zeros((len(owns), c))
+        for r in range(len(owns)):
+            values[r], ok = _hartigan_kernel.own_values(sums_xtx[r], sums_xty[r], sums_yty[r], sums_count[r],
+                                                        *settings, prior_weights[r], bool(centred[r]))
+            if not ok:
+                return None
+        objective = values.sum(0)
+        batch_roles = np.array([index for batch in self.batches for index in batch], dtype=np.int64)
+        batch_start = np.cumsum([0] + [len(batch) for batch in self.batches]).astype(np.int64)
+        n_roles = len(owns)
+        state = dict(
+            version=np.zeros(c, dtype=np.int64), with_cache=np.zeros((n_objects, c)),
+            with_roles=np.zeros((n_objects, c, n_roles)), with_version=np.full((n_objects, c), -1, dtype=np.int64),
+            without_cache=np.zeros(n_objects), without_roles=np.zeros((n_objects, n_roles)),
+            without_key=np.full((n_objects, 2), -1, dtype=np.int64))
+        owns_count = np.array([part.count for part in owns], dtype=float)
+        has_rows = np.ascontiguousarray((owns_count > 1e-12).T)
+        owns_xtx, owns_xty, owns_yty = field(owns, "xtx"), field(owns, "xty"), field(owns, "yty")
+        for _ in range(self.max_sweeps):
+            moved, ok = _hartigan_kernel.hartigan_sweep(
+                rng.permutation(n_objects), types, sums_xtx, sums_xty, sums_yty, sums_count, owns_xtx, owns_xty,
+                owns_yty, owns_count, has_rows, batch_roles, batch_start, values,
+                objective, state["version"], state["with_cache"], state["with_roles"], state["with_version"],
+                state["without_cache"], state["without_roles"], state["without_key"], *settings, prior_weights,
+                centred)
+            if not ok:
+                return None
+            if not moved:
+                break
+        return types, float(objective.sum())
+
+    def _run_generic(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """:meth:`run` for any family."""
         c, n_objects = self.n_components, self.n_objects
         types = rng.integers(c, size=n_objects)
         one_hot = np.eye(c)[types].T  # (C, n_objects)
