@@ -13,7 +13,8 @@ the stage's whole process): the cost per factor-row (N x F) of
 
 * ``step``: one simulator step of the N states (``LakeCrossing.step``), the best of 3;
 * ``collect``: the uniform data (``collect_uniform``: states, the step and the dependency tuples);
-* ``st``: an ST-factors fit; ``mt``: an MT-factors fit (C = 4, the paper's settings);
+* ``st``: an ST-factors fit; ``mt``: an MT-factors fit (C = 4, the paper's settings; its numba kernels compiled
+  before, by a fit on 20 transitions);
 * ``lookahead``: one decision of the paper's lookahead (5 actions x 4 rollouts x depth 5) on the fitted MT model,
   per simulated factor-row (its value function a constant, so only the rollouts are timed);
 
@@ -78,6 +79,7 @@ def measure(per_type: int, rows: int) -> dict:
     seconds["st"] = time.perf_counter() - start
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
+        MTFactors(lake, n_components=4, random_state=0).fit(data.subset(np.arange(20)))  # kernels compiled
         start = time.perf_counter()
         mt = MTFactors(lake, n_components=4, random_state=0).fit(data)
         seconds["mt"] = time.perf_counter() - start
