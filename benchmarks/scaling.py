@@ -6,6 +6,7 @@ Usage::
     python -m benchmarks.scaling [--rows 1000000] [--sizes 10,100,1000]   # objects per type
     python -m benchmarks.scaling --summary                                 # the table and figure only
     python -m benchmarks.scaling --sharing                                 # MT against ST by population size
+    python -m benchmarks.scaling --per-object                              # MT on the same N at every size
 
 For K objects of each of the 4 types (``LakeParams.with_density``: the lake's side 200 sqrt(4K / 40), the start and
 the goal the paper's) and N = rows / F transitions, each measured in a fresh process (its peak resident memory is
@@ -173,6 +174,51 @@ def run_sharing() -> None:
                 print(f"K={per_type} N={n_samples}: ARI {record['ari']}, held-out {record['held_out']}", flush=True)
 
 
+#: The fixed number of transitions of ``--per-object``: the N of the largest lake of the main table.
+PER_OBJECT_SAMPLES = 249
+
+
+def per_object_point(per_type: int, n_samples: int = PER_OBJECT_SAMPLES) -> dict:
+    """One MT-factors fit (C = 4, the paper's settings, its kernels compiled before) on ``n_samples``
+    transitions of the lake with ``per_type`` objects of each type: seconds in all and per object."""
+    from sklearn.exceptions import ConvergenceWarning
+
+    from mtfactors import collect_uniform
+    from mtfactors.envs import LakeCrossing
+    from mtfactors.envs.lake import LakeParams
+    from mtfactors.models import MTFactors
+
+    lake = LakeCrossing(LakeParams.with_density((per_type,) * 4))
+    data = collect_uniform(n_samples, 1, domain=lake)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        MTFactors(lake, n_components=4, random_state=0).fit(data.subset(np.arange(min(20, n_samples))))
+        start = time.perf_counter()
+        MTFactors(lake, n_components=4, random_state=0).fit(data)
+        seconds = time.perf_counter() - start
+    return {"objects_per_type": per_type, "n_factors": lake.n_factors, "n_samples": n_samples,
+            "mt_seconds": seconds, "mt_ms_per_object": 1e3 * seconds / (lake.n_factors - 1), "machine": machine()}
+
+
+def run_per_object(sizes: tuple[int, ...]) -> None:
+    OUT.mkdir(exist_ok=True)
+    for per_type in sizes:
+        path = OUT / f"per-object-K{per_type}.json"
+        if not path.exists():
+            record = per_object_point(per_type)
+            atomic_write_text(path, json.dumps(record, indent=1) + "\n")
+            print(f"K={per_type}: MT fit {record['mt_seconds']:.2f} s, {record['mt_ms_per_object']:.2f} ms per "
+                  "object", flush=True)
+
+
+def render_per_object(records: list[dict]) -> str:
+    n = records[0]["n_samples"]
+    return "\n".join(["", f"**Per object** (`--per-object`): one MT fit on the same N = {n} transitions at every F "
+                       "(the rows per object fixed, so the rows grow with F): "
+                       + ", ".join(f"F = {r['n_factors']:,}: {r['mt_seconds']:.2f} s, {r['mt_ms_per_object']:.2f} ms "
+                                   "per object" for r in records) + "."])
+
+
 def render_sharing(records: list[dict]) -> str:
     lines = ["", "**Sharing by population size** (`--sharing`): ST-factors and MT-factors (C = 4; the paper's analytic "
              "start, from the rows of an object alone and with the boat, and the start from all its rows, "
@@ -223,6 +269,10 @@ def render(records: list[dict]) -> str:
                     key=lambda r: (r["n_factors"], r["n_samples"]))
     if shared:
         lines.append(render_sharing(shared))
+    per_object = sorted((json.loads(path.read_text()) for path in OUT.glob("per-object-K*.json")),
+                        key=lambda r: r["n_factors"])
+    if per_object:
+        lines.append(render_per_object(per_object))
     lines += ["", f"Machine: {records[-1]['machine']}."]
     return "\n".join(lines)
 
@@ -260,10 +310,14 @@ def main(argv=None):
     parser.add_argument("--sizes", default="10,100,1000", help="objects per type, comma-separated")
     parser.add_argument("--summary", action="store_true", help="only the table and figure of the sizes measured")
     parser.add_argument("--sharing", action="store_true", help="MT against ST by population size (not the costs)")
+    parser.add_argument("--per-object", action="store_true",
+                        help=f"MT fits on the same {PER_OBJECT_SAMPLES} transitions at every size (not the costs)")
     args = parser.parse_args(argv)
     sizes = tuple(int(part) for part in args.sizes.split(","))
     if args.sharing:
         run_sharing()
+    elif args.per_object:
+        run_per_object(sizes)
     elif not args.summary:
         run(sizes, args.rows)
     records = sorted((json.loads(path.read_text()) for path in OUT.glob("K*.json")), key=lambda r: r["n_factors"])

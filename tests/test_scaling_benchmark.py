@@ -24,7 +24,10 @@ def test_the_scaling_records_the_table_and_the_figure(tmp_path, monkeypatch):
     shared = scaling.sharing_point(2, 300)
     assert set(shared["ari"]) == {"mt-paper", "mt-all"} and set(shared["held_out"]) == {"st", "mt-paper", "mt-all"}
     (tmp_path / "sharing-K2-N300.json").write_text(json.dumps(shared))
+    per_object = scaling.per_object_point(2, 30)
+    assert per_object["mt_ms_per_object"] == 1e3 * per_object["mt_seconds"] / (per_object["n_factors"] - 1)
+    (tmp_path / "per-object-K2.json").write_text(json.dumps(per_object))
     text = scaling.render(records)
-    assert "| slope |" in text and "Sharing by population size" in text
+    assert "| slope |" in text and "Sharing by population size" in text and "ms per object" in text
     scaling.figure(records)
     assert (tmp_path / "scaling.png").stat().st_size > 0
