@@ -10,7 +10,7 @@ Usage::
 
 For K objects of each of the 4 types (``LakeParams.with_density``: the lake's side 200 sqrt(4K / 40), the start and
 the goal the paper's) and N = rows / F transitions, each measured in a fresh process (its peak resident memory is
-the stage's whole process): the cost per factor-row (N x F) of
+that process's through the five stages, before the held-out scoring): the cost per factor-row (N x F) of
 
 * ``step``: one simulator step of the N states (``LakeCrossing.step``), the best of 3;
 * ``collect``: the uniform data (``collect_uniform``: states, the step and the dependency tuples);
@@ -247,7 +247,8 @@ def render(records: list[dict]) -> str:
              f"The lake at the paper's density (`LakeParams.with_density`) with F factors and about "
              f"{records[0]['factor_rows']:,} factor-rows (N x F) at every F; cost per factor-row in ns (the "
              "lookahead: per simulated factor-row of one decision, 5 actions x 4 rollouts x depth 5), peak resident "
-             "memory of the process measuring the size, MT's ARI, the held-out log-likelihood per factor-row "
+             "memory of the process measuring the size through the five stages (before the held-out scoring), "
+             "MT's ARI, the held-out log-likelihood per factor-row "
              f"({HELD_OUT:,} other transitions). Goal: each cost per factor-row at F = 4,001 within 2x of F = 41 "
              "(slope <= 0.15).", "",
              "| F | N | side | " + " | ".join(STAGES) + " | peak MB | ARI (MT) | held-out ll MT | ST |",
