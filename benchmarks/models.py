@@ -197,8 +197,12 @@ def measure(kind, n, seed, trace):
     """One measurement in this (fresh) process; prints a JSON line."""
     lake = LakeCrossing()
     data = collect_uniform(n, random_state=np.random.default_rng([seed, n]), domain=lake)
-    # warm up numba / imports outside the measurement
-    STFactors(lake).fit(collect_uniform(50, random_state=0, domain=lake))
+    # warm up numba / imports outside the measurement (MT-factors' kernels: the Gibbs sweeps, Hartigan's search)
+    warm = collect_uniform(50, random_state=0, domain=lake)
+    STFactors(lake).fit(warm)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        MTFactors(lake, n_components=4, ridge=0.1, random_state=0).fit(warm)
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     if trace:
         tracemalloc.start()

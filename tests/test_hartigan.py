@@ -108,7 +108,7 @@ def test_the_compiled_values_are_the_generic_family_fits(settings):
 
 
 def test_the_compiled_search_is_the_generic_one_on_many_objects():
-    """121 factors (the compiled search by default): the same types and objective as the generic search."""
+    """121 factors: the same types and objective as the generic search."""
     captured = lake_roles(30, 60)
     assert HartiganSearch(captured["family"], captured["roles"], captured["n_objects"], 4).compiled
     for seed in range(2):
@@ -139,3 +139,12 @@ def test_a_failed_factorisation_falls_back_to_the_generic_search(monkeypatch):
                               compiled=False).run(np.random.default_rng(3))
     np.testing.assert_array_equal(types, expected[0])
     assert value == expected[1]
+
+
+def test_the_best_start_is_the_first_of_those_tied_to_round_off():
+    from mtfactors.models.mt_factors import best_start
+
+    a, b, c = np.array([0, 1]), np.array([1, 0]), np.array([1, 1])
+    assert best_start([(a, 1000.0), (b, 1000.0 + 1e-9), (c, 10.0)]) is a  # a tie: the first
+    assert best_start([(a, 1000.0), (b, 1000.1), (c, 10.0)]) is b  # better by more than round-off
+    assert best_start([(c, -5.0), (a, -3.0), (b, -3.0)]) is a

@@ -22,10 +22,6 @@ import numpy as np
 from . import _hartigan_kernel
 from .family import FactorFamily
 
-#: Objects from which the Gaussian family's search runs compiled by default (:mod:`._hartigan_kernel`); below,
-#: the family-generic search (with the paper's 40 objects: the fits of every earlier version, bit for bit).
-COMPILED_MIN_OBJECTS = 100
-
 
 def own_log_likelihood(family: FactorFamily, stats: Any, length: int) -> np.ndarray:
     """Log-likelihood of each row set under its own fit (0 for a set without rows): shape (n_sets,)."""
@@ -46,9 +42,9 @@ class HartiganSearch:
         The rows ``I(f)`` of every object by role (App. C).
     n_objects, n_components : int
     max_sweeps : int, default 50
-    compiled : bool or None, default None
-        Run the Gaussian family's search compiled (the same moves, the values to round-off); None: from
-        :data:`COMPILED_MIN_OBJECTS` objects. Other families always run the generic search.
+    compiled : bool, default True
+        Run the Gaussian family's search compiled (:mod:`._hartigan_kernel`: the same moves, the values to
+        round-off). Other families always run the generic search.
 
     The value of "type t with object f added" (and of "f's type without f")
     changes only when type t's members change, so it is kept until then
@@ -56,9 +52,9 @@ class HartiganSearch:
     """
 
     def __init__(self, family: FactorFamily, roles: Sequence[tuple[int, Any]], n_objects: int, n_components: int,
-                 max_sweeps: int = 50, compiled: bool | None = None) -> None:
+                 max_sweeps: int = 50, compiled: bool = True) -> None:
         self.family, self.roles = family, list(roles)
-        self.compiled = n_objects >= COMPILED_MIN_OBJECTS if compiled is None else bool(compiled)
+        self.compiled = bool(compiled)
         self.n_objects, self.n_components, self.max_sweeps = n_objects, n_components, max_sweeps
         lengths = [length for length, _ in self.roles]
         # roles of one tuple length have statistics of one shape: scored in one call

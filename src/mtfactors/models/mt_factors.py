@@ -70,6 +70,17 @@ class _EMData:
     layout: SweepLayout
 
 
+def best_start(starts: list[tuple[np.ndarray, float]]) -> np.ndarray:
+    """The types of the first start whose objective is the best to within ``1e-9`` of its size.
+
+    Starts that end in one partition (often with the types' labels permuted) have objectives equal up to
+    round-off; taking the strict maximum would let round-off choose among them (and the labels steer the Gibbs
+    phase's draws), so the first of them is taken, whatever computed the objectives.
+    """
+    best = max(value for _, value in starts)
+    return next(types for types, value in starts if value >= best - 1e-9 * max(1.0, abs(best)))
+
+
 class MTFactors(FactoredModel):
     """Multi-task factored model: objects share models through latent types.
 
@@ -449,7 +460,7 @@ class MTFactors(FactoredModel):
             types = rng.integers(c, size=n_objects)
         else:
             starts = [self._hartigan(roles, n_objects, rng) for _ in range(self.n_init)]
-            types = max(starts, key=lambda start: start[1])[0]
+            types = best_start(starts)
         agent_ll = 0.0
         if agent is not None:
             agent_ll = float(family.paired(agent, family.fit(agent, 1)).sum())
