@@ -604,10 +604,12 @@ def log_density_rows(phi: np.ndarray, dx: np.ndarray, params: GaussianParameters
     """
     n, d = dx.shape
     m = params.n_models
-    mean = (phi @ np.moveaxis(params.weights, 0, 1).reshape(phi.shape[1], m * d)).reshape(n, m, d)
-    resid = np.moveaxis(dx[:, None, :] - mean, 1, 0)  # (M, n, D)
-    whitened = resid @ np.swapaxes(np.linalg.inv(params.cholesky), -1, -2)  # L^-1 r, batched over models
-    quad = np.einsum("mnd,mnd->nm", whitened, whitened)
+    # L_m^-1 (dx - W_m^T phi) = G_m dx - (W_m G_m^T)^T phi with G_m = L_m^-1: two matrix products over all models
+    whiten = np.linalg.inv(params.cholesky)  # (M, D, D)
+    of_dx = np.swapaxes(whiten, -1, -2).transpose(1, 0, 2).reshape(d, m * d)  # [e, (m, d)] = G_m[d, e]
+    of_phi = (params.weights @ np.swapaxes(whiten, -1, -2)).transpose(1, 0, 2).reshape(phi.shape[1], m * d)
+    whitened = dx @ of_dx - phi @ of_phi  # (n, M D)
+    quad = np.einsum("nk,nk->n", whitened.reshape(n * m, d), whitened.reshape(n * m, d)).reshape(n, m)
     return -0.5 * (params.log_norm[None, :] + quad)
 
 

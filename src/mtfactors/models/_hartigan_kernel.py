@@ -89,9 +89,10 @@ def _own_log_likelihood(xtx, xty, yty, count, ridge, floor, prior_count, prior_c
         for i in range(b):
             for e in range(d):
                 weights[i, e] += ridge * prior_weights[i, e]
+    rhs = weights.copy()
     _solve_cholesky(lhs, weights)
-    gram_weights = xtx @ weights  # (B, D)
-    rss = yty.copy()  # yty - cross - cross^T + W^T xtx W, cross = xty^T W
+    # rss = yty - cross - cross^T + W^T xtx W with cross = xty^T W, and xtx W = rhs - shift W (A W = rhs)
+    rss = yty.copy()
     for e in range(d):
         for g in range(d):
             cross_eg = 0.0
@@ -100,7 +101,7 @@ def _own_log_likelihood(xtx, xty, yty, count, ridge, floor, prior_count, prior_c
             for i in range(b):
                 cross_eg += xty[i, e] * weights[i, g]
                 cross_ge += xty[i, g] * weights[i, e]
-                quad += weights[i, e] * gram_weights[i, g]
+                quad += weights[i, e] * (rhs[i, g] - shift * weights[i, g])
             rss[e, g] += quad - cross_eg - cross_ge
     covariance = np.empty((d, d))
     scale = 1.0 / max(count + prior_count, 1e-300)
