@@ -9,8 +9,8 @@ the refit, as ``mtfactors reproduce`` fits them) and the first ``--types-runs`` 
 Hartigan start is run by the generic and by the compiled search from the same random numbers. Counted: the
 starts whose types differ, the largest relative difference of their objectives, the fits in which two or more
 starts tie to round-off (within 1e-9 of the best), the fits in which the strict maximum takes another start than
-:func:`mtfactors.models.mt_factors.best_start` (the first of the tied ones), and the fits in which that rule
-chooses differently on the two searches' objectives. Written to ``benchmarks/hartigan_starts.json``.
+:func:`mtfactors.models.mt_factors.best_start` (the first of the tied ones), and the fits in which that rule, or
+the strict maximum, chooses differently on the two searches' objectives. Written to ``benchmarks/hartigan_starts.json``.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def count(trials: int, types_runs: int, preset: str = "paper", sizes: tuple[int,
     config = resolve_config(preset)
     domain = trial_domain(config)
     record = {"fits": 0, "starts": 0, "types_differ": 0, "objective_max_rel": 0.0, "ties": 0,
-              "strict_maximum_differs": 0, "compiled_rule_differs": 0}
+              "strict_maximum_differs": 0, "compiled_rule_differs": 0, "compiled_strict_maximum_differs": 0}
     seen: list[tuple[tuple[np.ndarray, float], tuple[np.ndarray, float]]] = []
 
     def both(model, roles, n_objects, rng):
@@ -70,6 +70,8 @@ def count(trials: int, types_runs: int, preset: str = "paper", sizes: tuple[int,
             record["strict_maximum_differs"] += int(best_start(generic) is not generic[int(np.argmax(values))][0])
             chosen = [best_start(generic) is g[0] for g in generic]
             record["compiled_rule_differs"] += int(chosen != [best_start(compiled) is c[0] for c in compiled])
+            record["compiled_strict_maximum_differs"] += int(
+                int(np.argmax(values)) != int(np.argmax([value for _, value in compiled])))
         return out
 
     jobs = [("data", "mt-fit", size, trial) for size in (sizes or config["grid"]["sizes"]) for trial in range(trials)]
