@@ -73,11 +73,12 @@ class STFactors(FactoredModel):
         Number of training rows behind each model.
     row_counts_ : dict {length: ndarray of shape (n_tuples,)}
         ``n_rows_`` as floats: the ``n`` of :meth:`uncertainty` (``kind="count"``).
-    gram_ : dict {length: ndarray of shape (n_tuples, B, B)}
+    gram_ : dict {length: ndarray or SetGrams of shape (n_tuples, B, B)}
         The Gaussian family: each model's ``Phi^T Phi`` (its sufficient statistics' Gram matrix,
-        kept from the fit), for :meth:`uncertainty` (``kind="variance"``,
-        which factors ``Phi^T Phi + lambda I`` on first use). Set by ``fit``;
-        a model read from a file has none.
+        kept from the fit; for a length with tuples of fewer rows than features a
+        :class:`~mtfactors.gaussian.SetGrams`, which forms a tuple's matrix when indexed), for
+        :meth:`uncertainty` (``kind="variance"``, which factors ``Phi^T Phi + lambda I`` on first
+        use). Set by ``fit``; a model read from a file has none.
     fit_seconds_ : float
     """
 
