@@ -139,39 +139,67 @@ def own_values(xtx, xty, yty, count, ridge, floor, prior_count, prior_covariance
     return out, True
 
 
+def pack(parts: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Arrays of every role (``parts[r]``: the same number of arrays of at most 3 axes for every role) in one flat
+    float64 array and an index ``(n_roles, n_fields, 4)`` of offset and shape (padded with 1s): one compiled
+    signature whatever the number of roles (a tuple of arrays would compile once per length)."""
+    n_fields = len(parts[0])
+    index = np.ones((len(parts), n_fields, 4), dtype=np.int64)
+    pieces, offset = [], 0
+    for r, arrays in enumerate(parts):
+        for k, array in enumerate(arrays):
+            array = np.ascontiguousarray(array, dtype=np.float64)
+            index[r, k, 0] = offset
+            index[r, k, 1:1 + array.ndim] = array.shape
+            pieces.append(array.ravel())
+            offset += array.size
+    flat = np.concatenate(pieces) if pieces else np.zeros(0)
+    return flat, index
+
+
+@numba.njit(cache=True, nogil=True)
+def _part(flat, index, r, field):
+    """Role ``r``'s array ``field`` of a :func:`pack` (a 3-axis view: a 2-axis array has a last axis of 1)."""
+    offset, a, b, c = index[r, field, 0], index[r, field, 1], index[r, field, 2], index[r, field, 3]
+    return flat[offset:offset + a * b * c].reshape((a, b, c))
+
+
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
-def _try(r, t, f, sign, sums_xtx, sums_xty, sums_yty, sums_count, owns_xtx, owns_xty, owns_yty, owns_count,
-         ridge, floor, prior_count, prior_covariance, prior_weights, centred):
+def _try(r, t, f, sign, sums, sums_index, sums_count, owns, owns_index, owns_count, ridge, floor, prior_count,
+         prior_covariance, prior, prior_index, centred):
     """Role ``r``'s value of type ``t`` with object ``f``'s statistics added (``sign`` 1) or removed (-1)."""
     if sign > 0:
-        xtx = sums_xtx[r][t] + owns_xtx[r][f]
-        xty = sums_xty[r][t] + owns_xty[r][f]
-        yty = sums_yty[r][t] + owns_yty[r][f]
+        xtx = _part(sums, sums_index, r, 0)[t] + _part(owns, owns_index, r, 0)[f]
+        xty = _part(sums, sums_index, r, 1)[t] + _part(owns, owns_index, r, 1)[f]
+        yty = _part(sums, sums_index, r, 2)[t] + _part(owns, owns_index, r, 2)[f]
         count = sums_count[r, t] + owns_count[r, f]
     else:
-        xtx = sums_xtx[r][t] - owns_xtx[r][f]
-        xty = sums_xty[r][t] - owns_xty[r][f]
-        yty = sums_yty[r][t] - owns_yty[r][f]
+        xtx = _part(sums, sums_index, r, 0)[t] - _part(owns, owns_index, r, 0)[f]
+        xty = _part(sums, sums_index, r, 1)[t] - _part(owns, owns_index, r, 1)[f]
+        yty = _part(sums, sums_index, r, 2)[t] - _part(owns, owns_index, r, 2)[f]
         count = max(sums_count[r, t] - owns_count[r, f], 0.0)
     return _own_log_likelihood(xtx, xty, yty, count, ridge, floor, prior_count, prior_covariance,
-                               prior_weights[r], centred[r])
+                               _part(prior, prior_index, r, 0)[:, :, 0], centred[r])
 
 
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
-def hartigan_sweep(order, types, sums_xtx, sums_xty, sums_yty, sums_count, owns_xtx, owns_xty, owns_yty,
-                   owns_count, has_rows, batch_roles, batch_start, values, objective, version, with_cache,
-                   with_roles, with_version, without_cache, without_roles, without_key, ridge, floor, prior_count,
-                   prior_covariance, prior_weights, centred):
+def hartigan_sweep(order, types, sums, sums_index, sums_count, owns, owns_index, owns_count, has_rows, batch_roles,
+                   batch_start, values, objective, version, with_cache, with_roles, with_version, without_cache,
+                   without_roles, without_key, ridge, floor, prior_count, prior_covariance, prior, prior_index,
+                   centred):
     """One sweep of :meth:`HartiganSearch.run` over the objects in ``order``, updating the state arrays in place.
 
     Parameters
     ----------
-    sums_* : tuples (one array per role) of the types' statistics (C, ...); ``sums_count`` (n_roles, C)
-    owns_* : tuples of the objects' statistics (n_objects, ...); ``owns_count`` (n_roles, n_objects)
+    sums, sums_index : :func:`pack` of every role's types' ``xtx``, ``xty``, ``yty`` (C, ...); ``sums_count``
+        (n_roles, C)
+    owns, owns_index : :func:`pack` of every role's objects' statistics (n_objects, ...); ``owns_count``
+        (n_roles, n_objects)
     has_rows : bool (n_objects, n_roles)
     batch_roles, batch_start : the roles grouped by tuple length (the reference's batches), flat
     values : (n_roles, C) every role's current value of every type; objective : (C,) their sums
-    the caches as in the reference; prior_weights : tuple of (B, D) per role, used where ``centred[r]``
+    the caches as in the reference; prior, prior_index : :func:`pack` of each role's ``W_0`` (B, D), used
+    where ``centred[r]``
 
     Returns
     -------
@@ -200,9 +228,9 @@ def hartigan_sweep(order, types, sums_xtx, sums_xty, sums_yty, sums_count, owns_
                 for j in range(targets):
                     column = columns[j]
                     if has_rows[f, r]:
-                        value, ok = _try(r, column, f, 1 if j < n_stale else -1, sums_xtx, sums_xty, sums_yty,
-                                         sums_count, owns_xtx, owns_xty, owns_yty, owns_count, ridge, floor,
-                                         prior_count, prior_covariance, prior_weights, centred)
+                        value, ok = _try(r, column, f, 1 if j < n_stale else -1, sums, sums_index, sums_count,
+                                         owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance,
+                                         prior, prior_index, centred)
                         if not ok:
                             return moved, False
                         by_role[r, j] = value
@@ -240,12 +268,10 @@ def hartigan_sweep(order, types, sums_xtx, sums_xty, sums_yty, sums_count, owns_
                 best, best_gain = t, gain
         if best_gain > 1e-9 * max(1.0, abs(total_objective)):
             for r in range(n_roles):
-                sums_xtx[r][old] -= owns_xtx[r][f]
-                sums_xtx[r][best] += owns_xtx[r][f]
-                sums_xty[r][old] -= owns_xty[r][f]
-                sums_xty[r][best] += owns_xty[r][f]
-                sums_yty[r][old] -= owns_yty[r][f]
-                sums_yty[r][best] += owns_yty[r][f]
+                for field in range(3):
+                    own = _part(owns, owns_index, r, field)[f]
+                    _part(sums, sums_index, r, field)[old] -= own
+                    _part(sums, sums_index, r, field)[best] += own
                 sums_count[r, old] = max(sums_count[r, old] - owns_count[r, f], 0.0)
                 sums_count[r, best] += owns_count[r, f]
                 values[r, old] = without_roles[f, r]

@@ -83,22 +83,24 @@ class HartiganSearch:
         prior_covariance = (np.zeros((dim, dim)) if family.prior_covariance is None
                             else np.ascontiguousarray(family.prior_covariance, dtype=np.float64))
         centre = [family.prior_weights.get(stats.n_features) for stats in owns]
-        prior_weights = tuple(np.zeros((stats.n_features, dim)) if w is None else np.ascontiguousarray(w)
-                              for stats, w in zip(owns, centre, strict=True))
+        prior_weights = [np.zeros((stats.n_features, dim)) if w is None else np.ascontiguousarray(w, dtype=np.float64)
+                         for stats, w in zip(owns, centre, strict=True)]
+        prior, prior_index = _hartigan_kernel.pack([[w] for w in prior_weights])
         centred = np.array([w is not None for w in centre])
         settings = (float(family.ridge), float(family.covariance_floor), float(family.prior_count),
                     prior_covariance)
-        field = lambda parts, name: tuple(np.ascontiguousarray(getattr(p, name), dtype=np.float64)  # noqa: E731
-                                          for p in parts)
-        sums_xtx, sums_xty, sums_yty = field(sums, "xtx"), field(sums, "xty"), field(sums, "yty")
         sums_count = np.array([part.count for part in sums], dtype=float)
         values = np.zeros((len(owns), c))
-        for r in range(len(owns)):
-            values[r], ok = _hartigan_kernel.own_values(sums_xtx[r], sums_xty[r], sums_yty[r], sums_count[r],
-                                                        *settings, prior_weights[r], bool(centred[r]))
+        for r, part in enumerate(sums):
+            values[r], ok = _hartigan_kernel.own_values(
+                np.ascontiguousarray(part.xtx), np.ascontiguousarray(part.xty), np.ascontiguousarray(part.yty),
+                sums_count[r], *settings, prior_weights[r], bool(centred[r]))
             if not ok:
                 return None
         objective = values.sum(0)
+        # one flat array per kind of statistics: one compiled signature whatever the number of roles
+        packed_sums, sums_index = _hartigan_kernel.pack([[part.xtx, part.xty, part.yty] for part in sums])
+        packed_owns, owns_index = _hartigan_kernel.pack([[part.xtx, part.xty, part.yty] for part in owns])
         batch_roles = np.array([index for batch in self.batches for index in batch], dtype=np.int64)
         batch_start = np.cumsum([0] + [len(batch) for batch in self.batches]).astype(np.int64)
         n_roles = len(owns)
@@ -109,14 +111,12 @@ class HartiganSearch:
             without_key=np.full((n_objects, 2), -1, dtype=np.int64))
         owns_count = np.array([part.count for part in owns], dtype=float)
         has_rows = np.ascontiguousarray((owns_count > 1e-12).T)
-        owns_xtx, owns_xty, owns_yty = field(owns, "xtx"), field(owns, "xty"), field(owns, "yty")
         for _ in range(self.max_sweeps):
             moved, ok = _hartigan_kernel.hartigan_sweep(
-                rng.permutation(n_objects), types, sums_xtx, sums_xty, sums_yty, sums_count, owns_xtx, owns_xty,
-                owns_yty, owns_count, has_rows, batch_roles, batch_start, values,
-                objective, state["version"], state["with_cache"], state["with_roles"], state["with_version"],
-                state["without_cache"], state["without_roles"], state["without_key"], *settings, prior_weights,
-                centred)
+                rng.permutation(n_objects), types, packed_sums, sums_index, sums_count, packed_owns, owns_index,
+                owns_count, has_rows, batch_roles, batch_start, values, objective, state["version"],
+                state["with_cache"], state["with_roles"], state["with_version"], state["without_cache"],
+                state["without_roles"], state["without_key"], *settings, prior, prior_index, centred)
             if not ok:
                 return None
             if not moved:
