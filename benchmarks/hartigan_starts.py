@@ -34,7 +34,7 @@ def count(trials: int, types_runs: int, preset: str = "paper", sizes: tuple[int,
     from mtfactors.experiments.jobs import select, trial_data, trial_domain
     from mtfactors.models import MTFactors
     from mtfactors.models.hartigan import HartiganSearch
-    from mtfactors.models.mt_factors import best_start
+    from mtfactors.models.mt_factors import best_start, tied_with_best
 
     config = resolve_config(preset)
     domain = trial_domain(config)
@@ -64,9 +64,8 @@ def count(trials: int, types_runs: int, preset: str = "paper", sizes: tuple[int,
             generic = [g for g, _ in seen]
             compiled = [c for _, c in seen]
             values = [value for _, value in generic]
-            best = max(values)
             record["fits"] += 1
-            record["ties"] += int(sum(v >= best - 1e-9 * max(1.0, abs(best)) for v in values) > 1)
+            record["ties"] += int(tied_with_best(values).sum() > 1)
             record["strict_maximum_differs"] += int(best_start(generic) is not generic[int(np.argmax(values))][0])
             chosen = [best_start(generic) is g[0] for g in generic]
             record["compiled_rule_differs"] += int(chosen != [best_start(compiled) is c[0] for c in compiled])

@@ -268,11 +268,13 @@ class SetStatistics:
             out.count[m] += part.count
         return out
 
-    def _by_size(self):
-        """``(positions among the few sets, row indices (n, L))`` for every size ``L`` of the few sets."""
-        starts = self.few_starts
-        for size in np.unique(self.few_sizes).tolist():
-            which = np.flatnonzero(self.few_sizes == size)
+    def _by_size(self, few: np.ndarray | None = None):
+        """``(positions in few, row indices (n, L))`` for every size ``L`` among the few sets ``few`` (positions
+        among the few sets; all by default)."""
+        few = np.arange(self.few_sets.size) if few is None else few
+        starts, sizes = self.few_starts[few], self.few_sizes[few]
+        for size in np.unique(sizes).tolist():
+            which = np.flatnonzero(sizes == size)
             yield which, starts[which][:, None] + np.arange(size)
 
     def gram(self, sets: np.ndarray) -> np.ndarray:
@@ -287,12 +289,9 @@ class SetStatistics:
         dense = at >= 0
         out[dense] = self.dense.xtx[at[dense]]
         targets = np.flatnonzero(~dense)
-        few = -2 - at[targets]
-        starts, sizes = self.few_starts[few], self.few_sizes[few]
-        for size in np.unique(sizes).tolist():
-            which = sizes == size
-            rows = self.phi[starts[which][:, None] + np.arange(size)]  # (n, L, B)
-            out[targets[which]] = np.swapaxes(rows, -1, -2) @ rows
+        for which, rows in self._by_size(-2 - at[targets]):
+            phi = self.phi[rows]  # (n, L, B)
+            out[targets[which]] = np.swapaxes(phi, -1, -2) @ phi
         return out
 
     def fit(self, ridge: float, covariance_floor: float = DEFAULT_COVARIANCE_FLOOR, prior_count: float = 0.0,

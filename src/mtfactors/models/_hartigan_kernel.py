@@ -167,17 +167,11 @@ def _part(flat, index, r, field):
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def _try(r, t, f, sign, sums, sums_index, sums_count, owns, owns_index, owns_count, ridge, floor, prior_count,
          prior_covariance, prior, prior_index, centred):
-    """Role ``r``'s value of type ``t`` with object ``f``'s statistics added (``sign`` 1) or removed (-1)."""
-    if sign > 0:
-        xtx = _part(sums, sums_index, r, 0)[t] + _part(owns, owns_index, r, 0)[f]
-        xty = _part(sums, sums_index, r, 1)[t] + _part(owns, owns_index, r, 1)[f]
-        yty = _part(sums, sums_index, r, 2)[t] + _part(owns, owns_index, r, 2)[f]
-        count = sums_count[r, t] + owns_count[r, f]
-    else:
-        xtx = _part(sums, sums_index, r, 0)[t] - _part(owns, owns_index, r, 0)[f]
-        xty = _part(sums, sums_index, r, 1)[t] - _part(owns, owns_index, r, 1)[f]
-        yty = _part(sums, sums_index, r, 2)[t] - _part(owns, owns_index, r, 2)[f]
-        count = max(sums_count[r, t] - owns_count[r, f], 0.0)
+    """Role ``r``'s value of type ``t`` with object ``f``'s statistics added (``sign`` 1.0) or removed (-1.0)."""
+    xtx = _part(sums, sums_index, r, 0)[t] + sign * _part(owns, owns_index, r, 0)[f]
+    xty = _part(sums, sums_index, r, 1)[t] + sign * _part(owns, owns_index, r, 1)[f]
+    yty = _part(sums, sums_index, r, 2)[t] + sign * _part(owns, owns_index, r, 2)[f]
+    count = max(sums_count[r, t] + sign * owns_count[r, f], 0.0)
     return _own_log_likelihood(xtx, xty, yty, count, ridge, floor, prior_count, prior_covariance,
                                _part(prior, prior_index, r, 0)[:, :, 0], centred[r])
 
@@ -228,7 +222,7 @@ def hartigan_sweep(order, types, sums, sums_index, sums_count, owns, owns_index,
                 for j in range(targets):
                     column = columns[j]
                     if has_rows[f, r]:
-                        value, ok = _try(r, column, f, 1 if j < n_stale else -1, sums, sums_index, sums_count,
+                        value, ok = _try(r, column, f, 1.0 if j < n_stale else -1.0, sums, sums_index, sums_count,
                                          owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance,
                                          prior, prior_index, centred)
                         if not ok:

@@ -134,8 +134,7 @@ class GaussianFamily:
         if block.next_states is None:
             raise ValueError("statistics need rows with next states")
         dx = self._change(block.next_states, block.x_h[:, 0])
-        cached = "data" in block.__dict__
-        if rows is None and cached:
+        if rows is None and "data" in block.__dict__:
             return grouped_statistics(block.data.phi, dx, group, n_groups)
         if rows is None:
             order = None if np.all(group[1:] >= group[:-1]) else np.argsort(group, kind="stable")
@@ -148,9 +147,7 @@ class GaussianFamily:
         out = Statistics.zeros((n_groups,), self.features.n_features(block.length), dx.shape[1])
         for start in range(0, count, self.chunk_rows):
             part = slice(start, start + self.chunk_rows) if order is None else order[start:start + self.chunk_rows]
-            phi = (block.data.phi[part] if cached
-                   else self.features.transform(self._inputs(block.x_h[part]), block.actions[part]))
-            grouped_statistics(phi, dx[part], group[part], n_groups, out=out)
+            grouped_statistics(self._features(block, part), dx[part], group[part], n_groups, out=out)
         return out
 
     def set_statistics(self, block: RowBlock, group: np.ndarray, n_groups: int) -> Statistics | SetStatistics:
@@ -169,10 +166,15 @@ class GaussianFamily:
         position = np.cumsum(~few) - 1  # a dense group's position among the dense groups
         dense = self.block_statistics(block, position[group[dense_rows]], dense_sets.size, rows=dense_rows)
         few_rows = few_rows[np.argsort(group[few_rows], kind="stable")]
-        phi = (block.data.phi[few_rows] if "data" in block.__dict__
-               else self.features.transform(self._inputs(block.x_h[few_rows]), block.actions[few_rows]))
         dx = self._change(block.next_states[few_rows], block.x_h[few_rows, 0])
-        return SetStatistics(dense, dense_sets, phi, dx, few_sets, sizes[few_sets], n_groups)
+        return SetStatistics(dense, dense_sets, self._features(block, few_rows), dx, few_sets, sizes[few_sets],
+                             n_groups)
+
+    def _features(self, block: RowBlock, rows: Any) -> np.ndarray:
+        """``phi`` of the rows ``rows`` of ``block``: its row data's when formed, else formed for these rows."""
+        if "data" in block.__dict__:
+            return block.data.phi[rows]
+        return self.features.transform(self._inputs(block.x_h[rows]), block.actions[rows])
 
     def statistics(self, data: GaussianRows, group: np.ndarray, n_groups: int,
                    weight: np.ndarray | None = None) -> Statistics:

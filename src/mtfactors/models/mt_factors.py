@@ -77,8 +77,14 @@ def best_start(starts: list[tuple[np.ndarray, float]]) -> np.ndarray:
     round-off; taking the strict maximum would let round-off choose among them (and the labels steer the Gibbs
     phase's draws), so the first of them is taken, whatever computed the objectives.
     """
-    best = max(value for _, value in starts)
-    return next(types for types, value in starts if value >= best - 1e-9 * max(1.0, abs(best)))
+    tied = tied_with_best([value for _, value in starts])
+    return starts[int(np.argmax(tied))][0]
+
+
+def tied_with_best(values: list[float]) -> np.ndarray:
+    """Which objectives are the best to within ``1e-9`` of its size (bool, one per value)."""
+    best = max(values)
+    return np.asarray(values) >= best - 1e-9 * max(1.0, abs(best))
 
 
 class MTFactors(FactoredModel):
