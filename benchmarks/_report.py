@@ -38,3 +38,20 @@ def write_section(name, body, path=BENCHMARKS_MD):
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end) + r"\n?", re.S)
     text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block
     atomic_write_text(path, text)
+
+
+def run_units(run_and_save, units, workers):
+    """``run_and_save(*unit)`` for every unit (each writes its own result file), in this process for one
+    worker, else in ``workers`` spawned processes; prints each returned line as the unit finishes."""
+    print(f"{len(units)} units to run on {workers} worker(s)", flush=True)
+    if workers == 1:
+        for unit in units:
+            print("done", run_and_save(*unit), flush=True)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(run_and_save, *unit) for unit in units]
+        for future in as_completed(futures):
+            print("done", future.result(), flush=True)

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._report import machine, write_section
+from ._report import machine, run_units, write_section
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "ablation"
@@ -235,19 +235,8 @@ def main(argv=None):
     Path(args.out).mkdir(parents=True, exist_ok=True)
     units = [(s, t) for s in sorted(args.sizes, reverse=True) for t in range(args.trials)
              if not _unit_path(args.out, s, t).exists()]
-    print(f"{len(units)} units to run on {args.workers} worker(s)", flush=True)
     threads = max(1, (os.cpu_count() or 1) // args.workers)
-    if args.workers == 1:
-        for size, trial in units:
-            print("done", _run_and_save(args.out, size, trial, threads, args.preset), flush=True)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_run_and_save, args.out, size, trial, threads, args.preset) for size, trial in units]
-        for future in as_completed(futures):
-            print("done", future.result(), flush=True)
+    run_units(_run_and_save, [(args.out, size, trial, threads, args.preset) for size, trial in units], args.workers)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._report import machine, write_section
+from ._report import machine, run_units, write_section
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "selection_types"
@@ -166,18 +166,7 @@ def main(argv=None):
     Path(args.out).mkdir(parents=True, exist_ok=True)
     units = [(s, k) for s in sorted(args.sizes) for k in range(args.datasets)
              if not _unit_path(args.out, s, k).exists()]
-    print(f"{len(units)} units to run on {args.workers} worker(s)", flush=True)
-    if args.workers == 1:
-        for size, k in units:
-            print("done", _run_and_save(args.out, size, k), flush=True)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_run_and_save, args.out, size, k) for size, k in units]
-        for future in as_completed(futures):
-            print("done", future.result(), flush=True)
+    run_units(_run_and_save, [(args.out, size, k) for size, k in units], args.workers)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .._validation import StrPath, check_float, check_int, parameters_named
+from .._validation import StrPath, check_bool, check_float, check_int, parameters_named
 from ..domain import CollectingDomain
 from ..envs import resolve_domain
 
@@ -139,8 +139,11 @@ SECTIONS: dict[str, tuple[str, ...]] = {
 #: features after the quadratic ones; ``shrink_to_pooled``: MT-factors' ridge prior of every type tuple centred
 #: on the pooled model of its tuple length instead of 0 (ST-factors keeps the paper's prior);
 #: ``common_random_numbers``: every lookahead compares the actions on the same noise; ``noise_scale``: the
-#: lookahead's rollouts use the model's noise times this (0: its mean).
-BEYOND = ("extra_features", "shrink_to_pooled", "common_random_numbers", "noise_scale")
+#: lookahead's rollouts use the model's noise times this (0: its mean); ``select_types_without_extra_features``
+#: (with ``extra_features``): MT-factors' holdout and types come from the same model without the extra features,
+#: and the model with them is fitted from those types (``select_model(types_from=...)``).
+BEYOND = ("extra_features", "shrink_to_pooled", "common_random_numbers", "noise_scale",
+          "select_types_without_extra_features")
 
 
 def _beyond_defaults():
@@ -149,7 +152,8 @@ def _beyond_defaults():
 
     model, look = MTFactors(), LookaheadSettings()
     return {"extra_features": model.extra_features, "shrink_to_pooled": model.shrink_to_pooled,
-            "common_random_numbers": look.common_random_numbers, "noise_scale": look.noise_scale}
+            "common_random_numbers": look.common_random_numbers, "noise_scale": look.noise_scale,
+            "select_types_without_extra_features": False}  # select_model's default: types_from=None
 
 
 def beyond_options(config: Mapping[str, Any]) -> dict[str, Any]:
@@ -175,6 +179,15 @@ def model_template(config: Mapping[str, Any], method: str) -> Any:
         return MTFactors(**config["mt_factors"], extra_features=options["extra_features"],
                          shrink_to_pooled=options["shrink_to_pooled"])
     return STFactors(extra_features=options["extra_features"])
+
+
+def types_template(config: Mapping[str, Any], method: str) -> Any:
+    """The template MT-factors' holdout and types come from (``select_model(types_from=...)``): the ``mt``
+    template without the extra features when ``[beyond] select_types_without_extra_features`` is on, else None
+    (the holdout is the method's own)."""
+    if method != "mt" or not beyond_options(config)["select_types_without_extra_features"]:
+        return None
+    return model_template(config, "mt").set_params(extra_features=False)
 
 
 def lookahead_settings(config: Mapping[str, Any]) -> Any:
@@ -317,6 +330,10 @@ def _beyond_section(table):
         MTFactors(extra_features=options["extra_features"], shrink_to_pooled=options["shrink_to_pooled"]).check_params()
         look = LookaheadSettings(common_random_numbers=options["common_random_numbers"],
                                  noise_scale=options["noise_scale"])
+        check_bool(options["select_types_without_extra_features"], "select_types_without_extra_features")
+    if options["select_types_without_extra_features"] and not options["extra_features"]:
+        raise ValueError("preset [beyond]: select_types_without_extra_features = true needs extra_features = true "
+                         "(without them the holdout is already the model's own)")
     options.update(common_random_numbers=look.common_random_numbers, noise_scale=look.noise_scale)
     return options if options != defaults else None
 

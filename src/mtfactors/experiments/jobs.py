@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..envs import domain_from_config
-from .config import fitted_q_template, lookahead_settings, model_template, selection_grid
+from .config import fitted_q_template, lookahead_settings, model_template, selection_grid, types_template
 from .grid import job_seed
 
 __all__ = ["evaluate_policy", "fit_q_function", "job_rng", "run_job", "select", "trial_data", "trial_domain"]
@@ -96,12 +96,15 @@ def trial_data(config: Mapping[str, Any], domain: Any, stream: str, size: int, t
 def select(config: Mapping[str, Any], data: Any, domain: Any, method: str, size: int, trial: int,
            stream: str | None = None) -> Any:
     """MT- or ST-factors (``method``) selected by holdout over the configuration's grid and refitted on ``data``,
-    from the stream ``(stream, size, trial)`` (by default ``"<method>-fit"``)."""
+    from the stream ``(stream, size, trial)`` (by default ``"<method>-fit"``); with ``[beyond]
+    select_types_without_extra_features`` MT-factors' holdout and types come from :func:`types_template`."""
     from ..models import select_model
 
+    types_from = types_template(config, method)
     return select_model(data, model_template(config, method).set_params(domain=domain),
                         random_state=job_rng(config, stream or f"{method}-fit", size, trial),
-                        grid=selection_grid(config, method))
+                        grid=selection_grid(config, method),
+                        types_from=None if types_from is None else types_from.set_params(domain=domain))
 
 
 def fit_q_function(config: Mapping[str, Any], model: Any, domain: Any, size: int, trial: int, threads: int,

@@ -13,7 +13,7 @@ from sklearn.exceptions import ConvergenceWarning
 from .._validation import RandomState, check_random_state
 from ..data import Transitions
 from ..domain import FactoredDomain
-from .mt_factors import MTFactors
+from .mt_factors import MTFactors, most_frequent_assignment
 from .rows import shared_preprocessing
 from .st_factors import STFactors
 
@@ -33,7 +33,8 @@ _METHODS: dict[str, type[MTFactors] | type[STFactors]] = {"mt": MTFactors, "st":
 
 def select_model(transitions: Transitions, method: str | STFactors | MTFactors, random_state: RandomState = None, *,
                  grid: Mapping[str, Sequence[Any]] | None = None, domain: FactoredDomain | None = None,
-                 train_fraction: float = 2 / 3, **fixed: Any) -> STFactors | MTFactors:
+                 train_fraction: float = 2 / 3, types_from: MTFactors | None = None,
+                 **fixed: Any) -> STFactors | MTFactors:
     """Choose hyperparameters by held-out log-likelihood, then refit on all data.
 
     Parameters
@@ -53,6 +54,16 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     domain : optional
         Passed to the model.
     train_fraction : float, default 2/3
+    types_from : MTFactors, optional
+        Beyond the paper, for MT-factors: the holdout and the types come
+        from this template instead (for instance the same model without the
+        extra features, whose holdout finds the types where the richer
+        model's prefers fewer): its grid point with the best validation
+        log-likelihood is refitted on all ``transitions``, and the returned
+        model is ``method``'s template with the same chosen values fitted on
+        all ``transitions`` from those types (``initial_types``: the refit's
+        most frequent type sample, :func:`most_frequent_assignment`). Its
+        ``domain`` and ``random_state`` are not used: the selection's are.
     **fixed
         Other hyperparameters passed unchanged to every fit (e.g.
         ``n_gibbs_samples``).
@@ -63,14 +74,18 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
         Refitted on all ``transitions`` with the best values. Its
         ``selection_`` attribute records, for every grid point, the values,
         the total validation log-likelihood and the seconds taken, and
-        ``selected_`` the chosen values.
+        ``selected_`` the chosen values. With ``types_from``: the holdout's
+        records are ``types_from``'s, and ``types_model_`` is its refit, whose
+        types the model started from.
 
     Raises
     ------
     ValueError, TypeError
-        For an unknown method, an empty or unknown grid entry, or bad data
-        (checked for every grid point before the first fit: hyperparameters,
-        data whose features would overflow float64, memory).
+        For an unknown method, an empty or unknown grid entry, ``types_from``
+        that is not an MTFactors or with a method other than MT-factors, or
+        bad data (checked for every grid point, and with ``types_from`` for
+        both templates, before the first fit: hyperparameters, data whose
+        features would overflow float64, memory).
     """
     template: dict[str, Any] = {}
     if isinstance(method, (MTFactors, STFactors)):
@@ -84,8 +99,10 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     if not isinstance(transitions, Transitions):
         raise TypeError(f"transitions must be a mtfactors.Transitions, got {type(transitions).__name__}")
     cls = _METHODS[method]
+    types_template = _types_template(types_from, method)
     grid = dict(default_grid(method, cls(domain, **template).family) if grid is None else grid)
-    fixed = {**{name: value for name, value in template.items() if name not in grid}, **fixed}
+    user_fixed = fixed
+    fixed = {**{name: value for name, value in template.items() if name not in grid}, **user_fixed}
     if not grid:
         raise ValueError("grid must name at least one hyperparameter")
     allowed = set(cls().get_params()) - {"domain", "random_state"}
@@ -95,14 +112,23 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
         if isinstance(values, (str, bytes)) or len(values) == 0:
             raise ValueError(f"grid[{name!r}] must be a non-empty sequence, got {values!r}")
     names = list(grid)
+    # The holdout's model: the method's, or (types_from) the one the types come from.
+    holdout, holdout_fixed = cls, fixed
+    if types_template is not None:
+        holdout = MTFactors
+        holdout_fixed = {**{name: value for name, value in types_template.items() if name not in grid}, **user_fixed}
     # Every grid point's hyperparameters, the data's scale and the memory, before the first fit.
     for values in itertools.product(*(grid[name] for name in names)):
-        cls(domain, **fixed, **dict(zip(names, values, strict=True))).check_params(transitions)
+        point = dict(zip(names, values, strict=True))
+        cls(domain, **fixed, **point).check_params(transitions)
+        if types_template is not None:
+            holdout(domain, **holdout_fixed, **point).check_params(transitions)
     rng = check_random_state(random_state)
     train, validation = transitions.split(train_fraction, rng)
     seeds = rng.integers(2**31, size=2)
     if method == "mt":
         fixed = dict(fixed, random_state=int(seeds[0]))
+        holdout_fixed = dict(holdout_fixed, random_state=int(seeds[0]))
     records = []
     with shared_preprocessing():  # every fit and score reuses the rows of train, validation and all
         for values in itertools.product(*(grid[name] for name in names)):
@@ -110,14 +136,37 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
             start = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                model = cls(domain, **fixed, **params).fit(train)
+                model = holdout(domain, **holdout_fixed, **params).fit(train)
             score = float(model.log_likelihood(validation).sum())
             records.append({**params, "validation_log_likelihood": score, "seconds": time.perf_counter() - start})
         best = max(records, key=lambda record: record["validation_log_likelihood"])
         chosen = {name: best[name] for name in names}
         if method == "mt":
             fixed = dict(fixed, random_state=int(seeds[1]))
+        types_model = None
+        if types_template is not None:
+            types_model = holdout(domain, **dict(holdout_fixed, random_state=int(seeds[1])), **chosen).fit(transitions)
+            fixed = dict(fixed, initial_types=most_frequent_assignment(types_model.assignments_))
         model = cls(domain, **fixed, **chosen).fit(transitions)
     model.selection_ = records
     model.selected_ = chosen
+    if types_model is not None:
+        model.types_model_ = types_model
     return model
+
+
+def _types_template(types_from, method):
+    """``types_from``'s hyperparameters (without domain and random_state), or None; checked."""
+    if types_from is None:
+        return None
+    if not isinstance(types_from, MTFactors):
+        raise TypeError(f"types_from must be an MTFactors (or None), got {type(types_from).__name__}")
+    if method != "mt":
+        raise ValueError(f"types_from needs MT-factors as the method, got {method!r}")
+    params = types_from.get_params()
+    params.pop("random_state", None)
+    params.pop("domain")  # the selection's domain serves both
+    if params.get("initial_types") is not None:
+        raise ValueError("types_from must not have initial_types: its types come from its own holdout")
+    return params
+
