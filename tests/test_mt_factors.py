@@ -262,3 +262,60 @@ def test_initial_types_start_the_em_from_them_and_are_checked():
                          (truth.astype(float), "dtype float64")):
         with pytest.raises(ValueError, match=message):
             MTFactors(beads, n_components=2, initial_types=bad).fit(data)
+
+
+def test_e_step_tables_hold_every_entry_a_type_vector_can_select(lake_data, monkeypatch):
+    """The tables are scored per agent pattern on its models alone: the entries a type vector (the agent 0, the
+    objects 1..C) selects equal a naive table of every fitted model on every group (prefix fallback for the
+    others), and the Gibbs sweeps never read the others (NaN there changes no sample)."""
+    from mtfactors.models._gibbs import gibbs_sweeps
+
+    seen = []
+    original = MTFactors._tables
+
+    def spy(self, fit, parameters, fitted):
+        tables = original(self, fit, parameters, fitted)
+        seen.append((self, fit, parameters, fitted, tables))
+        return tables
+
+    monkeypatch.setattr(MTFactors, "_tables", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        MTFactors(LAKE, n_components=3, ridge=0.1, n_gibbs_samples=3, max_iter=2, random_state=0).fit(lake_data)
+    model, fit, parameters, fitted, tables = seen[-1]
+    base = model._base
+
+    def naive(block, length):
+        table = np.empty((block.n_groups, base**length))
+        mask = fitted[length]
+        table[:, mask] = block.log_likelihood(parameters[length][np.flatnonzero(mask)], prefix_length=length)
+        if not mask.all():
+            fallback = (block.log_likelihood(parameters[1][-1:], prefix_length=1) if length == 1
+                        else naive(block, length - 1)[:, np.flatnonzero(~mask) // base])
+            table[:, ~mask] = fallback
+        return table
+
+    masked = {}
+    for length, block in fit.blocks.items():
+        digits = (np.arange(base**length)[:, None] // base ** np.arange(length - 1, -1, -1)) % base
+        valid = np.all((digits[None, :, :] == 0) == (block.keys == 0)[:, None, :], axis=2)  # (G, M)
+        assert valid.any(axis=1).all()
+        np.testing.assert_allclose(tables[length][valid], naive(block, length)[valid], rtol=1e-12, atol=1e-9)
+        masked[length] = np.where(valid, tables[length], np.nan)
+    assert 1 in fit.blocks and len(fit.blocks) >= 2
+    types = np.r_[0, np.random.default_rng(0).integers(1, 4, LAKE.n_factors - 1)]
+    uniform = np.random.default_rng(1).random((4, LAKE.n_factors - 1))
+    np.testing.assert_array_equal(gibbs_sweeps(types, 3, fit.layout, masked, uniform),
+                                  gibbs_sweeps(types, 3, fit.layout, tables, uniform))
+
+
+@pytest.mark.parametrize("shape", [(60, 7, 3), (5, 4, 1), (3, 0, 2), (4, 2, 0), (20, 5, 4)])
+def test_tuple_lengths_count_the_entries_before_the_first_padding(shape):
+    from mtfactors.models.rows import tuple_lengths
+
+    dependency = np.random.default_rng(sum(shape)).integers(-1, 5, shape)
+    expected = np.zeros(shape[:-1], dtype=np.int64)  # naive: walk each tuple until its first -1
+    for index in np.ndindex(*shape[:-1]):
+        while expected[index] < shape[-1] and dependency[index][expected[index]] >= 0:
+            expected[index] += 1
+    np.testing.assert_array_equal(tuple_lengths(dependency), expected)

@@ -200,15 +200,16 @@ def test_beyond_options_are_recorded_only_when_on():
 
     raw = load_preset("tiny")
     plain = resolve_config(raw)
-    assert "beyond" not in plain and beyond_options(plain) == {"extra_features": False, "shrink_to_pooled": False,
-                                                               "common_random_numbers": False, "noise_scale": 1.0}
+    assert "beyond" not in plain and beyond_options(plain) == {
+        "extra_features": False, "shrink_to_pooled": False, "common_random_numbers": False, "noise_scale": 1.0,
+        "select_types_without_extra_features": False}
     assert tuple(beyond_options(plain)) == BEYOND
     # a table of defaults is the paper: same configuration, same digest (the committed grid stays valid)
     same = resolve_config({**raw, "beyond": {"extra_features": False, "noise_scale": 1}})
     assert same == plain and config_digest(same) == config_digest(plain)
     on = resolve_config({**raw, "beyond": {"common_random_numbers": True}})
     assert on["beyond"] == {"extra_features": False, "shrink_to_pooled": False, "common_random_numbers": True,
-                            "noise_scale": 1.0}
+                            "noise_scale": 1.0, "select_types_without_extra_features": False}
     assert config_digest(on) != config_digest(plain)
     with pytest.raises(ValueError, match=r"preset \[beyond\]: unknown keys \['rollouts'\]"):
         resolve_config({**raw, "beyond": {"rollouts": 8}})
@@ -216,6 +217,10 @@ def test_beyond_options_are_recorded_only_when_on():
         resolve_config({**raw, "beyond": {"extra_features": 1}})
     with pytest.raises(ValueError, match="beyond.noise_scale must be >= 0"):
         resolve_config({**raw, "beyond": {"noise_scale": -1.0}})
+    with pytest.raises(TypeError, match="beyond.select_types_without_extra_features must be True or False"):
+        resolve_config({**raw, "beyond": {"extra_features": True, "select_types_without_extra_features": "yes"}})
+    with pytest.raises(ValueError, match="select_types_without_extra_features = true needs extra_features = true"):
+        resolve_config({**raw, "beyond": {"select_types_without_extra_features": True}})
     with pytest.raises(ValueError, match=r"\[beyond\] must be a table"):
         resolve_config({**raw, "beyond": [1]})
     # the paper preset documents the table with every option off; the beyond preset is the paper's with options on
@@ -248,6 +253,32 @@ def test_jobs_pass_the_beyond_options_to_the_models_and_the_lookahead(monkeypatc
     assert set(seen["lookahead"]) == {(True, 0.5)}
     # both models with the extra features; only MT-factors with the pooled prior
     assert sorted(map(str, seen["models"])) == ["('mt', True, True)", "('st', True, False)", "simulator"]
+
+
+def test_jobs_select_the_types_without_the_extra_features_when_asked():
+    from mtfactors.experiments import jobs
+    from mtfactors.experiments.config import types_template
+    from mtfactors.models import MTFactors, most_frequent_assignment
+
+    raw = load_tiny()
+    config = resolve_config({**raw, "beyond": {"extra_features": True, "shrink_to_pooled": True,
+                                               "select_types_without_extra_features": True}})
+    template = types_template(config, "mt")
+    assert isinstance(template, MTFactors) and not template.extra_features and template.shrink_to_pooled
+    assert types_template(config, "st") is None
+    assert types_template(resolve_config({**raw, "beyond": {"extra_features": True}}), "mt") is None
+    domain = jobs.trial_domain(config)
+    data = jobs.trial_data(config, domain, "data", 300, 0)
+    model = jobs.select(config, data, domain, "mt", 300, 0)
+    types = model.types_model_
+    assert model.extra_features and model.shrink_to_pooled and not types.extra_features and types.shrink_to_pooled
+    assert model.n_components == types.n_components and model.ridge == types.ridge
+    np.testing.assert_array_equal(model.initial_types, most_frequent_assignment(types.assignments_))
+    # the types model is what the plain selection without the extra features gives on the same stream
+    plain = jobs.select(resolve_config({**raw, "beyond": {"shrink_to_pooled": True}}), data, domain, "mt", 300, 0)
+    assert [r["validation_log_likelihood"] for r in model.selection_] == [
+        r["validation_log_likelihood"] for r in plain.selection_]
+    np.testing.assert_array_equal(types.assignments_, plain.assignments_)
 
 
 def load_tiny():

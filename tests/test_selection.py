@@ -62,6 +62,48 @@ def test_same_seed_same_selection(data):
     np.testing.assert_array_equal(a.assignments_, b.assignments_)
 
 
+def test_types_from_chooses_the_values_and_types_with_another_template(data):
+    from mtfactors.models import most_frequent_assignment
+
+    grid = {"n_components": [1, 2]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        model = select_model(data, MTFactors(BEADS, ridge=0.5), random_state=2, grid=grid, n_gibbs_samples=3,
+                             types_from=MTFactors(shrink_to_pooled=True, ridge=0.05))
+        alone = select_model(data, MTFactors(BEADS, shrink_to_pooled=True, ridge=0.05), random_state=2, grid=grid,
+                             n_gibbs_samples=3)
+    # the holdout and the types are the other template's selection (same split and seeds) ...
+    assert model.selection_ == [dict(r, seconds=m["seconds"])
+                                for r, m in zip(alone.selection_, model.selection_, strict=True)]
+    assert model.selected_ == alone.selected_ == {"n_components": 2}
+    types = model.types_model_
+    assert types.shrink_to_pooled and types.ridge == 0.05 and types.n_gibbs_samples == 3
+    np.testing.assert_array_equal(types.assignments_, alone.assignments_)
+    # ... and the model is the method's template with the chosen values, fitted from those types
+    assert not model.shrink_to_pooled and model.ridge == 0.5 and model.n_components == 2
+    np.testing.assert_array_equal(model.initial_types, most_frequent_assignment(types.assignments_))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        refit = MTFactors(BEADS, ridge=0.5, n_components=2, n_gibbs_samples=3, initial_types=model.initial_types,
+                          random_state=model.random_state).fit(data)
+    np.testing.assert_array_equal(model.assignments_, refit.assignments_)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        ({"types_from": STFactors()}, TypeError, "types_from must be an MTFactors"),
+        ({"method": "st", "types_from": MTFactors()}, ValueError, "types_from needs MT-factors as the method"),
+        ({"types_from": MTFactors(initial_types=[1] * 12)}, ValueError, "types_from must not have initial_types"),
+        ({"types_from": MTFactors(ridge=-1.0)}, ValueError, "ridge must be >= 0"),
+    ],
+)
+def test_bad_types_from(data, kwargs, error, message):
+    arguments = {"method": "mt", "random_state": 0, "domain": BEADS, "grid": {"n_components": [2]}, **kwargs}
+    with pytest.raises(error, match=message):
+        select_model(data, **arguments)
+
+
 @pytest.mark.parametrize(
     "kwargs, error, message",
     [

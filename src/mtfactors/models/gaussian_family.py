@@ -39,7 +39,7 @@ from ..gaussian import (
     variance_factors,
 )
 from .files import stored_array
-from .rows import RowBlock
+from .rows import RowBlock, reuse
 
 #: Largest bound on a sum of squared features or changes that a fit accepts: the statistics, their products in
 #: the ridge fit and the log-densities then stay far from float64's 1.8e308.
@@ -349,11 +349,15 @@ class GaussianFamily:
         ``|x| + |x'|``, and a sum runs over ``n_samples * n_factors`` rows.
         """
         n_rows = transitions.n_samples * transitions.n_factors
+
+        def largest():  # of the data alone: once per data set inside shared_preprocessing
+            return np.abs(transitions.states).max(axis=(0, 1)), np.abs(transitions.next_states).max(axis=(0, 1))
+
+        largest_state, largest_next = reuse(transitions, None, "largest-abs", largest)
         with np.errstate(over="ignore", invalid="ignore"):
-            largest_state = np.abs(transitions.states).max(axis=(0, 1))
             z_max = float(max(1.0, (self._inputs(largest_state) / self.features.state_scale).max(),
                               np.abs(self.features.scaled_actions).max()))
-            change = largest_state + np.abs(transitions.next_states).max(axis=(0, 1))
+            change = largest_state + largest_next
             dx_max = float((change if self.entries is None else change[self.entries]).max())
         log_bound = math.log(OVERFLOW_BOUND)
         if not np.isfinite(z_max) or math.log(n_rows) + 4 * math.log(z_max) > log_bound:

@@ -64,24 +64,36 @@ class GroupBlock:
         group = np.repeat(np.arange(index.size), self.sizes[index])
         return self.family.statistics(self.rows[rows], group, index.size)
 
-    def log_likelihood(self, params: Any, prefix_length: int | None = None) -> np.ndarray:
+    def log_likelihood(self, params: Any, prefix_length: int | None = None,
+                       groups: np.ndarray | None = None) -> np.ndarray:
         """Summed log-likelihood of each group under each model: (G, M).
 
         With ``prefix_length``, the rows are scored as rows of the first
-        ``prefix_length`` factors of their tuple (the fallback).
+        ``prefix_length`` factors of their tuple (the fallback). With
+        ``groups`` (int array), only those groups, in that order: (len(groups), M).
         """
         prefix = self.length if prefix_length is None else prefix_length
         if self.rows_mode:
-            rows = self.family.row_table(self.family.prefix_data(self.rows, self.length, prefix), params)
-            return np.add.reduceat(rows, self.starts, axis=0) if rows.shape[0] else np.zeros((0, params.n_models))
-        return self.family.table(self.family.prefix_statistics(self.stats, self.length, prefix), params)
+            data, starts = self.rows, self.starts
+            if groups is not None:
+                data = self.rows[expand_groups(self.starts[groups], self.sizes[groups])]
+                starts = np.r_[0, np.cumsum(self.sizes[groups])[:-1]].astype(np.int64)
+            rows = self.family.row_table(self.family.prefix_data(data, self.length, prefix), params)
+            if not rows.shape[0]:
+                return np.zeros((0 if groups is None else len(groups), params.n_models))
+            return np.add.reduceat(rows, starts, axis=0)
+        stats = self.stats if groups is None else self.stats[groups]
+        return self.family.table(self.family.prefix_statistics(stats, self.length, prefix), params)
 
     def model_statistics(self, group: np.ndarray, model: np.ndarray, weight: np.ndarray, n_models: int) -> Any:
         """Statistics of every model from weighted (group, model) pairs."""
         if self.rows_mode:
-            rows = expand_groups(self.starts[group], self.sizes[group])
             row_model = np.repeat(model, self.sizes[group])
             row_weight = np.repeat(weight, self.sizes[group])
-            return self.family.statistics(self.rows[rows], row_model, n_models, row_weight)
+            if group.size == self.n_groups and np.array_equal(group, np.arange(self.n_groups)):
+                data = self.rows  # every group once, in order (the type samples agree): the rows as they are
+            else:
+                data = self.rows[expand_groups(self.starts[group], self.sizes[group])]
+            return self.family.statistics(data, row_model, n_models, row_weight)
         matrix = scipy.sparse.csr_matrix((weight, (model, group)), shape=(n_models, self.n_groups))
         return self.stats.combine(matrix)

@@ -313,10 +313,10 @@ class MTFactors(FactoredModel):
         pairs : {length: (group, model, weight)} with weights summing to one
         per group and sample (the ``1/K`` of eq. 10).
 
-        Returns ``(parameters, fitted, kept)``; ``kept`` {length: (count (M,),
-        the family's uncertainty statistics)} of every model, as fitted (0
-        without rows), or None for a length without rows: what
-        :meth:`uncertainty` keeps of the last M-step.
+        Returns ``(parameters, fitted, kept)``; ``kept`` {length: (count (M,)
+        of every model, as fitted (0 without rows), the models with rows, the
+        family's uncertainty statistics of those)}, or None for a length
+        without rows: what :meth:`uncertainty` keeps of the last M-step.
         """
         family = self.family_
         parameters, fitted, kept = {}, {}, {}
@@ -328,14 +328,23 @@ class MTFactors(FactoredModel):
             block = fit.blocks.get(length)
             if block is not None and length in pairs and pairs[length][0].size:
                 group, model, weight = pairs[length]
-                stats = block.model_statistics(group, model, weight, n_models)
-                has_rows = stats.count > 1e-12
-                kept[length] = (np.where(has_rows, stats.count, 0.0), family.uncertainty_statistics(stats))
-                if has_rows.any():
+                # The statistics of the models with pairs only (most of (C+1)^L have none): no zeros to fill
+                # and copy; each model's sums are those of the full array's, bit for bit.
+                used, compact = np.unique(model, return_inverse=True)
+                stats = block.model_statistics(group, compact.ravel(), weight, used.size)
+                has = stats.count > 1e-12
+                if not has.all():
+                    stats = stats[has]
+                models = used[has]
+                has_rows[models] = True
+                count = np.zeros(n_models)
+                count[models] = stats.count
+                kept[length] = (count, models, family.uncertainty_statistics(stats))
+                if models.size:
                     prefix = None
                     if family.uses_prefix and length > 1:  # model (t_1..t_L)'s prefix is (t_1..t_{L-1}): m // (C+1)
-                        prefix = parameters[length - 1][np.flatnonzero(has_rows) // self._base]
-                    params = family.with_fitted(params, has_rows, family.fit(stats[has_rows], length, prefix))
+                        prefix = parameters[length - 1][models // self._base]
+                    params = family.with_fitted(params, has_rows, family.fit(stats, length, prefix))
             if length == 1:
                 params = family.concatenate([params, fit.pooled])
             parameters[length], fitted[length] = params, has_rows
@@ -360,18 +369,48 @@ class MTFactors(FactoredModel):
                 for length, block in fit.blocks.items()}
 
     def _effective_table(self, fit, block, length, parameters, fitted):
+        """The effective table (G, M) of one block: only the entries a type vector can select are computed.
+
+        The agent's type is 0 and every object's is in 1..C, so a group reads only the models whose type is 0
+        exactly where its tuple holds the agent: the groups are scored per such pattern on its models alone (the
+        most common pattern on all groups at once, the others then on their own groups). The other entries
+        are left as they come (never read).
+        """
         n_models = self._base**length
-        table = np.empty((block.n_groups, n_models))
-        mask = fitted[length]
+        table = np.zeros((block.n_groups, n_models))
+        agent = block.keys == 0
+        pattern = agent @ (1 << np.arange(length))
+        codes, counts = np.unique(pattern, return_counts=True)
+        digits = (np.arange(n_models)[:, None] // self._base ** np.arange(length - 1, -1, -1)) % self._base
+        for rank, code in enumerate(codes[np.argsort(-counts, kind="stable")]):
+            at_agent = (code >> np.arange(length)) & 1 == 1
+            columns = np.flatnonzero(np.all((digits == 0) == at_agent, axis=1))
+            groups = None if rank == 0 else np.flatnonzero(pattern == code)
+            part = self._table_columns(fit, block, length, parameters, fitted, columns, groups)
+            if groups is None:
+                table[:, columns] = part
+            else:
+                table[np.ix_(groups, columns)] = part
+        return table
+
+    def _table_columns(self, fit, block, length, parameters, fitted, columns, groups):
+        """The effective table's ``columns`` (sorted models of ``length``) for ``groups`` (all when None):
+        each fitted model's log-likelihood, the others' fallback to their prefix model (the pooled model at
+        length 1)."""
+        n_groups = block.n_groups if groups is None else groups.size
+        out = np.empty((n_groups, columns.size))
+        mask = fitted[length][columns]
         if mask.any():
-            table[:, mask] = block.log_likelihood(parameters[length][np.flatnonzero(mask)], prefix_length=length)
+            out[:, mask] = block.log_likelihood(parameters[length][columns[mask]], prefix_length=length,
+                                                groups=groups)
         if not mask.all():
             if length == 1:
-                table[:, ~mask] = block.log_likelihood(fit.pooled, prefix_length=1)
+                out[:, ~mask] = block.log_likelihood(fit.pooled, prefix_length=1, groups=groups)
             else:
-                shorter = self._effective_table(fit, block, length - 1, parameters, fitted)
-                table[:, ~mask] = shorter[:, np.flatnonzero(~mask) // self._base]
-        return table
+                prefixes, where = np.unique(columns[~mask] // self._base, return_inverse=True)
+                shorter = self._table_columns(fit, block, length - 1, parameters, fitted, prefixes, groups)
+                out[:, ~mask] = shorter[:, where.ravel()]
+        return out
 
     def _complete_log_likelihood(self, fit, tables, types):
         total = 0.0
@@ -536,15 +575,23 @@ class MTFactors(FactoredModel):
         return change
 
     def _set_kept_statistics(self, kept):
-        """``row_counts_`` (and the Gaussian ``gram_``) of the last M-step's statistics (a
-        length without rows: every model of it has none)."""
+        """``row_counts_`` (and the Gaussian ``gram_``, 0 for a model without rows) of the last M-step's
+        statistics (a length without rows: every model of it has none)."""
         counts, grams = {}, {}
         for length, entry in kept.items():
+            n_models = self._base**length
             if entry is None:  # no model of this length has rows: uncertainty treats them as without a model
-                entry = (np.zeros(self._base**length), self.family_.empty_uncertainty_statistics(length))
-            counts[length] = entry[0]
-            if "gram" in entry[1]:
-                grams[length] = entry[1]["gram"]
+                counts[length] = np.zeros(n_models)
+                empty = self.family_.empty_uncertainty_statistics(length)
+                if "gram" in empty:
+                    grams[length] = empty["gram"]
+                continue
+            count, models, statistics = entry
+            counts[length] = count
+            if "gram" in statistics:
+                gram = statistics["gram"]
+                grams[length] = np.zeros((n_models,) + gram.shape[1:])
+                grams[length][models] = gram
         self._set_uncertainty_statistics(counts, grams if grams else None)
 
     def with_assignments(self, assignments: ArrayLike) -> MTFactors:

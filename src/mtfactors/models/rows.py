@@ -102,7 +102,13 @@ def build_blocks(family: FactorFamily, states: np.ndarray, actions: np.ndarray, 
 
 def tuple_lengths(dependency: np.ndarray) -> np.ndarray:
     """The length of every dependency tuple: its entries before the first -1 (0 for a row without a model)."""
-    return np.cumprod(dependency >= 0, axis=-1).sum(-1)
+    dependency = np.asarray(dependency)
+    alive = np.ones(dependency.shape[:-1], dtype=bool)
+    length = np.zeros(dependency.shape[:-1], dtype=np.int64)
+    for j in range(dependency.shape[-1]):  # a short last axis: a loop over it beats cumprod's int64 pass
+        alive &= dependency[..., j] >= 0
+        length += alive
+    return length
 
 
 _shared = threading.local()

@@ -143,15 +143,16 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
         chosen = {name: best[name] for name in names}
         if method == "mt":
             fixed = dict(fixed, random_state=int(seeds[1]))
-        types_model = None
+        types_model: MTFactors | None = None
         if types_template is not None:
-            types_model = holdout(domain, **dict(holdout_fixed, random_state=int(seeds[1])), **chosen).fit(transitions)
+            types_model = MTFactors(domain, **{**holdout_fixed, "random_state": int(seeds[1]), **chosen})
+            types_model.fit(transitions)
             fixed = dict(fixed, initial_types=most_frequent_assignment(types_model.assignments_))
         model = cls(domain, **fixed, **chosen).fit(transitions)
     model.selection_ = records
     model.selected_ = chosen
     if types_model is not None:
-        model.types_model_ = types_model
+        model.types_model_ = types_model  # type: ignore[union-attr]
     return model
 
 
