@@ -215,6 +215,8 @@ def measure(kind, n, seed, trace):
             model = STFactors(lake, ridge=0.1).fit(data)
         elif kind == "mt_select":
             model = select_model(data, "mt", random_state=seed, domain=lake)
+        elif kind == "mt_select_threads":  # the grid points two at a time (select_model(n_jobs=2))
+            model = select_model(data, "mt", random_state=seed, domain=lake, n_jobs=2)
         else:
             raise ValueError(kind)
     seconds = time.perf_counter() - start

@@ -89,6 +89,35 @@ def test_types_from_chooses_the_values_and_types_with_another_template(data):
     np.testing.assert_array_equal(model.assignments_, refit.assignments_)
 
 
+def test_threads_give_the_same_selection(data):
+    from mtfactors.models import rows
+
+    def run(n_jobs):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            return select_model(data, "mt", random_state=5, domain=BEADS, grid={"n_components": [1, 2],
+                                "ridge": [0.1, 1.0]}, n_gibbs_samples=2, n_jobs=n_jobs)
+
+    computed = []
+    original = rows.reuse
+
+    def counting(transitions, domain, tag, compute):
+        return original(transitions, domain, tag, lambda: (computed.append((id(transitions), tag)), compute())[1])
+
+    serial = run(1)
+    with pytest.MonkeyPatch.context() as patch:
+        for module in ("mtfactors.models.base", "mtfactors.models.mt_factors"):
+            patch.setattr(f"{module}.reuse", counting)
+        threaded = run(3)
+    drop = lambda records: [{k: v for k, v in r.items() if k != "seconds"} for r in records]  # noqa: E731
+    assert drop(threaded.selection_) == drop(serial.selection_)
+    np.testing.assert_array_equal(threaded.assignments_, serial.assignments_)
+    assert threaded.selected_ == serial.selected_
+    assert len(computed) == len(set(computed))  # the threads share the preprocessing: each piece made once
+    with pytest.raises(ValueError, match="n_jobs must be >= 1"):
+        select_model(data, "st", domain=BEADS, n_jobs=0)
+
+
 @pytest.mark.parametrize(
     "kwargs, error, message",
     [

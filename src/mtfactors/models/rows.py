@@ -115,32 +115,45 @@ _shared = threading.local()
 
 
 @contextlib.contextmanager
-def shared_preprocessing() -> Iterator[None]:
+def shared_preprocessing(store: dict | None = None) -> Iterator[None]:
     """Within the block, fits and scores on the same ``Transitions`` reuse the
     work that depends only on the data and the domain: the dependency tuples
     ``g_f(s)``, the row blocks and their features (the many fits of one
     :func:`~mtfactors.models.select_model`). The data must not change inside
-    the block. Nested blocks share the outer one's store.
+    the block. Nested blocks share the outer one's store; ``store`` (from
+    :func:`preprocessing_store` in another thread) joins that thread's.
     """
     outer = getattr(_shared, "store", None)
-    _shared.store = {} if outer is None else outer
+    _shared.store = store if store is not None else ({} if outer is None else outer)
     try:
         yield
     finally:
         _shared.store = outer
 
 
+def preprocessing_store() -> dict | None:
+    """The store of this thread's :func:`shared_preprocessing` block (None outside one): threads that work on
+    the same data pass it to theirs."""
+    return getattr(_shared, "store", None)
+
+
+_store_lock = threading.Lock()
+
+
 def reuse(transitions: Transitions, domain: object, tag: str, compute: Callable[[], _T]) -> _T:
     """``compute()``, or its result from an earlier call with the same data,
-    domain and tag inside :func:`shared_preprocessing`."""
+    domain and tag inside :func:`shared_preprocessing` (computed once when threads share the store)."""
     store = getattr(_shared, "store", None)
     if store is None:
         return compute()
     config = getattr(domain, "to_config", None)
     domain_key = json.dumps(config(), sort_keys=True) if callable(config) else id(domain)
     key = (id(transitions), domain_key, tag)
-    if key not in store:
-        store[key] = (transitions, compute())  # holding transitions keeps its id unique
+    with _store_lock:
+        lock = store.setdefault(("lock",) + key, threading.Lock())
+    with lock:
+        if key not in store:
+            store[key] = (transitions, compute())  # holding transitions keeps its id unique
     return store[key][1]
 
 

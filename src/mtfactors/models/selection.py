@@ -10,11 +10,11 @@ from typing import Any
 
 from sklearn.exceptions import ConvergenceWarning
 
-from .._validation import RandomState, check_random_state
+from .._validation import RandomState, check_int, check_random_state
 from ..data import Transitions
 from ..domain import FactoredDomain
 from .mt_factors import MTFactors, most_frequent_assignment
-from .rows import shared_preprocessing
+from .rows import preprocessing_store, shared_preprocessing
 from .st_factors import STFactors
 
 #: The paper's grid (Sec. 4.3).
@@ -33,7 +33,7 @@ _METHODS: dict[str, type[MTFactors] | type[STFactors]] = {"mt": MTFactors, "st":
 
 def select_model(transitions: Transitions, method: str | STFactors | MTFactors, random_state: RandomState = None, *,
                  grid: Mapping[str, Sequence[Any]] | None = None, domain: FactoredDomain | None = None,
-                 train_fraction: float = 2 / 3, types_from: MTFactors | None = None,
+                 train_fraction: float = 2 / 3, types_from: MTFactors | None = None, n_jobs: int = 1,
                  **fixed: Any) -> STFactors | MTFactors:
     """Choose hyperparameters by held-out log-likelihood, then refit on all data.
 
@@ -64,6 +64,10 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
         all ``transitions`` from those types (``initial_types``: the refit's
         most frequent type sample, :func:`most_frequent_assignment`). Its
         ``domain`` and ``random_state`` are not used: the selection's are.
+    n_jobs : int, default 1
+        Grid points fitted and scored at once, in threads (the compiled
+        kernels and the linear algebra run without Python's lock; the BLAS
+        then runs one thread per fit). The result does not depend on it.
     **fixed
         Other hyperparameters passed unchanged to every fit (e.g.
         ``n_gibbs_samples``).
@@ -85,7 +89,7 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
         that is not an MTFactors or with a method other than MT-factors, or
         bad data (checked for every grid point, and with ``types_from`` for
         both templates, before the first fit: hyperparameters, data whose
-        features would overflow float64, memory).
+        features would overflow float64, memory), or ``n_jobs < 1``.
     """
     template: dict[str, Any] = {}
     if isinstance(method, (MTFactors, STFactors)):
@@ -99,6 +103,7 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     if not isinstance(transitions, Transitions):
         raise TypeError(f"transitions must be a mtfactors.Transitions, got {type(transitions).__name__}")
     cls = _METHODS[method]
+    n_jobs = check_int(n_jobs, "n_jobs", minimum=1)
     types_template = _types_template(types_from, method)
     grid = dict(default_grid(method, cls(domain, **template).family) if grid is None else grid)
     user_fixed = fixed
@@ -129,16 +134,18 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     if method == "mt":
         fixed = dict(fixed, random_state=int(seeds[0]))
         holdout_fixed = dict(holdout_fixed, random_state=int(seeds[0]))
-    records = []
+    points = [dict(zip(names, values, strict=True)) for values in itertools.product(*(grid[name] for name in names))]
+
+    def score(params):
+        start = time.perf_counter()
+        model = holdout(domain, **holdout_fixed, **params).fit(train)
+        value = float(model.log_likelihood(validation).sum())
+        return {**params, "validation_log_likelihood": value, "seconds": time.perf_counter() - start}
+
     with shared_preprocessing():  # every fit and score reuses the rows of train, validation and all
-        for values in itertools.product(*(grid[name] for name in names)):
-            params = dict(zip(names, values, strict=True))
-            start = time.perf_counter()
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", ConvergenceWarning)
-                model = holdout(domain, **holdout_fixed, **params).fit(train)
-            score = float(model.log_likelihood(validation).sum())
-            records.append({**params, "validation_log_likelihood": score, "seconds": time.perf_counter() - start})
+        with warnings.catch_warnings():  # here, not in the threads: the filters are the process's
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            records = _each_point(score, points, n_jobs)
         best = max(records, key=lambda record: record["validation_log_likelihood"])
         chosen = {name: best[name] for name in names}
         if method == "mt":
@@ -154,6 +161,24 @@ def select_model(transitions: Transitions, method: str | STFactors | MTFactors, 
     if types_model is not None:
         model.types_model_ = types_model  # type: ignore[union-attr]
     return model
+
+
+def _each_point(score, points, n_jobs):
+    """``[score(point) for point in points]``, in ``n_jobs`` threads sharing this thread's preprocessing."""
+    if n_jobs == 1 or len(points) == 1:
+        return [score(point) for point in points]
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    store = preprocessing_store()
+
+    def run(point):
+        with shared_preprocessing(store):
+            return score(point)
+
+    with threadpool_limits(limits=1), ThreadPoolExecutor(min(n_jobs, len(points))) as pool:
+        return list(pool.map(run, points))
 
 
 def _types_template(types_from, method):
