@@ -88,14 +88,20 @@ def build_blocks(family: FactorFamily, states: np.ndarray, actions: np.ndarray, 
     if lengths is None:
         lengths = tuple_lengths(dependency)
     blocks = {}
+    n_factors = states.shape[1]
+    # Gathers through flat row indices (np.take on one axis): the same values as fancy indexing, faster.
+    flat_states = states.reshape(-1, states.shape[-1])
+    flat_dependency = dependency.reshape(-1, dependency.shape[-1])
     for length in np.unique(lengths):
         length = int(length)
         if length == 0:
             continue
         factor, sample = np.nonzero((lengths == length).T)
-        keys = dependency[sample, factor, :length]
-        x_h = states[sample[:, None], keys]
-        following = None if next_states is None else next_states[sample, factor]
+        row = sample * n_factors + factor
+        keys = np.take(flat_dependency[:, :length], row, axis=0)
+        x_h = np.take(flat_states, sample[:, None] * n_factors + keys, axis=0)
+        following = None if next_states is None else np.take(next_states.reshape(-1, next_states.shape[-1]), row,
+                                                               axis=0)
         blocks[length] = RowBlock(length, sample, factor, keys, x_h, actions[sample], following, family)
     return blocks
 
