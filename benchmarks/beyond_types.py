@@ -40,14 +40,17 @@ OUT = HERE / "beyond_types"
 WAYS = ("extra-features", "types-without")  # the beyond preset as it is; with the option on
 
 
-def configs():
-    """The ``beyond`` preset, and the same with ``select_types_without_extra_features`` on."""
+def configs(preset="beyond"):
+    """The preset with the ``beyond`` options as in the ``beyond`` preset but
+    ``select_types_without_extra_features`` off, and the same with it on (``preset="tiny"``: a smoke run)."""
     from mtfactors.experiments import resolve_config
     from mtfactors.experiments.config import load_preset
 
-    raw = load_preset("beyond")
-    on = dict(raw, beyond={**raw["beyond"], "select_types_without_extra_features": True})
-    return {"extra-features": resolve_config(raw), "types-without": resolve_config(on)}
+    raw = load_preset(preset)
+    options = {**load_preset("beyond")["beyond"], "select_types_without_extra_features": False}
+    off = dict(raw, beyond=options)
+    on = dict(raw, beyond={**options, "select_types_without_extra_features": True})
+    return {"extra-features": resolve_config(off), "types-without": resolve_config(on)}
 
 
 def _types_summary(model, object_types):
@@ -60,7 +63,7 @@ def _types_summary(model, object_types):
             "blocks": blocks.tolist()}
 
 
-def run_unit(kind, size, index, threads):
+def run_unit(kind, size, index, threads, preset="beyond"):
     """One unit (see the module's docstring): a JSON-ready dict."""
     from threadpoolctl import threadpool_limits
 
@@ -69,7 +72,7 @@ def run_unit(kind, size, index, threads):
     from mtfactors.experiments.jobs import evaluate_policy, fit_q_function, select, trial_data, trial_domain
     from mtfactors.planning import make_policy
 
-    settings = configs()
+    settings = configs(preset)
     base = settings["extra-features"]
     out = {"kind": kind, "size": size, "index": index, "machine": machine(), "ways": {}}
     start = time.perf_counter()
