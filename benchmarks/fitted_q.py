@@ -100,6 +100,7 @@ def side_by_side(quick, seed, repeats=3):
     plain_sklearn_fqi(warm, domain.n_actions, domain.gamma, 1, 2, 2, 0)
     out = {"n_transitions": n, **settings, "repeats": repeats, "load_before": load()}
     runs = {"numba": [], "sklearn": [], "plain_sklearn": []}
+    builds = {"numba": [], "sklearn": []}  # of each run, the seconds spent building the trees (history_)
     nodes = {}
     for repeat in range(repeats):  # interleaved, so that every variant sees the same machine
         for backend in ("numba", "sklearn"):
@@ -107,6 +108,7 @@ def side_by_side(quick, seed, repeats=3):
             q = FittedQ(backend=backend, **settings, random_state=seed + repeat).fit_transitions(
                 *transitions, n_actions=domain.n_actions, gamma=domain.gamma)
             runs[backend].append(time.perf_counter() - start)
+            builds[backend].append(sum(record["build_seconds"] for record in q.history_))
             nodes[backend] = q.n_nodes_
         start = time.perf_counter()
         plain_sklearn_fqi(transitions, domain.n_actions, domain.gamma, 3, 15, 2, seed + repeat)
@@ -116,6 +118,10 @@ def side_by_side(quick, seed, repeats=3):
         out[name] = {"seconds": seconds, "median": float(np.median(seconds)), "min": float(np.min(seconds))}
         if name in nodes:
             out[name]["n_nodes"] = nodes[name]
+    for name, seconds in builds.items():
+        out[name]["build_seconds"] = seconds
+        out[name]["build_median"] = float(np.median(seconds))
+    out["build_ratio_median"] = out["numba"]["build_median"] / out["sklearn"]["build_median"]
     out["load_after"] = load()
     for statistic in ("median", "min"):
         out[f"ratio_to_sklearn_backend_{statistic}"] = out["numba"][statistic] / out["sklearn"][statistic]
@@ -188,11 +194,24 @@ def render(results):
                  if ratios[name] else "")
         lines.append(f"| {label} | {row['median']:.2f} ({row['min']:.2f}) | "
                      f"{', '.join(f'{s:.2f}' for s in row['seconds'])} | {ratio} |")
+    if "build_ratio_median" in side:
+        lines += [
+            "",
+            "The trees' build alone (`FittedQ.history_`'s `build_seconds`: scikit-learn's `fit` and the conversion "
+            "of its trees for the sklearn backend), median of the runs: numba "
+            f"{side['numba']['build_median']:.2f} s ({', '.join(f'{v:.2f}' for v in side['numba']['build_seconds'])})"
+            f", sklearn {side['sklearn']['build_median']:.2f} s "
+            f"({', '.join(f'{v:.2f}' for v in side['sklearn']['build_seconds'])}): ratio "
+            f"**{side['build_ratio_median']:.2f}**. The rest of each run is the same evaluator predicting "
+            "`max_a Q(s', a)`.",
+        ]
     lines += [
         "",
         "### The paper's full settings and the True-Model with each backend's Q-function",
         "",
-        "Each backend in a fresh process: 500,000 transitions, 40 iterations, 15 trees, leaf by holdout from "
+        (f"Measured at {results['full_measured']} (the side by side above is newer). " if "full_measured" in results
+         else "")
+        + "Each backend in a fresh process: 500,000 transitions, 40 iterations, 15 trees, leaf by holdout from "
         "{1, 2, 5, 10, 20, 50}; peak RSS of that process (data and agent model included). Then the True-Model "
         "lookahead (depth 5, 4 rollouts) with that Q-function, 3 x 100 episodes: mean ± std over the 3.",
         "",
@@ -243,6 +262,8 @@ def main(argv=None):
     parser.add_argument("--no-write", action="store_true", help="do not touch docs/")
     parser.add_argument("--out", default=str(HERE / "fitted_q.json"))
     parser.add_argument("--render", action="store_true", help="only render --out's results into docs/")
+    parser.add_argument("--side-by-side-only", action="store_true",
+                        help="measure the side-by-side part only; keep the paper-settings part of --out")
     parser.add_argument("--worker", choices=("numba", "sklearn"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
@@ -258,10 +279,15 @@ def main(argv=None):
                             text=True).stdout.strip()
     results = {"machine": machine(), "commit": commit, "quick": args.quick, "command": " ".join(sys.argv)}
     results["side_by_side"] = side_by_side(args.quick, args.seed)
-    results["full"] = {}
-    for backend in ("numba", "sklearn"):
-        results["full"][backend] = full_settings(backend, args.quick, args.seed)
-        print(f"paper settings, {backend}: {results['full'][backend]['seconds']:.1f} s", flush=True)
+    if args.side_by_side_only:  # the paper-settings part kept from --out's earlier run
+        previous = json.loads(Path(args.out).read_text())
+        results["full"] = previous["full"]
+        results["full_measured"] = previous.get("full_measured", f"{previous['commit']}, {previous['machine']}")
+    else:
+        results["full"] = {}
+        for backend in ("numba", "sklearn"):
+            results["full"][backend] = full_settings(backend, args.quick, args.seed)
+            print(f"paper settings, {backend}: {results['full'][backend]['seconds']:.1f} s", flush=True)
     atomic_write_text(args.out, json.dumps(results, indent=1))
     text = render(results)
     print(text)

@@ -114,7 +114,8 @@ class FittedQ(Parameters):
     validation_mse_ : dict {int: float}
         Holdout error of each candidate leaf size (empty for a fixed size).
     history_ : list of dict
-        Per iteration: ``iteration``, ``frozen``, ``seconds``, ``delta``
+        Per iteration: ``iteration``, ``frozen``, ``seconds``, ``build_seconds``
+        (of them, building the trees; 0 for a frozen iteration), ``delta``
         (largest change of ``max_a' Q(s', a')`` over the transitions whose
         ``s'`` is not absorbing) and, with ``monitor``, ``monitor``
         (m, n_actions).
@@ -287,10 +288,12 @@ class FittedQ(Parameters):
                 start = time.perf_counter()
                 if len(grid) > 1 and iteration == self.selection_iteration:
                     leaf = self.min_samples_leaf_ = self._select_leaf_size(batch, targets, grid, rng)
+                built = time.perf_counter()
                 forest = self._build(batch, targets, leaf, batch.rows, rng)
+                built = time.perf_counter() - built
                 new_value = _max_next_value(batch, forest.predict(batch.x_next, batch.threads).max(axis=1))
                 targets, next_value = self._bellman(batch, new_value, next_value, iteration, start, forest,
-                                                    frozen=False)
+                                                    frozen=False, build_seconds=built)
                 bar.update(1)
             assert forest is not None  # n_iterations >= 1 (checked): for the type checker
             if self.n_frozen_iterations:
@@ -371,10 +374,11 @@ class FittedQ(Parameters):
             targets, next_value = self._bellman(batch, new_value, next_value, iteration, start, forest, frozen=True)
             bar.update(1)
 
-    def _bellman(self, batch, new_value, old_value, iteration, start, forest, frozen):
+    def _bellman(self, batch, new_value, old_value, iteration, start, forest, frozen, build_seconds=0.0):
         """The next targets ``y = r + gamma * max_a' Q(s', a')`` (``new_value`` is 0 where ``s'`` is absorbing)
         and ``new_value``; the iteration's record goes to ``history_``."""
         record = {"iteration": iteration, "frozen": frozen, "seconds": time.perf_counter() - start,
+                  "build_seconds": float(build_seconds),
                   "delta": float(np.max(np.abs(new_value - old_value))) if new_value.size else 0.0}
         if batch.monitor is not None:
             record["monitor"] = forest.predict(batch.monitor, batch.threads)
