@@ -63,7 +63,12 @@ Q-function of the agent alone (:func:`mtfactors.planning.make_policy`).
 Optional members (beyond the paper): ``extra_features(x, actions)`` and
 ``n_extra_features`` on a :class:`FactoredDomain`, used by the models when
 ``extra_features=True`` (see :class:`~mtfactors.features.FeatureMap`);
-``bonus_weights``, a mapping from each form of the lookahead's exploration
+``position_entries`` and ``relative_entries`` (sequences of a factor's
+numbers) on a :class:`FactoredDomain` whose dynamics do not depend on where a
+factor is: the features take those numbers of every dependency member
+relative to the modelled factor's own, and leave the factor's own
+``position_entries`` out (:class:`~mtfactors.features.FeatureMap`; a domain
+without them has the paper's features); ``bonus_weights``, a mapping from each form of the lookahead's exploration
 bonus (``"count"``, ``"variance"``) to its default weight in the domain's
 reward units (:class:`~mtfactors.planning.LookaheadSettings`; without it a
 bonus needs its ``bonus_beta``); ``max_steps``, the episode length of the

@@ -25,6 +25,18 @@ e(x_hL, a))``. They are per factor, so the prefix property still holds. The
 lake's (:meth:`mtfactors.envs.LakeCrossing.extra_features`) make the boat's
 action term, which divides by its speed, and the rotation of every velocity
 linear in the features.
+
+Also beyond the paper (off by default): features relative to the factor
+itself, for worlds whose dynamics do not depend on where a factor is (a road,
+an open plane). A domain declares ``position_entries``: numbers of a factor
+that enter ``z`` only as each dependency member's value minus the factor's
+own (the factor's own value is left out), and ``relative_entries``: numbers
+that enter as the member's value minus the factor's own, the factor's own
+value kept (a speed, whose difference is the closing speed). Then ``z = (1,
+x_f / s without the positions, (x_g1 - x_f) / s on the relative entries and
+x_g1 / s on the others, ..., a / s_a)``: the prefix property still holds,
+and the features of a data set moved as a whole along the position entries
+are unchanged.
 """
 
 from __future__ import annotations
@@ -62,11 +74,19 @@ class FeatureMap:
         none by default).
     n_extra : int, default 0
         ``E``, the number of ``extra`` features per factor (required with ``extra``).
+    position_entries : sequence of int, optional
+        Numbers of a factor taken relative to the factor itself, the
+        factor's own value left out of ``z`` (beyond the paper; none by default).
+    relative_entries : sequence of int, optional
+        Numbers of a factor taken relative to the factor itself, the
+        factor's own value kept (beyond the paper; none by default). Disjoint
+        from ``position_entries``.
     """
 
     def __init__(self, action_table: ArrayLike, factor_dim: int, state_scale: ArrayLike | None = None,
                  action_scale: ArrayLike | None = None,
-                 extra: Callable[[np.ndarray, ArrayLike], ArrayLike] | None = None, n_extra: int = 0) -> None:
+                 extra: Callable[[np.ndarray, ArrayLike], ArrayLike] | None = None, n_extra: int = 0,
+                 position_entries: ArrayLike | None = None, relative_entries: ArrayLike | None = None) -> None:
         action_table = as_float_array(action_table, "action_table")
         if action_table.ndim != 2 or action_table.shape[0] < 1:
             raise ValueError(f"action_table must have shape (n_actions, action_dim), got {action_table.shape}")
@@ -84,10 +104,24 @@ class FeatureMap:
             raise ValueError(f"extra and n_extra > 0 go together; got extra={extra!r}, n_extra={n_extra}")
         self.extra = extra
         self.n_extra = int(n_extra)
+        self.position_entries = _entries(position_entries, self.factor_dim, "position_entries")
+        self.relative_entries = _entries(relative_entries, self.factor_dim, "relative_entries")
+        if np.intersect1d(self.position_entries, self.relative_entries).size:
+            raise ValueError(f"position_entries and relative_entries must be disjoint, got "
+                             f"{self.position_entries.tolist()} and {self.relative_entries.tolist()}")
+        #: Every number taken relative to the factor's own, and the factor's own numbers kept in ``z``.
+        self._relative = np.union1d(self.position_entries, self.relative_entries)
+        self._own = np.setdiff1d(np.arange(self.factor_dim), self.position_entries)
+
+    @property
+    def plain(self) -> bool:
+        """Whether ``z`` is the paper's (no number taken relative to the factor itself)."""
+        return self._relative.size == 0
 
     @classmethod
     def for_domain(cls, domain: FactoredDomain, extra_features: bool = False) -> FeatureMap:
-        """The feature map of a domain (its action table and scales).
+        """The feature map of a domain (its action table and scales, and its
+        ``position_entries`` and ``relative_entries`` when it declares them).
 
         With ``extra_features`` (beyond the paper) the domain's
         ``extra_features(x, actions)`` and ``n_extra_features`` are appended
@@ -105,11 +139,16 @@ class FeatureMap:
         return cls(
             domain.action_table, domain.factor_dim,
             getattr(domain, "state_scale", None), getattr(domain, "action_scale", None), extra, int(n_extra),
+            getattr(domain, "position_entries", None), getattr(domain, "relative_entries", None),
         )
+
+    def _width(self, length: int) -> int:
+        """The entries of ``z`` from the factors of a tuple of ``length`` (the factor's own positions left out)."""
+        return length * self.factor_dim - self.position_entries.size
 
     def z_dim(self, length: int) -> int:
         """``len(z)`` for a dependency tuple of ``length`` factors."""
-        return 1 + length * self.factor_dim + self.action_dim
+        return 1 + self._width(length) + self.action_dim
 
     def n_quadratic(self, length: int) -> int:
         """The number of quadratic features (the paper's ``B``) for ``length`` factors."""
@@ -180,8 +219,16 @@ class FeatureMap:
         n_rows, length = x_h.shape[0], x_h.shape[1]
         z = np.empty((n_rows, self.z_dim(length)), order=order)
         z[:, 0] = 1.0
-        z[:, 1 : 1 + length * self.factor_dim] = (x_h / self.state_scale).reshape(n_rows, -1)
-        z[:, 1 + length * self.factor_dim :] = self._scaled_actions[actions]
+        width = self._width(length)
+        if self.plain:
+            z[:, 1 : 1 + width] = (x_h / self.state_scale).reshape(n_rows, -1)
+        else:
+            own = x_h[:, 0]
+            z[:, 1 : 1 + self._own.size] = own[:, self._own] / self.state_scale[self._own]
+            members = x_h[:, 1:].copy()
+            members[:, :, self._relative] -= own[:, None, self._relative]
+            z[:, 1 + self._own.size : 1 + width] = (members / self.state_scale).reshape(n_rows, -1)
+        z[:, 1 + width :] = self._scaled_actions[actions]
         return z
 
     # Bounded (32 entries, so at most 32 maps kept alive) and keyed on the instance, which never changes after
@@ -192,14 +239,25 @@ class FeatureMap:
         first ``prefix_length`` factors (in the prefix's own column order)."""
         if not 1 <= prefix_length <= length:
             raise ValueError(f"prefix_length must be in [1, {length}], got {prefix_length}")
-        keep = np.r_[0 : 1 + prefix_length * self.factor_dim,
-                     1 + length * self.factor_dim : self.z_dim(length)]
+        keep = np.r_[0 : 1 + self._width(prefix_length), 1 + self._width(length) : self.z_dim(length)]
         i, j = np.triu_indices(self.z_dim(length))
         position = {(a, b): column for column, (a, b) in enumerate(zip(i, j, strict=True))}
         ki, kj = np.triu_indices(keep.size)
         quadratic = [position[(keep[a], keep[b])] for a, b in zip(ki, kj, strict=True)]
         extra = self.n_quadratic(length) + np.arange(prefix_length * self.n_extra)
         return np.concatenate([np.array(quadratic, dtype=np.int64), extra.astype(np.int64)])
+
+
+def _entries(entries: ArrayLike | None, size: int, name: str) -> np.ndarray:
+    """Sorted distinct indices of a factor's numbers, checked (empty for None)."""
+    if entries is None:
+        return np.zeros(0, dtype=np.int64)
+    array = np.asarray(entries)
+    if array.ndim != 1 or (array.size and not np.issubdtype(array.dtype, np.integer)):
+        raise TypeError(f"{name} must be a sequence of ints, got {entries!r}")
+    if array.size and (array.min() < 0 or array.max() >= size or np.unique(array).size != array.size):
+        raise ValueError(f"{name} must be distinct indices in [0, {size}), got {array.tolist()}")
+    return np.sort(array.astype(np.int64))
 
 
 def _scale(scale: ArrayLike | None, size: int, name: str) -> np.ndarray:

@@ -259,15 +259,18 @@ class GaussianFamily:
                model: np.ndarray, noise: np.ndarray, parameters: Mapping[int, GaussianParameters]) -> np.ndarray:
         """Next states (N, F, D) of every row (lengths >= 1) from standard-normal ``noise`` (the numba kernel; numpy
         for a subset of the numbers)."""
-        if self.entries is not None:
+        if self.entries is not None or not self.features.plain:  # numpy: the kernel forms the paper's z only
             out = states.copy()
+            entries = np.arange(states.shape[-1]) if self.entries is None else self.entries
             for length in np.unique(lengths).tolist():
+                if length == 0:
+                    continue
                 sample, factor = np.nonzero(lengths == length)
                 keys = dependency[sample, factor, :length]
                 phi = self.features.transform(self._inputs(states[sample[:, None], keys]), actions[sample])
                 change = _draw_per_row(phi, parameters[length], model[sample, factor],
-                                       noise[sample, factor][:, self.entries])
-                out[sample[:, None], factor[:, None], self.entries[None, :]] += change
+                                       noise[sample, factor][:, entries])
+                out[sample[:, None], factor[:, None], entries[None, :]] += change
             return out
         extras = self.features.extras(states, actions[:, None]) if self.features.n_extra else None
         return sample_factors(states, actions, dependency, lengths, model, noise, self.features.state_scale,
@@ -355,7 +358,9 @@ class GaussianFamily:
 
         largest_state, largest_next = reuse(transitions, None, "largest-abs", largest)
         with np.errstate(over="ignore", invalid="ignore"):
-            z_max = float(max(1.0, (self._inputs(largest_state) / self.features.state_scale).max(),
+            # a number taken relative to the factor's own is at most twice the largest
+            spread = 1.0 if self.features.plain else 2.0
+            z_max = float(max(1.0, spread * (self._inputs(largest_state) / self.features.state_scale).max(),
                               np.abs(self.features.scaled_actions).max()))
             change = largest_state + largest_next
             dx_max = float((change if self.entries is None else change[self.entries]).max())
