@@ -90,7 +90,8 @@ def test_a_domain_factory_by_its_import_path(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("spec", "message"), [
-    ("pond", "--domain must be one of beads, herding, kuhn, lake, poker or package.module:factory, got 'pond'"),
+    ("pond", "--domain must be one of beads, herding, highway, kuhn, lake, poker or package.module:factory, "
+             "got 'pond'"),
     ("no_such_module:make", "--domain no_such_module:make: cannot import 'make' from 'no_such_module'"),
     ("mtfactors.envs.beads:nothing", "cannot import 'nothing' from 'mtfactors.envs.beads'"),
     ("mtfactors.envs.beads:__doc__", "is not callable"),

@@ -151,7 +151,7 @@ def files(data_path, tmp_path_factory):
         (["fit", "{beads}", "--method", "st", "--domain", "lake", "--out", "{tmp}/m.npz"],
          "come from another domain than --domain gives"),
         (["fit", "{data}", "--method", "st", "--domain", "nope", "--out", "{tmp}/m.npz"],
-         "--domain must be one of beads, herding, kuhn, lake, poker or package.module:factory"),
+         "--domain must be one of beads, herding, highway, kuhn, lake, poker or package.module:factory"),
         (["fit", "{data}", "--method", "st", "--domain", "no_such_module:f", "--out", "{tmp}/m.npz"],
          "cannot import 'f' from 'no_such_module'"),
         (["fit", "{data}", "--method", "lstm", "--out", "{tmp}/m.npz"], "invalid choice"),

@@ -92,7 +92,7 @@ def test_domain_from_config_rebuilds_the_lake_and_refuses_others():
     rebuilt = domain_from_config(lake.to_config())
     assert rebuilt.params == lake.params
     np.testing.assert_array_equal(rebuilt.object_types, lake.object_types)
-    known = r"\['beads', 'herding', 'kuhn', 'lake', 'poker'\]"
+    known = r"\['beads', 'herding', 'highway', 'kuhn', 'lake', 'poker'\]"
     with pytest.raises(ValueError, match=r"data\.npz: a domain config of " + known + r".*got domain 'pond'"):
         domain_from_config({"domain": "pond"}, source="data.npz")
     with pytest.raises(ValueError, match="got domain 'list'"):

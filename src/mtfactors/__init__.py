@@ -4,7 +4,7 @@ An implementation of Simm, Hachiya and Sugiyama (2012), "Multi-Task Approach
 to Reinforcement Learning for Factored-State Markov Decision Problems".
 """
 
-from .data import Transitions, collect_episodes, collect_uniform
+from .data import Transitions, collect_episodes, collect_simulated, collect_uniform
 from .envs import LakeCrossing, LakeParams
 
 __version__ = "0.1.0"
@@ -14,5 +14,6 @@ __all__ = [
     "LakeParams",
     "Transitions",
     "collect_episodes",
+    "collect_simulated",
     "collect_uniform",
 ]

@@ -279,6 +279,45 @@ def collect_uniform(n_samples: int, random_state: RandomState = None,
     )
 
 
+def collect_simulated(n_samples: int, random_state: RandomState = None, domain: Any = None, *,
+                      progress: bool = False) -> Transitions:
+    """Transitions of a domain that runs its own simulator (``domain.simulate``, e.g.
+    :class:`~mtfactors.envs.HighwayTraffic`): episodes of the domain's data policy.
+
+    Parameters
+    ----------
+    n_samples : int
+        Transitions (scene steps).
+    random_state : None, int or numpy.random.Generator
+        Everything the collection draws: the same seed, the same data.
+    domain : object with ``simulate(n_samples, rng, progress=)`` returning ``(states, actions, next_states)``
+    progress : bool, default False
+        A progress bar on stderr.
+
+    Returns
+    -------
+    Transitions
+        With the domain's ``object_types`` and config.
+
+    Raises
+    ------
+    TypeError
+        If ``domain`` has no ``simulate``; an ImportError of the domain when its simulator is not installed.
+    """
+    n_samples = check_int(n_samples, "n_samples", minimum=1)
+    rng = check_random_state(random_state)
+    if not callable(getattr(domain, "simulate", None)):
+        raise TypeError(f"domain must run its own simulator (a simulate(n_samples, rng, progress=) method), got "
+                        f"{type(domain).__name__}; collect_uniform draws the data of a domain that steps any state")
+    n_factors, factor_dim = int(domain.n_factors), int(domain.factor_dim)
+    check_memory(8 * n_samples * (2 * n_factors * factor_dim + 1),
+                 f"collect_simulated: n_samples={n_samples} ({n_factors} factors of dimension {factor_dim})",
+                 "collect fewer samples, or in parts (Transitions.concatenate)")
+    states, actions, next_states = domain.simulate(n_samples, rng, progress=progress)
+    return Transitions(states, actions, next_states, getattr(domain, "object_types", None),
+                       n_actions=domain.n_actions, domain=domain.to_config())
+
+
 def collect_episodes(env: gymnasium.Env, policy: Callable[[Any, np.random.Generator], SupportsInt] | None = None,
                      n_episodes: int = 1, random_state: RandomState = None) -> Transitions:
     """Episodic transitions from a Gymnasium environment.

@@ -52,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return args.run(args) or 0
-    except (ValueError, TypeError, OSError) as error:
+    except (ValueError, TypeError, OSError, ImportError) as error:  # ImportError: an optional extra missing
         message = str(error).splitlines()[0] if str(error) else type(error).__name__
         print(f"mtfactors {args.command}: error: {message}", file=sys.stderr)
         return 2

@@ -13,7 +13,8 @@ import importlib
 from typing import Any
 
 DOMAIN_HELP = ("the task: lake (the paper's), beads (docs/own-domain.md), herding (discrete states, docs/discrete.md), "
-               "poker or kuhn (a population of opponents, docs/poker.md), "
+               "poker or kuhn (a population of opponents, docs/poker.md), highway (motorway traffic of highway-env, "
+               "the extra mtfactors[highway], docs/highway.md), "
                "or package.module:factory, a function of no arguments that returns your own domain (the protocols of "
                "mtfactors.domain)")
 

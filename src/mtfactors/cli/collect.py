@@ -17,7 +17,8 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
         "collect",
         help="draw uniform transitions of the lake or another --domain (the paper's training data)",
         description="Draw transitions from states uniform over the lake's state space and uniform actions "
-        "(non-episodic, Sec. 5.4) and save them as .npz.",
+        "(non-episodic, Sec. 5.4) and save them as .npz. A domain that runs its own simulator (highway) "
+        "collects episodes of its data policy instead, with a progress bar.",
     )
     parser.add_argument("--samples", type=int, required=True, help="number of transitions")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -29,8 +30,8 @@ def add_parser(subparsers: argparse._SubParsersAction[Any]) -> None:
 
 def run(args: argparse.Namespace) -> None:
     from .._validation import check_int, check_random_state
-    from ..data import collect_uniform
-    from ..domain import CollectingDomain
+    from ..data import collect_simulated, collect_uniform
+    from ..domain import CollectingDomain, FactoredDomain, check_provides
 
     start = time.perf_counter()
     # Every option before the (possibly long) collection.
@@ -38,8 +39,11 @@ def run(args: argparse.Namespace) -> None:
     rng = check_random_state(args.seed, "--seed")
     if not str(args.out).endswith(".npz"):
         raise ValueError(f"--out must end with .npz, got {args.out!r}")
-    domain = sized_domain_option(args, CollectingDomain)
-    data = collect_uniform(samples, random_state=rng, domain=domain)
+    domain = sized_domain_option(args, FactoredDomain)
+    if callable(getattr(domain, "simulate", None)):  # a domain that runs its own simulator (highway-env)
+        data = collect_simulated(samples, rng, domain, progress=True)
+    else:
+        data = collect_uniform(samples, random_state=rng, domain=check_provides(domain, CollectingDomain, "--domain"))
     data.save(args.out)
     print(json.dumps({"out": args.out, "domain": args.domain, "samples": data.n_samples, "seed": args.seed,
                       "seconds": round(time.perf_counter() - start, 3)}))

@@ -15,6 +15,7 @@ from typing import Any
 from ..domain import FactoredDomain, check_provides, protocol_members
 from .beads import BeadsOnAWire
 from .herding import Herding
+from .highway import HighwayTraffic
 from .lake import LakeCrossing
 from .poker import KuhnPopulation, PopulationPoker
 
@@ -88,4 +89,4 @@ def domain_from_config(config: Any, *, source: str = "config") -> Any:
 
 #: The domains whose ``to_config()`` :func:`domain_from_config` rebuilds, by their config's ``"domain"`` name.
 KNOWN_DOMAINS: dict[str, Any] = {"lake": LakeCrossing, "beads": BeadsOnAWire, "herding": Herding,
-                                  "poker": PopulationPoker, "kuhn": KuhnPopulation}
+                                  "poker": PopulationPoker, "kuhn": KuhnPopulation, "highway": HighwayTraffic}
