@@ -96,6 +96,7 @@ def test_relative_features_leave_a_moved_data_set_s_fit_unchanged(data):
 def test_the_command_line_collects_fits_and_shows_the_types(tmp_path, capsys):
     data_path, model_path = tmp_path / "traffic.npz", tmp_path / "model.npz"
     assert main(["collect", "--domain", "highway", "--samples", "20", "--seed", "2", "--out", str(data_path)]) == 0
+    assert not (tmp_path / "traffic.npz.parts").exists()  # the parts are removed once the file is written
     assert main(["fit", str(data_path), "--method", "mt", "--components", "3", "--out", str(model_path)]) == 0
     assert main(["types", str(model_path), "--out", str(tmp_path / "types.png")]) == 0
     assert (tmp_path / "types.png").stat().st_size > 0
@@ -115,3 +116,31 @@ def test_without_the_extra_collecting_says_how_to_install_it(monkeypatch, capsys
 def test_bad_parameters(kwargs, message):
     with pytest.raises(ValueError, match=message):
         HighwayTraffic(**kwargs)
+
+
+def test_a_collection_into_parts_resumes_exactly(tmp_path, monkeypatch):
+    from mtfactors import data as data_module
+
+    monkeypatch.setattr(data_module, "SIMULATED_PART", 15)
+    whole = collect_simulated(40, random_state=4, domain=TRAFFIC)
+    calls = []
+    original = HighwayTraffic.simulate
+
+    def counting(self, n_samples, rng, stop_at=None, **kwargs):
+        calls.append(n_samples)
+        if len(calls) == stop_at:
+            raise KeyboardInterrupt  # the collection is interrupted in its second part
+        return original(self, n_samples, rng, **kwargs)
+
+    monkeypatch.setattr(HighwayTraffic, "simulate", lambda self, n, rng, **kw: counting(self, n, rng, 2, **kw))
+    with pytest.raises(KeyboardInterrupt):
+        collect_simulated(40, random_state=4, domain=TRAFFIC, parts=tmp_path / "parts")
+    assert sorted(p.name for p in (tmp_path / "parts").iterdir()) == ["part-00000.npz"]
+    calls.clear()
+    monkeypatch.setattr(HighwayTraffic, "simulate", lambda self, n, rng, **kw: counting(self, n, rng, None, **kw))
+    resumed = collect_simulated(40, random_state=4, domain=TRAFFIC, parts=tmp_path / "parts")
+    assert calls == [15, 10]  # the first part is read, not simulated again
+    for name in ("states", "actions", "next_states"):
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(whole, name))
+    with pytest.raises(ValueError, match="part of another collection"):
+        collect_simulated(40, random_state=5, domain=TRAFFIC, parts=tmp_path / "parts")

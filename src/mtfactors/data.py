@@ -279,20 +279,31 @@ def collect_uniform(n_samples: int, random_state: RandomState = None,
     )
 
 
+#: Scene steps of one part of :func:`collect_simulated` (each part from its own seed, so that a collection into
+#: ``parts`` resumes exactly).
+SIMULATED_PART = 400
+
+
 def collect_simulated(n_samples: int, random_state: RandomState = None, domain: Any = None, *,
-                      progress: bool = False) -> Transitions:
+                      progress: bool = False, parts: StrPath | None = None) -> Transitions:
     """Transitions of a domain that runs its own simulator (``domain.simulate``, e.g.
     :class:`~mtfactors.envs.HighwayTraffic`): episodes of the domain's data policy.
+
+    The steps are collected in parts of :data:`SIMULATED_PART` steps, each from its own seed drawn up front from
+    ``random_state``: the same seed gives the same data, with or without ``parts``.
 
     Parameters
     ----------
     n_samples : int
         Transitions (scene steps).
     random_state : None, int or numpy.random.Generator
-        Everything the collection draws: the same seed, the same data.
+        Everything the collection draws.
     domain : object with ``simulate(n_samples, rng, progress=)`` returning ``(states, actions, next_states)``
     progress : bool, default False
-        A progress bar on stderr.
+        A progress bar of the parts on stderr.
+    parts : path, optional
+        A directory for the finished parts (``part-00000.npz``, ..., written atomically): a collection
+        interrupted and started again with the same arguments keeps them and collects only the rest.
 
     Returns
     -------
@@ -303,7 +314,13 @@ def collect_simulated(n_samples: int, random_state: RandomState = None, domain: 
     ------
     TypeError
         If ``domain`` has no ``simulate``; an ImportError of the domain when its simulator is not installed.
+    ValueError
+        If ``parts`` holds a part of another collection.
     """
+    from pathlib import Path
+
+    from ._progress import progress_bar
+
     n_samples = check_int(n_samples, "n_samples", minimum=1)
     rng = check_random_state(random_state)
     if not callable(getattr(domain, "simulate", None)):
@@ -313,9 +330,33 @@ def collect_simulated(n_samples: int, random_state: RandomState = None, domain: 
     check_memory(8 * n_samples * (2 * n_factors * factor_dim + 1),
                  f"collect_simulated: n_samples={n_samples} ({n_factors} factors of dimension {factor_dim})",
                  "collect fewer samples, or in parts (Transitions.concatenate)")
-    states, actions, next_states = domain.simulate(n_samples, rng, progress=progress)
+    sizes = [min(SIMULATED_PART, n_samples - start) for start in range(0, n_samples, SIMULATED_PART)]
+    seeds = rng.integers(2**63, size=len(sizes))
+    config = domain.to_config()
+    pieces = []
+    bar = progress_bar(len(sizes), progress, "collect", "part")
+    try:
+        for index, (size, seed) in enumerate(zip(sizes, seeds, strict=True)):
+            path = None if parts is None else Path(parts) / f"part-{index:05d}.npz"
+            if path is not None and path.exists():
+                meta, arrays = load_npz(path, "mtfactors.collect-part", 1)
+                if meta.get("seed") != int(seed) or meta.get("size") != size or meta.get("domain") != config:
+                    raise ValueError(f"{path} is a part of another collection (seed, size or domain differ); "
+                                     "use another parts directory")
+                piece = (arrays["states"], arrays["actions"], arrays["next_states"])
+            else:
+                piece = domain.simulate(size, np.random.default_rng(int(seed)))
+                if path is not None:
+                    atomic_savez(path, {"format": "mtfactors.collect-part", "version": 1, "seed": int(seed),
+                                        "size": size, "domain": config},
+                                 dict(zip(("states", "actions", "next_states"), piece, strict=True)))
+            pieces.append(piece)
+            bar.update(1)
+    finally:
+        bar.close()
+    states, actions, next_states = (np.concatenate([piece[k] for piece in pieces]) for k in range(3))
     return Transitions(states, actions, next_states, getattr(domain, "object_types", None),
-                       n_actions=domain.n_actions, domain=domain.to_config())
+                       n_actions=domain.n_actions, domain=config)
 
 
 def collect_episodes(env: gymnasium.Env, policy: Callable[[Any, np.random.Generator], SupportsInt] | None = None,
