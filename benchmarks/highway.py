@@ -1,0 +1,180 @@
+"""Driver types from highway-env traffic: MT-factors against ST-factors, a pooled model and two forecasts.
+
+For every seed: one training pool and one test set of :class:`mtfactors.envs.HighwayTraffic` (13 vehicles, 3
+driver types of 4 vehicles, 3 lanes, its process noise; ``collect_simulated``), the pool's first N vehicle
+transitions (N / 12 scene steps: a row is one vehicle's step) for every N of ``--sizes``. On each:
+
+* **MT-factors** and **ST-factors** chosen by holdout (``select_model``: C in {2, 3, 4} and lambda in
+  {1, 0.1, 0.01}, lambda alone for ST), **pooled** (one type, C = 1, lambda by holdout), all with
+  ``covariance_floor = 1e-3`` (the heading and, between lane changes, the lateral position move without noise);
+* the forecasts **constant** (next speed = speed, next lateral position = lateral position) and **true IDM**
+  (the simulator's car following of the vehicle's true type, integrated over the step's 15 sub-steps of 1/15 s
+  with the leader in its lane, at any distance, at constant speed; lateral position constant: it has no lane
+  changes).
+
+Scored on the test set (the 12 other vehicles; the ego, a P-controlled MDPVehicle, left out): the held-out
+log-likelihood per vehicle transition (the models), the RMSE of the next speed and of the next lateral position
+(each model's mean step under its first type sample), the adjusted Rand index of MT-factors' most frequent type
+sample against the true types, and its co-assignment matrix (the figure). These settings, the types and the
+noise were fixed before the first run (``docs/highway.md``).
+
+Each seed is one unit, written atomically to ``benchmarks/highway/seed-KK.json`` as it finishes (its training
+pool and test set kept as ``benchmarks/highway/data/`` parts, so an interrupted collection resumes); a rerun
+skips finished seeds. ``--render`` writes ``docs/highway.md``'s results section and the figures.
+
+Usage::
+
+    python -m benchmarks.highway [--seeds 10] [--sizes 240 600 1200 2400 6000 12000 24000] [--workers 1]
+    python -m benchmarks.highway --render
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ._report import machine, run_units
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "highway"
+SIZES = (240, 600, 1200, 2400, 6000, 12000, 24000)
+TEST_STEPS = 300
+FLOOR = 1e-3
+MT_GRID = {"n_components": (2, 3, 4), "ridge": (1.0, 0.1, 0.01)}
+RIDGES = {"ridge": (1.0, 0.1, 0.01)}
+METHODS = ("mt", "st", "pooled", "constant", "true-idm")
+
+
+def true_idm_step(states, object_types, dt=1.0 / 15.0, sub_steps=15):
+    """The next speed of every vehicle under highway-env's IDM of its true type (the leader in its lane at any
+    distance, moving at constant speed), integrated as highway-env does (position with the old speed, then the
+    speed): shape (..., n_factors). The ego's (type 0) is its speed unchanged."""
+    from mtfactors.envs.highway import DRIVER_TYPES, LANE_WIDTH
+
+    params = list(DRIVER_TYPES.values())
+    x, y, v = states[..., 0].copy(), states[..., 1], states[..., 2].copy()
+    n = states.shape[-2]
+    centre = LANE_WIDTH * np.round(y / LANE_WIDTH)
+    ahead = x[..., None, :] - x[..., :, None]
+    in_lane = (np.abs(y[..., None, :] - centre[..., :, None]) <= 2.5) & (ahead > 0)
+    in_lane[..., np.arange(n), np.arange(n)] = False
+    gap = np.where(in_lane, ahead, np.inf)
+    leader = gap.argmin(axis=-1)
+    has_leader = np.isfinite(gap.min(axis=-1))
+    table = {key: np.array([0.0] + [p[key] for p in params]) for key in params[0]}
+    a_max, target = table["COMFORT_ACC_MAX"][object_types], table["target_speed"][object_types]
+    d0, tau = table["DISTANCE_WANTED"][object_types], table["TIME_WANTED"][object_types]
+    comfort_min = -5.0
+    leader_x = np.take_along_axis(x, leader, axis=-1)
+    leader_v = np.take_along_axis(v, leader, axis=-1)
+    for _ in range(sub_steps):
+        free = a_max * (1.0 - np.power(np.maximum(v, 0.0) / np.maximum(np.abs(target), 1e-2), 4.0))
+        d = np.where(has_leader, leader_x - x, np.inf)
+        d_star = d0 + v * tau + v * (v - leader_v) / (2.0 * np.sqrt(-a_max * comfort_min + 1e-300))
+        acceleration = np.clip(free - np.where(has_leader, a_max * (d_star / np.maximum(d, 1e-2)) ** 2, 0.0), -6, 6)
+        x = x + v * dt
+        leader_x = leader_x + leader_v * dt
+        v = v + np.where(object_types > 0, acceleration, 0.0) * dt
+    return v
+
+
+def _mean_step(model, states, actions):
+    return model.transition_with_noise(states, actions, np.zeros(states.shape))
+
+
+def run_unit(seed, sizes=SIZES, test_steps=TEST_STEPS, out_dir=OUT):
+    """Every method at every size of one seed: a JSON-ready dict."""
+    from threadpoolctl import threadpool_limits
+
+    from mtfactors import collect_simulated
+    from mtfactors.envs import HighwayTraffic
+    from mtfactors.models import MTFactors, STFactors, most_frequent_assignment, select_model, type_recovery
+
+    traffic = HighwayTraffic()
+    types = traffic.object_types
+    rows_per_step = traffic.n_factors - 1
+    out = {"seed": seed, "machine": machine(), "sizes": list(sizes), "results": []}
+    start = time.perf_counter()
+    data_dir = Path(out_dir) / "data"
+    pool = collect_simulated(max(sizes) // rows_per_step, np.random.SeedSequence([2027, seed, 0]).generate_state(1)[0],
+                             traffic, parts=data_dir / f"pool-{seed:02d}")
+    test = collect_simulated(test_steps, np.random.SeedSequence([2027, seed, 1]).generate_state(1)[0], traffic,
+                             parts=data_dir / f"test-{seed:02d}")
+    out["collect_seconds"] = time.perf_counter() - start
+    others = slice(1, None)
+    truth = test.next_states[:, others]
+    idm = true_idm_step(test.states, types)[:, others]
+    forecasts = {"constant": (test.states[:, others, 2], test.states[:, others, 1]),
+                 "true-idm": (idm, test.states[:, others, 1])}
+    with threadpool_limits(limits=1), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for size in sizes:
+            train = pool.subset(np.arange(size // rows_per_step))
+            models = {
+                "mt": select_model(train, MTFactors(traffic, covariance_floor=FLOOR), random_state=seed,
+                                   grid=MT_GRID),
+                "st": select_model(train, STFactors(traffic, covariance_floor=FLOOR), random_state=seed, grid=RIDGES),
+                "pooled": select_model(train, MTFactors(traffic, n_components=1, covariance_floor=FLOOR),
+                                       random_state=seed, grid=RIDGES),
+            }
+            for method in METHODS:
+                record = {"size": size, "steps": train.n_samples, "method": method}
+                if method in models:
+                    model = models[method]
+                    # per vehicle transition: the scene's (over the type samples, eq. 10) over its 13 vehicles,
+                    # and the 12 other vehicles' rows alone under the first type sample
+                    record["log_likelihood"] = float(model.log_likelihood(test).mean() / traffic.n_factors)
+                    record["vehicle_log_likelihood"] = float(model.row_log_likelihood(test, 0)[:, others].mean())
+                    step = _mean_step(model, test.states, test.actions)[:, others]
+                    speed, lateral = step[..., 2], step[..., 1]
+                    chosen = model.selected_
+                    record.update({k: (int(v) if k == "n_components" else float(v)) for k, v in chosen.items()})
+                    if method == "mt":
+                        record["ari"] = type_recovery(most_frequent_assignment(model.assignments_), types)
+                        record["coassignment"] = np.asarray(model.coassignment_).round(4).tolist()
+                else:
+                    speed, lateral = forecasts[method]
+                record["speed_rmse"] = float(np.sqrt(np.mean((speed - truth[..., 2]) ** 2)))
+                record["lateral_rmse"] = float(np.sqrt(np.mean((lateral - truth[..., 1]) ** 2)))
+                out["results"].append(record)
+    out["seconds"] = time.perf_counter() - start
+    return out
+
+
+def _path(out, seed):
+    return Path(out) / f"seed-{seed:02d}.json"
+
+
+def _run_and_save(out, seed, sizes, test_steps):
+    from mtfactors._io import atomic_write_text
+
+    result = run_unit(seed, sizes, test_steps, out)
+    atomic_write_text(_path(out, seed), json.dumps(result, indent=1))
+    mt = [r for r in result["results"] if r["method"] == "mt"]
+    return f"seed {seed}: ARI by size " + ", ".join(f"{r['size']}: {r['ari']:.2f}" for r in mt) + \
+        f" ({result['seconds']:.0f} s)"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
+    parser.add_argument("--test-steps", type=int, default=TEST_STEPS)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--out", default=str(OUT))
+    args = parser.parse_args(argv)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    units = [(args.out, seed, tuple(args.sizes), args.test_steps) for seed in range(args.seeds)
+             if not _path(args.out, seed).exists()]
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    run_units(_run_and_save, units, args.workers)
+
+
+if __name__ == "__main__":
+    main()
