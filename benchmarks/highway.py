@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._report import machine, run_units
+from ._report import machine, run_units, write_section
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "highway"
@@ -161,6 +161,137 @@ def _run_and_save(out, seed, sizes, test_steps):
         f" ({result['seconds']:.0f} s)"
 
 
+LABELS = {"mt": "MT-factors", "st": "ST-factors", "pooled": "pooled (C = 1)", "constant": "constant forecast",
+          "true-idm": "true IDM forecast"}
+DOC = HERE.parent / "docs" / "highway.md"
+FIGURES = HERE.parent / "docs" / "figures"
+
+
+def _load(out):
+    units = [json.loads(p.read_text()) for p in sorted(Path(out).glob("seed-*.json"))]
+    if not units:
+        raise SystemExit(f"no results in {out}")
+    return units
+
+
+def _values(units, method, size, key):
+    return np.array([r[key] for u in units for r in u["results"]
+                     if r["method"] == method and r["size"] == size and key in r])
+
+
+def render(out=OUT, figures=FIGURES):
+    """The results section of ``docs/highway.md`` (markdown) and its two figures."""
+    from mtfactors.experiments.report import paired_t_test
+
+    units = _load(out)
+    sizes = sorted({r["size"] for u in units for r in u["results"]})
+    n = len(units)
+
+    def mean_se(values):
+        return f"{values.mean():.3f} ± {values.std(ddof=1) / np.sqrt(values.size):.3f}" if values.size > 1 else \
+            f"{values.mean():.3f}"
+
+    lines = [f"{n} seeds; per size the mean ± standard error over the seeds. {_machines(units)}. Collection "
+             f"{np.mean([u['collect_seconds'] for u in units]):.0f} s a seed, all of a seed "
+             f"{np.mean([u['seconds'] for u in units]):.0f} s (one process).", ""]
+    for key, title in (("log_likelihood", "Held-out log-likelihood per vehicle transition (the scene's over its 13 "
+                                          "vehicles)"),
+                       ("speed_rmse", "RMSE of the next speed (m/s), the 12 other vehicles"),
+                       ("lateral_rmse", "RMSE of the next lateral position (m), the 12 other vehicles")):
+        methods = [m for m in METHODS if _values(units, m, sizes[0], key).size] if key != "log_likelihood" else \
+            ["mt", "st", "pooled"]
+        lines += [f"**{title}**", "", "| vehicle transitions (scene steps) | " + " | ".join(LABELS[m] for m in methods)
+                  + " |", "|---|" + "---:|" * len(methods)]
+        for size in sizes:
+            steps = _values(units, "mt", size, "steps")
+            lines.append(f"| {size} ({int(steps[0])}) | " + " | ".join(mean_se(_values(units, m, size, key))
+                                                                    for m in methods) + " |")
+        lines.append("")
+    lines += ["**MT-factors' types**: ARI of its most frequent type sample against the true types, and the number "
+              "of types chosen", "", "| vehicle transitions | ARI | C chosen (seeds) |", "|---|---:|---|"]
+    for size in sizes:
+        chosen = _values(units, "mt", size, "n_components").astype(int)
+        counts = ", ".join(f"{c}: {k}" for c, k in zip(*np.unique(chosen, return_counts=True), strict=True))
+        lines.append(f"| {size} | {mean_se(_values(units, 'mt', size, 'ari'))} | {counts} |")
+    # the goals
+    small = [size for size in sizes if size <= 2000]
+    ll = [(size, _values(units, "mt", size, "log_likelihood"), _values(units, "st", size, "log_likelihood"))
+          for size in small]
+    ll_met = all(a.mean() > b.mean() and paired_t_test(a, b) < 0.01 for _, a, b in ll)
+    ari_sizes = [size for size in sizes if size >= 5000]
+    ari_means = [_values(units, "mt", size, "ari").mean() for size in ari_sizes]
+    near = min(sizes, key=lambda size: abs(size - 10000))
+    mt_rmse, idm_rmse = _values(units, "mt", near, "speed_rmse").mean(), _values(units, "true-idm", near,
+                                                                                   "speed_rmse").mean()
+    lines += ["", "**The goals**", "", "| goal | measured | met |", "|---|---|---|",
+              "| MT's held-out log-likelihood above ST's at every N up to 2,000 (paired t-test over the seeds, 1%) | "
+              + "; ".join(f"{size}: {a.mean():.2f} vs {b.mean():.2f} (p = {paired_t_test(a, b):.2g})"
+                          for size, a, b in ll) + f" | {'yes' if ll_met else 'no'} |",
+              "| ARI >= 0.9 from 5,000 vehicle transitions on | "
+              + "; ".join(f"{size}: {value:.2f}" for size, value in zip(ari_sizes, ari_means, strict=True))
+              + f" | {'yes' if ari_means and min(ari_means) >= 0.9 else 'no'} |",
+              f"| MT's speed RMSE within 20% of the true model's at 10,000 (measured at {near}) | {mt_rmse:.3f} vs "
+              f"{idm_rmse:.3f} m/s ({100 * (mt_rmse / idm_rmse - 1):+.0f}%) | "
+              f"{'yes' if mt_rmse <= 1.2 * idm_rmse else 'no'} |"]
+    _figures(units, sizes, figures)
+    lines += ["", "![learning curves](figures/highway_curves.png)", "",
+              f"![co-assignment at {sizes[-1]}](figures/highway_coassignment.png)"]
+    return "\n".join(lines)
+
+
+def _machines(units):
+    described = [u["machine"].rsplit(", ", 1) for u in units]
+    dates = sorted(date for _, date in described)
+    return f"Machine: {'; '.join(sorted({m for m, _ in described}))}; seeds from {dates[0]} to {dates[-1]}"
+
+
+def _figures(units, sizes, figures):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = Path(figures)
+    figures.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for ax, key, title in zip(axes, ("log_likelihood", "speed_rmse", "ari"),
+                              ("held-out LL per vehicle transition", "next-speed RMSE (m/s)", "ARI of MT's types"),
+                              strict=True):
+        for method in (("mt",) if key == "ari" else METHODS):
+            values = [_values(units, method, size, key) for size in sizes]
+            if not all(v.size for v in values):
+                continue
+            means = np.array([v.mean() for v in values])
+            errors = np.array([v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else 0.0 for v in values])
+            ax.errorbar(sizes, means, yerr=errors, marker="o", capsize=2, label=LABELS[method])
+        ax.set_xscale("log")
+        ax.set_xlabel("vehicle transitions")
+        ax.set_title(title)
+        if key == "log_likelihood":
+            ax.set_yscale("symlog")
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(figures / "highway_curves.png", dpi=110)
+    plt.close(fig)
+    from mtfactors.envs import HighwayTraffic
+
+    types = HighwayTraffic().object_types[1:]
+    order = np.argsort(types, kind="stable")
+    matrices = [np.asarray(r["coassignment"]) for u in units for r in u["results"]
+                if r["method"] == "mt" and r["size"] == sizes[-1]]
+    matrix = np.mean(matrices, axis=0)[np.ix_(order, order)]
+    fig, ax = plt.subplots(figsize=(4.6, 4))
+    image = ax.imshow(matrix, vmin=0, vmax=1, cmap="viridis")
+    ax.set_title(f"co-assignment, {sizes[-1]} vehicle transitions, {len(matrices)} seeds", fontsize=9)
+    ticks = [types[order].tolist().index(t) + 1.5 for t in (1, 2, 3)]
+    ax.set_xticks(ticks, ["cautious", "normal", "hasty"])
+    ax.set_yticks(ticks, ["cautious", "normal", "hasty"])
+    fig.colorbar(image, ax=ax)
+    fig.tight_layout()
+    fig.savefig(figures / "highway_coassignment.png", dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
@@ -168,7 +299,13 @@ def main(argv=None):
     parser.add_argument("--test-steps", type=int, default=TEST_STEPS)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", default=str(OUT))
+    parser.add_argument("--render", action="store_true", help="only write docs/highway.md's results and figures")
     args = parser.parse_args(argv)
+    if args.render:
+        text = render(args.out)
+        print(text)
+        write_section("highway-study", text, path=DOC)
+        return
     Path(args.out).mkdir(parents=True, exist_ok=True)
     units = [(args.out, seed, tuple(args.sizes), args.test_steps) for seed in range(args.seeds)
              if not _path(args.out, seed).exists()]
