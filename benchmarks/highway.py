@@ -49,6 +49,9 @@ FLOOR = 1e-3
 MT_GRID = {"n_components": (2, 3, 4), "ridge": (1.0, 0.1, 0.01)}
 RIDGES = {"ridge": (1.0, 0.1, 0.01)}
 METHODS = ("mt", "st", "pooled", "constant", "true-idm")
+#: Added after the first run's results (``--all-rows``, on the same data): MT-factors whose analytic start uses
+#: every row of a vehicle (``analytic_rows="all"``) instead of the paper's rows I(f).
+VARIANTS = ("mt-all-rows",)
 
 
 def true_idm_step(states, object_types, dt=1.0 / 15.0, sub_steps=15):
@@ -88,63 +91,103 @@ def _mean_step(model, states, actions):
     return model.transition_with_noise(states, actions, np.zeros(states.shape))
 
 
-def run_unit(seed, sizes=SIZES, test_steps=TEST_STEPS, out_dir=OUT):
-    """Every method at every size of one seed: a JSON-ready dict."""
-    from threadpoolctl import threadpool_limits
-
+def _data(seed, traffic, max_size, test_steps, out_dir):
+    """A seed's training pool and test set (read back from their parts when collected before)."""
     from mtfactors import collect_simulated
-    from mtfactors.envs import HighwayTraffic
-    from mtfactors.models import MTFactors, STFactors, most_frequent_assignment, select_model, type_recovery
 
-    traffic = HighwayTraffic()
-    types = traffic.object_types
     rows_per_step = traffic.n_factors - 1
-    out = {"seed": seed, "machine": machine(), "sizes": list(sizes), "results": []}
-    start = time.perf_counter()
     data_dir = Path(out_dir) / "data"
-    pool = collect_simulated(max(sizes) // rows_per_step, np.random.SeedSequence([2027, seed, 0]).generate_state(1)[0],
+    pool = collect_simulated(max_size // rows_per_step, np.random.SeedSequence([2027, seed, 0]).generate_state(1)[0],
                              traffic, parts=data_dir / f"pool-{seed:02d}")
     test = collect_simulated(test_steps, np.random.SeedSequence([2027, seed, 1]).generate_state(1)[0], traffic,
                              parts=data_dir / f"test-{seed:02d}")
+    return pool, test
+
+
+def _score(method, model, traffic, test, size, steps, seed):
+    """The record of a fitted model on the test set."""
+    from mtfactors.models import most_frequent_assignment, type_recovery
+
+    others = slice(1, None)
+    record = {"size": size, "steps": steps, "method": method,
+              # per vehicle transition: the scene's (over the type samples, eq. 10) over its 13 vehicles, and the
+              # 12 other vehicles' rows alone under the first type sample
+              "log_likelihood": float(model.log_likelihood(test).mean() / traffic.n_factors),
+              "vehicle_log_likelihood": float(model.row_log_likelihood(test, 0)[:, others].mean())}
+    step = _mean_step(model, test.states, test.actions)[:, others]
+    truth = test.next_states[:, others]
+    record["speed_rmse"] = float(np.sqrt(np.mean((step[..., 2] - truth[..., 2]) ** 2)))
+    record["lateral_rmse"] = float(np.sqrt(np.mean((step[..., 1] - truth[..., 1]) ** 2)))
+    record.update({k: (int(v) if k == "n_components" else float(v)) for k, v in model.selected_.items()})
+    if method.startswith("mt"):
+        record["ari"] = type_recovery(most_frequent_assignment(model.assignments_), traffic.object_types)
+        record["coassignment"] = np.asarray(model.coassignment_).round(4).tolist()
+    return record
+
+
+def _select(method, train, traffic, seed):
+    from mtfactors.models import MTFactors, STFactors, select_model
+
+    if method == "st":
+        return select_model(train, STFactors(traffic, covariance_floor=FLOOR), random_state=seed, grid=RIDGES)
+    if method == "pooled":
+        return select_model(train, MTFactors(traffic, n_components=1, covariance_floor=FLOOR), random_state=seed,
+                            grid=RIDGES)
+    rows = "all" if method == "mt-all-rows" else "auto"
+    return select_model(train, MTFactors(traffic, covariance_floor=FLOOR, analytic_rows=rows), random_state=seed,
+                        grid=MT_GRID)
+
+
+def run_unit(seed, sizes=SIZES, test_steps=TEST_STEPS, out_dir=OUT, methods=METHODS):
+    """Every method of ``methods`` at every size of one seed: a JSON-ready dict."""
+    from threadpoolctl import threadpool_limits
+
+    from mtfactors.envs import HighwayTraffic
+
+    traffic = HighwayTraffic()
+    rows_per_step = traffic.n_factors - 1
+    out = {"seed": seed, "machine": machine(), "sizes": list(sizes), "test_steps": test_steps, "results": []}
+    start = time.perf_counter()
+    pool, test = _data(seed, traffic, max(sizes), test_steps, out_dir)
     out["collect_seconds"] = time.perf_counter() - start
     others = slice(1, None)
     truth = test.next_states[:, others]
-    idm = true_idm_step(test.states, types)[:, others]
+    idm = true_idm_step(test.states, traffic.object_types)[:, others]
     forecasts = {"constant": (test.states[:, others, 2], test.states[:, others, 1]),
                  "true-idm": (idm, test.states[:, others, 1])}
     with threadpool_limits(limits=1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for size in sizes:
             train = pool.subset(np.arange(size // rows_per_step))
-            models = {
-                "mt": select_model(train, MTFactors(traffic, covariance_floor=FLOOR), random_state=seed,
-                                   grid=MT_GRID),
-                "st": select_model(train, STFactors(traffic, covariance_floor=FLOOR), random_state=seed, grid=RIDGES),
-                "pooled": select_model(train, MTFactors(traffic, n_components=1, covariance_floor=FLOOR),
-                                       random_state=seed, grid=RIDGES),
-            }
-            for method in METHODS:
-                record = {"size": size, "steps": train.n_samples, "method": method}
-                if method in models:
-                    model = models[method]
-                    # per vehicle transition: the scene's (over the type samples, eq. 10) over its 13 vehicles,
-                    # and the 12 other vehicles' rows alone under the first type sample
-                    record["log_likelihood"] = float(model.log_likelihood(test).mean() / traffic.n_factors)
-                    record["vehicle_log_likelihood"] = float(model.row_log_likelihood(test, 0)[:, others].mean())
-                    step = _mean_step(model, test.states, test.actions)[:, others]
-                    speed, lateral = step[..., 2], step[..., 1]
-                    chosen = model.selected_
-                    record.update({k: (int(v) if k == "n_components" else float(v)) for k, v in chosen.items()})
-                    if method == "mt":
-                        record["ari"] = type_recovery(most_frequent_assignment(model.assignments_), types)
-                        record["coassignment"] = np.asarray(model.coassignment_).round(4).tolist()
-                else:
+            for method in methods:
+                if method in forecasts:
                     speed, lateral = forecasts[method]
-                record["speed_rmse"] = float(np.sqrt(np.mean((speed - truth[..., 2]) ** 2)))
-                record["lateral_rmse"] = float(np.sqrt(np.mean((lateral - truth[..., 1]) ** 2)))
-                out["results"].append(record)
+                    out["results"].append({
+                        "size": size, "steps": train.n_samples, "method": method,
+                        "speed_rmse": float(np.sqrt(np.mean((speed - truth[..., 2]) ** 2))),
+                        "lateral_rmse": float(np.sqrt(np.mean((lateral - truth[..., 1]) ** 2)))})
+                else:
+                    model = _select(method, train, traffic, seed)
+                    out["results"].append(_score(method, model, traffic, test, size, train.n_samples, seed))
     out["seconds"] = time.perf_counter() - start
     return out
+
+
+def add_variants(out, seed):
+    """Add the :data:`VARIANTS` records to a finished seed's file (the same data, read from its parts)."""
+    from mtfactors._io import atomic_write_text
+
+    path = _path(out, seed)
+    unit = json.loads(path.read_text())
+    missing = [v for v in VARIANTS if not any(r["method"] == v for r in unit["results"])]
+    if not missing:
+        return f"seed {seed}: nothing to add"
+    extra = run_unit(seed, unit["sizes"], unit.get("test_steps", TEST_STEPS), out, methods=tuple(missing))
+    unit["results"] += extra["results"]
+    unit["variants_seconds"] = extra["seconds"]
+    unit["variants_machine"] = extra["machine"]
+    atomic_write_text(path, json.dumps(unit, indent=1))
+    return f"seed {seed}: added {missing} ({extra['seconds']:.0f} s)"
 
 
 def _path(out, seed):
@@ -161,8 +204,8 @@ def _run_and_save(out, seed, sizes, test_steps):
         f" ({result['seconds']:.0f} s)"
 
 
-LABELS = {"mt": "MT-factors", "st": "ST-factors", "pooled": "pooled (C = 1)", "constant": "constant forecast",
-          "true-idm": "true IDM forecast"}
+LABELS = {"mt": "MT-factors", "mt-all-rows": "MT, start on all rows", "st": "ST-factors", "pooled": "pooled (C = 1)",
+          "constant": "constant forecast", "true-idm": "true IDM forecast"}
 DOC = HERE.parent / "docs" / "highway.md"
 FIGURES = HERE.parent / "docs" / "figures"
 
@@ -198,8 +241,8 @@ def render(out=OUT, figures=FIGURES):
                                           "vehicles)"),
                        ("speed_rmse", "RMSE of the next speed (m/s), the 12 other vehicles"),
                        ("lateral_rmse", "RMSE of the next lateral position (m), the 12 other vehicles")):
-        methods = [m for m in METHODS if _values(units, m, sizes[0], key).size] if key != "log_likelihood" else \
-            ["mt", "st", "pooled"]
+        methods = [m for m in ("mt", *VARIANTS, "st", "pooled", "constant", "true-idm")
+                   if _values(units, m, sizes[0], key).size]
         lines += [f"**{title}**", "", "| vehicle transitions (scene steps) | " + " | ".join(LABELS[m] for m in methods)
                   + " |", "|---|" + "---:|" * len(methods)]
         for size in sizes:
@@ -207,12 +250,17 @@ def render(out=OUT, figures=FIGURES):
             lines.append(f"| {size} ({int(steps[0])}) | " + " | ".join(mean_se(_values(units, m, size, key))
                                                                     for m in methods) + " |")
         lines.append("")
+    typed = [m for m in ("mt", *VARIANTS) if _values(units, m, sizes[0], "ari").size]
     lines += ["**MT-factors' types**: ARI of its most frequent type sample against the true types, and the number "
-              "of types chosen", "", "| vehicle transitions | ARI | C chosen (seeds) |", "|---|---:|---|"]
+              "of types chosen (C: seeds)", "", "| vehicle transitions | "
+              + " | ".join(f"{LABELS[m]}: ARI | C chosen" for m in typed) + " |", "|---|" + "---:|---|" * len(typed)]
     for size in sizes:
-        chosen = _values(units, "mt", size, "n_components").astype(int)
-        counts = ", ".join(f"{c}: {k}" for c, k in zip(*np.unique(chosen, return_counts=True), strict=True))
-        lines.append(f"| {size} | {mean_se(_values(units, 'mt', size, 'ari'))} | {counts} |")
+        cells = []
+        for method in typed:
+            chosen = _values(units, method, size, "n_components").astype(int)
+            counts = ", ".join(f"{c}: {k}" for c, k in zip(*np.unique(chosen, return_counts=True), strict=True))
+            cells.append(f"{mean_se(_values(units, method, size, 'ari'))} | {counts}")
+        lines.append(f"| {size} | " + " | ".join(cells) + " |")
     # the goals
     small = [size for size in sizes if size <= 2000]
     ll = [(size, _values(units, "mt", size, "log_likelihood"), _values(units, "st", size, "log_likelihood"))
@@ -257,7 +305,8 @@ def _figures(units, sizes, figures):
     for ax, key, title in zip(axes, ("log_likelihood", "speed_rmse", "ari"),
                               ("held-out LL per vehicle transition", "next-speed RMSE (m/s)", "ARI of MT's types"),
                               strict=True):
-        for method in (("mt",) if key == "ari" else METHODS):
+        for method in (("mt", *VARIANTS) if key == "ari" else ("mt", *VARIANTS, "st", "pooled", "constant",
+                                                              "true-idm")):
             values = [_values(units, method, size, key) for size in sizes]
             if not all(v.size for v in values):
                 continue
@@ -300,11 +349,17 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", default=str(OUT))
     parser.add_argument("--render", action="store_true", help="only write docs/highway.md's results and figures")
+    parser.add_argument("--all-rows", action="store_true",
+                        help="add the variants (MT-factors' start on all rows) to the finished seeds")
     args = parser.parse_args(argv)
     if args.render:
         text = render(args.out)
         print(text)
         write_section("highway-study", text, path=DOC)
+        return
+    if args.all_rows:
+        run_units(add_variants, [(args.out, seed) for seed in range(args.seeds) if _path(args.out, seed).exists()],
+                  args.workers)
         return
     Path(args.out).mkdir(parents=True, exist_ok=True)
     units = [(args.out, seed, tuple(args.sizes), args.test_steps) for seed in range(args.seeds)

@@ -31,7 +31,10 @@ def test_a_tiny_study_and_its_render(tmp_path):
             if record["method"] == "mt":
                 assert -1 <= record["ari"] <= 1 and len(record["coassignment"]) == 12
         (tmp_path / f"seed-{seed:02d}.json").write_text(json.dumps(unit))
+    assert "added ['mt-all-rows']" in highway.add_variants(tmp_path, 0)  # on the same data, read from its parts
+    assert highway.add_variants(tmp_path, 0) == "seed 0: nothing to add"
     text = highway.render(tmp_path, figures=tmp_path / "figures")
+    assert "MT, start on all rows" in text
     assert "| 120 (10) |" in text and "**The goals**" in text and "ARI >= 0.9 from 5,000" in text
     assert (tmp_path / "figures" / "highway_curves.png").stat().st_size > 0
     assert (tmp_path / "figures" / "highway_coassignment.png").stat().st_size > 0
