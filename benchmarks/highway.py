@@ -261,26 +261,40 @@ def render(out=OUT, figures=FIGURES):
             counts = ", ".join(f"{c}: {k}" for c, k in zip(*np.unique(chosen, return_counts=True), strict=True))
             cells.append(f"{mean_se(_values(units, method, size, 'ari'))} | {counts}")
         lines.append(f"| {size} | " + " | ".join(cells) + " |")
-    # the goals
-    small = [size for size in sizes if size <= 2000]
-    ll = [(size, _values(units, "mt", size, "log_likelihood"), _values(units, "st", size, "log_likelihood"))
-          for size in small]
-    ll_met = all(a.mean() > b.mean() and paired_t_test(a, b) < 0.01 for _, a, b in ll)
-    ari_sizes = [size for size in sizes if size >= 5000]
-    ari_means = [_values(units, "mt", size, "ari").mean() for size in ari_sizes]
+    # the goals, for MT-factors as fixed before the run, then for the variant added after its results
+    lines += ["", "**The goals** (MT-factors as fixed before the study; in brackets the start on all rows, added "
+              "after the first results)", "", "| goal | measured | met |", "|---|---|---|"]
+    typed_variants = [v for v in VARIANTS if _values(units, v, sizes[0], "ari").size]
+
+    def goal_ll(method):
+        pairs = [(size, _values(units, method, size, "log_likelihood"), _values(units, "st", size, "log_likelihood"))
+                 for size in sizes if size <= 2000]
+        met = all(a.mean() > b.mean() and paired_t_test(a, b) < 0.01 for _, a, b in pairs)
+        return "; ".join(f"{size}: {a.mean():.2f} vs {b.mean():.2f} (p = {paired_t_test(a, b):.2g})"
+                         for size, a, b in pairs), met
+
+    def goal_ari(method):
+        values = [(size, _values(units, method, size, "ari").mean()) for size in sizes if size >= 5000]
+        return "; ".join(f"{size}: {v:.2f}" for size, v in values), bool(values) and min(v for _, v in values) >= 0.9
+
     near = min(sizes, key=lambda size: abs(size - 10000))
-    mt_rmse, idm_rmse = _values(units, "mt", near, "speed_rmse").mean(), _values(units, "true-idm", near,
-                                                                                   "speed_rmse").mean()
-    lines += ["", "**The goals**", "", "| goal | measured | met |", "|---|---|---|",
-              "| MT's held-out log-likelihood above ST's at every N up to 2,000 (paired t-test over the seeds, 1%) | "
-              + "; ".join(f"{size}: {a.mean():.2f} vs {b.mean():.2f} (p = {paired_t_test(a, b):.2g})"
-                          for size, a, b in ll) + f" | {'yes' if ll_met else 'no'} |",
-              "| ARI >= 0.9 from 5,000 vehicle transitions on | "
-              + "; ".join(f"{size}: {value:.2f}" for size, value in zip(ari_sizes, ari_means, strict=True))
-              + f" | {'yes' if ari_means and min(ari_means) >= 0.9 else 'no'} |",
-              f"| MT's speed RMSE within 20% of the true model's at 10,000 (measured at {near}) | {mt_rmse:.3f} vs "
-              f"{idm_rmse:.3f} m/s ({100 * (mt_rmse / idm_rmse - 1):+.0f}%) | "
-              f"{'yes' if mt_rmse <= 1.2 * idm_rmse else 'no'} |"]
+    idm_rmse = _values(units, "true-idm", near, "speed_rmse").mean()
+
+    def goal_rmse(method):
+        rmse = _values(units, method, near, "speed_rmse").mean()
+        return f"{rmse:.3f} vs {idm_rmse:.3f} m/s ({100 * (rmse / idm_rmse - 1):+.1f}%)", rmse <= 1.2 * idm_rmse
+
+    goals = (("MT's held-out log-likelihood above ST's at every N up to 2,000 (paired t-test over the seeds, 1%)",
+              goal_ll), ("ARI >= 0.9 from 5,000 vehicle transitions on", goal_ari),
+             (f"MT's speed RMSE within 20% of the true IDM forecast's at 10,000 (measured at {near})", goal_rmse))
+    for text, goal in goals:
+        measured, met = goal("mt")
+        cell, verdict = measured, "yes" if met else "no"
+        for variant in typed_variants:
+            v_measured, v_met = goal(variant)
+            cell += f" [{v_measured}]"
+            verdict += f" [{'yes' if v_met else 'no'}]"
+        lines.append(f"| {text} | {cell} | {verdict} |")
     _figures(units, sizes, figures)
     lines += ["", "![learning curves](figures/highway_curves.png)", "",
               f"![co-assignment at {sizes[-1]}](figures/highway_coassignment.png)"]
