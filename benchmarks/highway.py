@@ -340,17 +340,19 @@ def _figures(units, sizes, figures):
 
     types = HighwayTraffic().object_types[1:]
     order = np.argsort(types, kind="stable")
-    matrices = [np.asarray(r["coassignment"]) for u in units for r in u["results"]
-                if r["method"] == "mt" and r["size"] == sizes[-1]]
-    matrix = np.mean(matrices, axis=0)[np.ix_(order, order)]
-    fig, ax = plt.subplots(figsize=(4.6, 4))
-    image = ax.imshow(matrix, vmin=0, vmax=1, cmap="viridis")
-    ax.set_title(f"co-assignment, {sizes[-1]} vehicle transitions, {len(matrices)} seeds", fontsize=9)
-    ticks = [types[order].tolist().index(t) + 1.5 for t in (1, 2, 3)]
-    ax.set_xticks(ticks, ["cautious", "normal", "hasty"])
-    ax.set_yticks(ticks, ["cautious", "normal", "hasty"])
-    fig.colorbar(image, ax=ax)
-    fig.tight_layout()
+    methods = [m for m in ("mt", *VARIANTS) if _values(units, m, sizes[-1], "ari").size]
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.4 * len(methods), 4), squeeze=False)
+    for index, (ax, method) in enumerate(zip(axes[0], methods, strict=True)):
+        matrices = [np.asarray(r["coassignment"]) for u in units for r in u["results"]
+                    if r["method"] == method and r["size"] == sizes[-1]]
+        matrix = np.mean(matrices, axis=0)[np.ix_(order, order)]
+        image = ax.imshow(matrix, vmin=0, vmax=1, cmap="viridis")
+        ax.set_title(f"{LABELS[method]}: co-assignment\n{sizes[-1]} vehicle transitions, {len(matrices)} seeds",
+                     fontsize=9)
+        ticks = [types[order].tolist().index(t) + 1.5 for t in (1, 2, 3)]
+        ax.set_xticks(ticks, ["cautious", "normal", "hasty"])
+        ax.set_yticks(ticks, ["cautious", "normal", "hasty"] if index == 0 else ["", "", ""])
+    fig.colorbar(image, ax=axes[0].tolist())
     fig.savefig(figures / "highway_coassignment.png", dpi=110)
     plt.close(fig)
 
