@@ -68,7 +68,11 @@ numbers) on a :class:`FactoredDomain` whose dynamics do not depend on where a
 factor is: the features take those numbers of every dependency member
 relative to the modelled factor's own, and leave the factor's own
 ``position_entries`` out (:class:`~mtfactors.features.FeatureMap`; a domain
-without them has the paper's features); ``bonus_weights``, a mapping from each form of the lookahead's exploration
+without them has the paper's features); ``simulate(n_samples, rng, progress=)``
+on a domain that runs its own simulator rather than stepping any batch of
+states (highway-env's traffic): ``(states, actions, next_states)`` of its data
+policy, which :func:`mtfactors.data.collect_simulated` and ``mtfactors
+collect`` use; ``bonus_weights``, a mapping from each form of the lookahead's exploration
 bonus (``"count"``, ``"variance"``) to its default weight in the domain's
 reward units (:class:`~mtfactors.planning.LookaheadSettings`; without it a
 bonus needs its ``bonus_beta``); ``max_steps``, the episode length of the
