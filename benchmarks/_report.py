@@ -29,6 +29,14 @@ def machine():
     return f"{cores} cores (nproc), {model}, Python {platform.python_version()}, {date}"
 
 
+def machines(units, what="units"):
+    """``"Machine: <machines without their dates>; <what> from <first date> to <last date>"`` of result units
+    that each record :func:`machine`."""
+    described = [u["machine"].rsplit(", ", 1) for u in units]
+    dates = sorted(date for _, date in described)
+    return f"Machine: {'; '.join(sorted({m for m, _ in described}))}; {what} from {dates[0]} to {dates[-1]}"
+
+
 def write_section(name, body, path=BENCHMARKS_MD):
     """Replace (or append) the section between ``<!-- name:begin -->`` and
     ``<!-- name:end -->`` in ``docs/benchmarks.md``, atomically."""

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._report import machine, run_units, write_section
+from ._report import machine, machines, run_units, write_section
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "beyond_types"
@@ -119,13 +119,6 @@ def _run_and_save(out, kind, size, index, threads):
         for way, w in ways.items()) + f" ({result['seconds']:.0f} s)")
 
 
-def _machines(units):
-    """The machines (without their dates) and the first and last date of the units."""
-    described = [u["machine"].rsplit(", ", 1) for u in units]
-    dates = sorted(date for _, date in described)
-    return f"Machine: {'; '.join(sorted({m for m, _ in described}))}; units from {dates[0]} to {dates[-1]}"
-
-
 def render(out=OUT):
     from mtfactors.experiments.report import paired_t_test
 
@@ -139,7 +132,7 @@ def render(out=OUT):
         "`extra-features`: the `beyond` preset as it is (the holdout on the model with the extra features); "
         "`types-without`: `select_types_without_extra_features = true` (C, lambda and the types chosen without "
         "the extra features, then the model with them fitted from those types). Same data, split, seeds and "
-        "evaluation episodes as the preset's jobs. " + _machines(units) + ".",
+        "evaluation episodes as the preset's jobs. " + machines(units, "units") + ".",
         "",
     ]
     trials = [u for u in units if u["kind"] == "trial"]

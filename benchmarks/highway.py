@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._report import machine, run_units, write_section
+from ._report import machine, machines, run_units, write_section
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "highway"
@@ -234,7 +234,7 @@ def render(out=OUT, figures=FIGURES):
         return f"{values.mean():.3f} ± {values.std(ddof=1) / np.sqrt(values.size):.3f}" if values.size > 1 else \
             f"{values.mean():.3f}"
 
-    lines = [f"{n} seeds; per size the mean ± standard error over the seeds. {_machines(units)}. Collection "
+    lines = [f"{n} seeds; per size the mean ± standard error over the seeds. {machines(units, 'seeds')}. Collection "
              f"{np.mean([u['collect_seconds'] for u in units]):.0f} s a seed, all of a seed "
              f"{np.mean([u['seconds'] for u in units]):.0f} s (one process).", ""]
     for key, title in (("log_likelihood", "Held-out log-likelihood per vehicle transition (the scene's over its 13 "
@@ -299,12 +299,6 @@ def render(out=OUT, figures=FIGURES):
     lines += ["", "![learning curves](figures/highway_curves.png)", "",
               f"![co-assignment at {sizes[-1]}](figures/highway_coassignment.png)"]
     return "\n".join(lines)
-
-
-def _machines(units):
-    described = [u["machine"].rsplit(", ", 1) for u in units]
-    dates = sorted(date for _, date in described)
-    return f"Machine: {'; '.join(sorted({m for m, _ in described}))}; seeds from {dates[0]} to {dates[-1]}"
 
 
 def _figures(units, sizes, figures):
