@@ -148,3 +148,21 @@ def test_the_best_start_is_the_first_of_those_tied_to_round_off():
     assert best_start([(a, 1000.0), (b, 1000.0 + 1e-9), (c, 10.0)]) is a  # a tie: the first
     assert best_start([(a, 1000.0), (b, 1000.1), (c, 10.0)]) is b  # better by more than round-off
     assert best_start([(c, -5.0), (a, -3.0), (b, -3.0)]) is a
+
+
+def test_the_compiled_search_off_the_main_thread_is_the_same():
+    """Off the main thread the sweeps try one after the other (numba's workqueue layer would abort on two
+    threads' parallel kernels at once): the same types and objective as on the main thread's parallel tries."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    captured = lake_roles(30, 60)
+
+    def run():
+        return HartiganSearch(captured["family"], captured["roles"], captured["n_objects"], 4).run(
+            np.random.default_rng(3))
+
+    on_main = run()
+    with ThreadPoolExecutor(1) as pool:
+        off_main = pool.submit(run).result()
+    np.testing.assert_array_equal(on_main[0], off_main[0])
+    assert on_main[1] == off_main[1]

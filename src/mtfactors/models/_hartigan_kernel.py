@@ -177,10 +177,40 @@ def _try(r, t, f, sign, sums, sums_index, sums_count, owns, owns_index, owns_cou
 
 
 @numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
+def _trial(trial, f, targets, n_stale, columns, has_rows, values, by_role, failed, sums, sums_index, sums_count,
+           owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance, prior, prior_index, centred):
+    """Try ``trial`` (role ``trial // targets``, column ``trial % targets``) of object ``f``: that role's value
+    with ``f`` added to the type ``columns[column]`` (the first ``n_stale`` columns) or removed from it (the
+    next), into ``by_role[role, column]``; ``failed[trial]`` flags a failed factorisation."""
+    role, column = trial // targets, trial % targets
+    failed[trial] = False
+    if has_rows[f, role]:
+        value, ok = _try(role, columns[column], f, 1.0 if column < n_stale else -1.0, sums, sums_index, sums_count,
+                         owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance, prior,
+                         prior_index, centred)
+        by_role[role, column] = value
+        failed[trial] = not ok
+    else:
+        by_role[role, column] = values[role, columns[column]]
+
+
+@numba.njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc", "contract"})
+def _trials_in_parallel(f, targets, n_stale, columns, has_rows, values, by_role, failed, sums, sums_index,
+                        sums_count, owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance, prior,
+                        prior_index, centred):
+    """Every :func:`_trial` of object ``f`` on numba's threads (they are independent: each value is the same
+    whatever the number of threads)."""
+    for trial in numba.prange(by_role.shape[0] * targets):
+        _trial(trial, f, targets, n_stale, columns, has_rows, values, by_role, failed, sums, sums_index, sums_count,
+               owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance, prior, prior_index,
+               centred)
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def hartigan_sweep(order, types, sums, sums_index, sums_count, owns, owns_index, owns_count, has_rows, batch_roles,
                    batch_start, values, objective, version, with_cache, with_roles, with_version, without_cache,
                    without_roles, without_key, ridge, floor, prior_count, prior_covariance, prior, prior_index,
-                   centred):
+                   centred, parallel):
     """One sweep of :meth:`HartiganSearch.run` over the objects in ``order``, updating the state arrays in place.
 
     Parameters
@@ -205,6 +235,7 @@ def hartigan_sweep(order, types, sums, sums_index, sums_count, owns, owns_index,
     n_batches = batch_start.shape[0] - 1
     moved = False
     by_role = np.empty((n_roles, n_components + 1))
+    failed = np.zeros(n_roles * (n_components + 1), dtype=np.bool_)
     columns = np.empty(n_components + 1, dtype=np.int64)
     for f in order:
         old = types[f]
@@ -218,18 +249,18 @@ def hartigan_sweep(order, types, sums, sums_index, sums_count, owns, owns_index,
             targets = n_stale + (1 if need_without else 0)
             if need_without:
                 columns[n_stale] = old
-            for r in range(n_roles):
-                for j in range(targets):
-                    column = columns[j]
-                    if has_rows[f, r]:
-                        value, ok = _try(r, column, f, 1.0 if j < n_stale else -1.0, sums, sums_index, sums_count,
-                                         owns, owns_index, owns_count, ridge, floor, prior_count, prior_covariance,
-                                         prior, prior_index, centred)
-                        if not ok:
-                            return moved, False
-                        by_role[r, j] = value
-                    else:
-                        by_role[r, j] = values[r, column]
+            if parallel:
+                _trials_in_parallel(f, targets, n_stale, columns, has_rows, values, by_role, failed, sums,
+                                    sums_index, sums_count, owns, owns_index, owns_count, ridge, floor,
+                                    prior_count, prior_covariance, prior, prior_index, centred)
+            else:
+                for trial in range(n_roles * targets):
+                    _trial(trial, f, targets, n_stale, columns, has_rows, values, by_role, failed, sums,
+                           sums_index, sums_count, owns, owns_index, owns_count, ridge, floor, prior_count,
+                           prior_covariance, prior, prior_index, centred)
+            for k in range(n_roles * targets):
+                if failed[k]:
+                    return moved, False
             for j in range(targets):  # the reference's order: per batch the roles in turn, then the batches
                 total = 0.0
                 for batch in range(n_batches):

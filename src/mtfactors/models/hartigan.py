@@ -14,6 +14,7 @@ its ``paired`` log-likelihood.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -116,7 +117,8 @@ class HartiganSearch:
                 rng.permutation(n_objects), types, packed_sums, sums_index, sums_count, packed_owns, owns_index,
                 owns_count, has_rows, batch_roles, batch_start, values, objective, state["version"],
                 state["with_cache"], state["with_roles"], state["with_version"], state["without_cache"],
-                state["without_roles"], state["without_key"], *settings, prior, prior_index, centred)
+                state["without_roles"], state["without_key"], *settings, prior, prior_index, centred,
+                threading.current_thread() is threading.main_thread())
             if not ok:
                 return None
             if not moved:
