@@ -1,12 +1,15 @@
-"""The generated sections of ``docs/results.md``, from the committed full grid in ``results/paper``.
+"""The generated sections of ``docs/results.md``, from the committed full grids in ``results/paper`` and
+``results/beyond/grid``.
 
 Usage::
 
-    python -m benchmarks.paper_results [--results results/paper] [--no-write]
+    python -m benchmarks.paper_results [--preset paper|beyond] [--results DIR] [--no-write]
 
-Reads the run directory (refused unless it holds every job of the paper
-preset with the code's current configuration), and replaces the sections
-between ``<!-- results-...:begin/end -->`` markers of ``docs/results.md``:
+Reads the run directory of the preset (refused unless it holds every job of
+the preset with the code's current configuration), and replaces the sections
+between ``<!-- results-...:begin/end -->`` markers of ``docs/results.md``
+(``results-summary`` etc. for the paper preset, ``results-beyond-grid-summary``
+etc. for the beyond preset):
 the summary table (with the mean length of the successful episodes and the
 models chosen), the paper's claims checked by rule, Figure 5 by true type,
 and the compute. The prose around them is written by hand.
@@ -35,6 +38,8 @@ ROOT = HERE.parent
 
 RESULTS = ROOT / "results" / "paper"
 RESULTS_MD = ROOT / "docs" / "results.md"
+#: preset -> (its committed full grid, the prefix of its sections' markers in docs/results.md)
+RUNS = {"paper": (RESULTS, "results"), "beyond": (ROOT / "results" / "beyond" / "grid", "results-beyond-grid")}
 
 
 def load_results(directory=RESULTS, preset="paper"):
@@ -166,25 +171,32 @@ def compute_section(config, results):
 
 
 SECTIONS = {
-    "results-summary": summary_section,
-    "results-claims": claims_section,
-    "results-figure5": figure5_section,
-    "results-compute": compute_section,
+    "summary": summary_section,
+    "claims": claims_section,
+    "figure5": figure5_section,
+    "compute": compute_section,
 }
 
 
-def render(directory=RESULTS, preset="paper"):
-    """{section name: markdown} of the complete run of ``preset`` in ``directory``."""
-    config, results = load_results(directory, preset)
-    return {name: make(config, results) for name, make in SECTIONS.items()}
+def sections(preset="paper"):
+    """{marker name in docs/results.md: the function rendering it from ``(config, results)``} of a preset."""
+    prefix = RUNS[preset][1]
+    return {f"{prefix}-{key}": make for key, make in SECTIONS.items()}
+
+
+def render(directory=None, preset="paper"):
+    """{marker name: markdown} of the complete run of ``preset`` in ``directory`` (default: its committed grid)."""
+    config, results = load_results(RUNS[preset][0] if directory is None else directory, preset)
+    return {name: make(config, results) for name, make in sections(preset).items()}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--results", default=str(RESULTS))
+    parser.add_argument("--preset", choices=sorted(RUNS), default="paper")
+    parser.add_argument("--results", default=None, help="the run directory (default: the preset's committed grid)")
     parser.add_argument("--no-write", action="store_true", help="print, do not touch docs/results.md")
     args = parser.parse_args(argv)
-    for name, text in render(Path(args.results)).items():
+    for name, text in render(None if args.results is None else Path(args.results), args.preset).items():
         print(f"<!-- {name} -->\n{text}\n")
         if not args.no_write:
             write_section(name, text, path=RESULTS_MD)
